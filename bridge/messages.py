@@ -1,0 +1,457 @@
+"""ROS 2 messages on the wire: CDR via rosbags, numpy conversions, validation.
+
+Everything that crosses a process boundary is a standard ROS 2 message (or one of the
+``cosim_msgs`` types defined in ``bridge/msg``) serialized as little-endian CDR, exactly
+what rmw implementations put on DDS and what zenoh-bridge-ros2dds forwards. Nothing is
+ever pickled.
+
+Receive-side validation (:func:`validate`) rejects messages that would poison a
+consumer: image geometry that disagrees with the data, unknown encodings, non-finite
+values where the consumer needs finite ones, and undecodable bytes. The transport counts
+and logs rejections per key (see :mod:`bridge.transport`).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+MSG_DIR = Path(__file__).parent / "msg"
+
+# Short names used throughout the code base.
+IMAGE = "sensor_msgs/msg/Image"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
+IMU = "sensor_msgs/msg/Imu"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TWIST = "geometry_msgs/msg/Twist"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+PATH = "nav_msgs/msg/Path"
+CLOCK = "rosgraph_msgs/msg/Clock"
+STRING = "std_msgs/msg/String"
+TICK = "cosim_msgs/msg/Tick"
+TICK_ACK = "cosim_msgs/msg/TickAck"
+HEARTBEAT = "cosim_msgs/msg/Heartbeat"
+DOCK_COMMAND = "cosim_msgs/msg/DockCommand"
+DOCK_STATUS = "cosim_msgs/msg/DockStatus"
+SIM_STATE = "cosim_msgs/msg/SimState"
+GROUND_TRUTH = "cosim_msgs/msg/GroundTruth"
+EPISODE_CONTROL = "cosim_msgs/msg/EpisodeControl"
+EVENT = "cosim_msgs/msg/Event"
+
+# Image encodings we produce and accept: encoding -> (channels, numpy dtype).
+IMAGE_ENCODINGS: dict[str, tuple[int, np.dtype]] = {
+    "rgb8": (3, np.dtype(np.uint8)),
+    "bgr8": (3, np.dtype(np.uint8)),
+    "mono8": (1, np.dtype(np.uint8)),
+    "16UC1": (1, np.dtype(np.uint16)),
+    "mono16": (1, np.dtype(np.uint16)),
+    "32FC1": (1, np.dtype(np.float32)),
+}
+
+POINTFIELD_FLOAT32 = 7
+XYZI_FIELDS = ("x", "y", "z", "intensity")
+
+
+class MessageError(ValueError):
+    """A message that must not be passed on; ``reason`` is short and stable for counting."""
+
+    def __init__(self, msgtype: str, reason: str):
+        super().__init__(f"{msgtype}: {reason}")
+        self.msgtype = msgtype
+        self.reason = reason
+
+
+@cache
+def typestore():
+    """The process-wide typestore: ROS 2 Humble types plus ``bridge/msg/*/msg/*.msg``."""
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    add: dict[str, Any] = {}
+    for path in sorted(MSG_DIR.glob("*/msg/*.msg")):
+        name = f"{path.parent.parent.name}/msg/{path.stem}"
+        add.update(get_types_from_msg(path.read_text(), name))
+    store.register(add)
+    return store
+
+
+def msg_class(msgtype: str):
+    try:
+        return typestore().types[msgtype]
+    except KeyError:
+        raise KeyError(f"unknown message type {msgtype!r}") from None
+
+
+def serialize(msg: Any, msgtype: str | None = None) -> bytes:
+    msgtype = msgtype or msg.__msgtype__
+    return bytes(typestore().serialize_cdr(msg, msgtype))
+
+
+def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
+    """Decode CDR bytes; any decoding failure becomes a :class:`MessageError`."""
+    try:
+        return typestore().deserialize_cdr(bytes(data) if not isinstance(data, bytes) else data, msgtype)
+    except Exception as exc:  # rosbags raises assorted errors on garbage
+        raise MessageError(msgtype, f"undecodable CDR ({type(exc).__name__})") from None
+
+
+def msg_definition(msgtype: str) -> str:
+    """Concatenated .msg text with dependencies, as rosbag2 stores it in MCAP ``ros2msg`` schemas."""
+    text, _ = typestore().generate_msgdef(msgtype, ros_version=2)
+    return text
+
+
+# --- time and geometry helpers -------------------------------------------------------------
+
+
+def time_msg(t_s: float):
+    Time = msg_class("builtin_interfaces/msg/Time")
+    ns = int(round(t_s * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def header(t_s: float, frame_id: str = ""):
+    return msg_class("std_msgs/msg/Header")(stamp=time_msg(t_s), frame_id=frame_id)
+
+
+def stamp_s(hdr_or_time: Any) -> float:
+    t = getattr(hdr_or_time, "stamp", hdr_or_time)
+    return t.sec + t.nanosec * 1e-9
+
+
+def quat_from_yaw(yaw: float):
+    Q = msg_class("geometry_msgs/msg/Quaternion")
+    return Q(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+def yaw_from_quat(q: Any) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def vector3(x: float = 0.0, y: float = 0.0, z: float = 0.0):
+    return msg_class("geometry_msgs/msg/Vector3")(x=float(x), y=float(y), z=float(z))
+
+
+def pose(x: float, y: float, yaw: float, z: float = 0.0):
+    P = msg_class("geometry_msgs/msg/Pose")
+    Pt = msg_class("geometry_msgs/msg/Point")
+    return P(position=Pt(x=float(x), y=float(y), z=float(z)), orientation=quat_from_yaw(yaw))
+
+
+# --- constructors -----------------------------------------------------------------------
+
+
+def twist(v: float, w: float):
+    return msg_class(TWIST)(linear=vector3(v), angular=vector3(0.0, 0.0, w))
+
+
+def clock(t_s: float):
+    return msg_class(CLOCK)(clock=time_msg(t_s))
+
+
+def string(text: str):
+    return msg_class(STRING)(data=text)
+
+
+def _cov36(diag: tuple[float, ...] | None) -> np.ndarray:
+    cov = np.zeros(36, dtype=np.float64)
+    if diag is not None:
+        cov[::7] = diag
+    return cov
+
+
+def odometry(
+    t_s: float,
+    x: float,
+    y: float,
+    yaw: float,
+    v: float,
+    w: float,
+    frame_id: str = "odom",
+    child_frame_id: str = "base_link",
+    pose_cov_diag: tuple[float, ...] | None = None,
+    twist_cov_diag: tuple[float, ...] | None = None,
+):
+    Odom = msg_class(ODOMETRY)
+    PWC = msg_class("geometry_msgs/msg/PoseWithCovariance")
+    TWC = msg_class("geometry_msgs/msg/TwistWithCovariance")
+    return Odom(
+        header=header(t_s, frame_id),
+        child_frame_id=child_frame_id,
+        pose=PWC(pose=pose(x, y, yaw), covariance=_cov36(pose_cov_diag)),
+        twist=TWC(twist=twist(v, w), covariance=_cov36(twist_cov_diag)),
+    )
+
+
+def odometry_to_tuple(msg: Any) -> tuple[float, float, float, float, float]:
+    """(x, y, yaw, v, w) of a nav_msgs/Odometry."""
+    p = msg.pose.pose
+    return (p.position.x, p.position.y, yaw_from_quat(p.orientation), msg.twist.twist.linear.x,
+            msg.twist.twist.angular.z)
+
+
+def pose_stamped(t_s: float, x: float, y: float, yaw: float, frame_id: str, z: float = 0.0):
+    return msg_class(POSE_STAMPED)(header=header(t_s, frame_id), pose=pose(x, y, yaw, z))
+
+
+def path_from_arrays(t_s: float, xy: np.ndarray, yaw: np.ndarray, frame_id: str = "base_link"):
+    xy = np.asarray(xy, dtype=np.float64)
+    yaw = np.asarray(yaw, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2 or yaw.shape != (xy.shape[0],):
+        raise ValueError(f"path needs xy (L,2) and yaw (L,), got {xy.shape} and {yaw.shape}")
+    hdr = header(t_s, frame_id)
+    poses = [
+        msg_class(POSE_STAMPED)(header=hdr, pose=pose(float(px), float(py), float(pyaw)))
+        for (px, py), pyaw in zip(xy, yaw, strict=True)
+    ]
+    return msg_class(PATH)(header=hdr, poses=poses)
+
+
+def path_to_arrays(msg: Any) -> tuple[np.ndarray, np.ndarray]:
+    n = len(msg.poses)
+    xy = np.empty((n, 2))
+    yaw = np.empty(n)
+    for i, ps in enumerate(msg.poses):
+        xy[i] = ps.pose.position.x, ps.pose.position.y
+        yaw[i] = yaw_from_quat(ps.pose.orientation)
+    return xy, yaw
+
+
+def image_from_array(array: np.ndarray, t_s: float, frame_id: str, encoding: str | None = None):
+    """H x W x 3 uint8 -> rgb8, H x W uint16 -> 16UC1; the data field shares the array's memory."""
+    array = np.ascontiguousarray(array)
+    if encoding is None:
+        if array.ndim == 3 and array.shape[2] == 3 and array.dtype == np.uint8:
+            encoding = "rgb8"
+        elif array.ndim == 2 and array.dtype == np.uint16:
+            encoding = "16UC1"
+        elif array.ndim == 2 and array.dtype == np.uint8:
+            encoding = "mono8"
+        elif array.ndim == 2 and array.dtype == np.float32:
+            encoding = "32FC1"
+        else:
+            raise ValueError(f"no image encoding for array {array.shape} {array.dtype}")
+    channels, dtype = IMAGE_ENCODINGS[encoding]
+    if array.dtype != dtype:
+        raise ValueError(f"encoding {encoding} needs dtype {dtype}, got {array.dtype}")
+    h, w = array.shape[:2]
+    return msg_class(IMAGE)(
+        header=header(t_s, frame_id),
+        height=h,
+        width=w,
+        encoding=encoding,
+        is_bigendian=0,
+        step=w * channels * dtype.itemsize,
+        data=array.reshape(-1).view(np.uint8),
+    )
+
+
+def image_to_array(msg: Any) -> np.ndarray:
+    """A validated Image -> H x W x C (or H x W) view onto the message's bytes (no copy)."""
+    validate(msg, IMAGE)
+    channels, dtype = IMAGE_ENCODINGS[msg.encoding]
+    data = np.asarray(msg.data, dtype=np.uint8)
+    rows = data.reshape(msg.height, msg.step)[:, : msg.width * channels * dtype.itemsize]
+    arr = rows.view(dtype if not msg.is_bigendian else dtype.newbyteorder(">"))
+    return arr.reshape(msg.height, msg.width, channels) if channels > 1 else arr.reshape(msg.height, msg.width)
+
+
+def camera_info(
+    t_s: float,
+    frame_id: str,
+    width: int,
+    height: int,
+    K: np.ndarray,
+    D: np.ndarray | None = None,
+    distortion_model: str = "plumb_bob",
+):
+    K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    D = np.zeros(5) if D is None else np.asarray(D, dtype=np.float64).reshape(-1)
+    P = np.zeros((3, 4))
+    P[:, :3] = K
+    CI = msg_class(CAMERA_INFO)
+    ROI = msg_class("sensor_msgs/msg/RegionOfInterest")
+    return CI(
+        header=header(t_s, frame_id),
+        height=int(height),
+        width=int(width),
+        distortion_model=distortion_model,
+        d=D,
+        k=K.reshape(-1),
+        r=np.eye(3).reshape(-1),
+        p=P.reshape(-1),
+        binning_x=0,
+        binning_y=0,
+        roi=ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+    )
+
+
+def pointcloud_from_array(points: np.ndarray, t_s: float, frame_id: str = "livox_frame"):
+    """N x 4 float32 (x, y, z, intensity) -> PointCloud2 sharing the array's memory."""
+    points = np.ascontiguousarray(points, dtype=np.float32)
+    if points.ndim != 2 or points.shape[1] != 4:
+        raise ValueError(f"point cloud needs N x 4 float32, got {points.shape}")
+    PF = msg_class("sensor_msgs/msg/PointField")
+    fields = [PF(name=n, offset=4 * i, datatype=POINTFIELD_FLOAT32, count=1) for i, n in enumerate(XYZI_FIELDS)]
+    n = points.shape[0]
+    return msg_class(POINTCLOUD2)(
+        header=header(t_s, frame_id),
+        height=1,
+        width=n,
+        fields=fields,
+        is_bigendian=False,
+        point_step=16,
+        row_step=16 * n,
+        data=points.reshape(-1).view(np.uint8),
+        is_dense=True,
+    )
+
+
+def pointcloud_to_array(msg: Any) -> np.ndarray:
+    """A validated x,y,z,intensity float32 PointCloud2 -> N x 4 float32 view (no copy)."""
+    validate(msg, POINTCLOUD2)
+    data = np.asarray(msg.data, dtype=np.uint8)
+    return data.view(np.float32).reshape(msg.height * msg.width, 4)
+
+
+def imu(t_s: float, gyro: np.ndarray, accel: np.ndarray, frame_id: str = "livox_frame",
+        gyro_var: float = 0.0, accel_var: float = 0.0):
+    Imu = msg_class(IMU)
+    Q = msg_class("geometry_msgs/msg/Quaternion")
+    ocov = np.zeros(9)
+    ocov[0] = -1.0  # orientation not provided (REP-145)
+    return Imu(
+        header=header(t_s, frame_id),
+        orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0),
+        orientation_covariance=ocov,
+        angular_velocity=vector3(*gyro),
+        angular_velocity_covariance=np.eye(3).reshape(-1) * gyro_var,
+        linear_acceleration=vector3(*accel),
+        linear_acceleration_covariance=np.eye(3).reshape(-1) * accel_var,
+    )
+
+
+def make(msgtype: str, **fields: Any):
+    """Build any registered message; ``header`` may be given as a float stamp."""
+    cls = msg_class(msgtype)
+    if "header" in fields and isinstance(fields["header"], (int, float)):
+        fields["header"] = header(float(fields["header"]), fields.pop("frame_id", ""))
+    return cls(**fields)
+
+
+# --- validation ---------------------------------------------------------------------------
+
+
+def _finite(msgtype: str, what: str, *values: float) -> None:
+    for v in values:
+        if not math.isfinite(v):
+            raise MessageError(msgtype, f"non-finite {what}")
+
+
+def _validate_image(msg: Any) -> None:
+    if msg.encoding not in IMAGE_ENCODINGS:
+        raise MessageError(IMAGE, f"unsupported encoding {msg.encoding!r}")
+    channels, dtype = IMAGE_ENCODINGS[msg.encoding]
+    if msg.height <= 0 or msg.width <= 0:
+        raise MessageError(IMAGE, f"empty image {msg.width}x{msg.height}")
+    row = msg.width * channels * dtype.itemsize
+    if msg.step < row:
+        raise MessageError(IMAGE, f"step {msg.step} < width*bytes_per_pixel {row}")
+    if len(msg.data) != msg.step * msg.height:
+        raise MessageError(IMAGE, f"data has {len(msg.data)} bytes, step*height is {msg.step * msg.height}")
+    if dtype == np.float32 and msg.step == row:
+        if not np.isfinite(np.asarray(msg.data, np.uint8).view(np.float32)).all():
+            raise MessageError(IMAGE, "non-finite pixels")
+
+
+def _validate_pointcloud(msg: Any) -> None:
+    names = tuple(f.name for f in msg.fields[:4])
+    if names != XYZI_FIELDS or any(
+        f.datatype != POINTFIELD_FLOAT32 or f.offset != 4 * i for i, f in enumerate(msg.fields[:4])
+    ):
+        raise MessageError(POINTCLOUD2, f"fields {names} are not float32 x,y,z,intensity at offsets 0,4,8,12")
+    if msg.point_step != 16 or msg.is_bigendian:
+        raise MessageError(POINTCLOUD2, f"point_step {msg.point_step} (need 16, little-endian)")
+    n = msg.height * msg.width
+    if msg.row_step != msg.width * msg.point_step or len(msg.data) != n * 16:
+        raise MessageError(POINTCLOUD2, f"data has {len(msg.data)} bytes for {n} points of 16 bytes")
+    if not np.isfinite(np.asarray(msg.data, np.uint8).view(np.float32)).all():
+        raise MessageError(POINTCLOUD2, "non-finite point coordinates")
+
+
+def _validate_camera_info(msg: Any) -> None:
+    if len(msg.k) != 9 or len(msg.p) != 12 or len(msg.r) != 9:
+        raise MessageError(CAMERA_INFO, "K/R/P have the wrong length")
+    _finite(CAMERA_INFO, "K/D/P", *msg.k, *msg.d, *msg.p)
+    if msg.k[0] <= 0 or msg.k[4] <= 0 or msg.width <= 0 or msg.height <= 0:
+        raise MessageError(CAMERA_INFO, "non-positive focal length or size")
+
+
+def _validate_odometry(msg: Any) -> None:
+    p, t = msg.pose.pose, msg.twist.twist
+    _finite(ODOMETRY, "pose", p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
+            p.orientation.z, p.orientation.w)
+    _finite(ODOMETRY, "twist", t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z)
+
+
+def _validate_twist(msg: Any) -> None:
+    _finite(TWIST, "velocity", msg.linear.x, msg.linear.y, msg.linear.z, msg.angular.x, msg.angular.y,
+            msg.angular.z)
+
+
+def _validate_imu(msg: Any) -> None:
+    a, g = msg.linear_acceleration, msg.angular_velocity
+    _finite(IMU, "acceleration/angular velocity", a.x, a.y, a.z, g.x, g.y, g.z)
+
+
+def _validate_path(msg: Any) -> None:
+    for i, ps in enumerate(msg.poses):
+        p = ps.pose
+        if not all(math.isfinite(v) for v in (p.position.x, p.position.y, p.orientation.z, p.orientation.w)):
+            raise MessageError(PATH, f"non-finite pose {i}")
+
+
+def _validate_pose_stamped(msg: Any) -> None:
+    p = msg.pose
+    _finite(POSE_STAMPED, "pose", p.position.x, p.position.y, p.position.z, p.orientation.z, p.orientation.w)
+
+
+def _validate_sim_state(msg: Any) -> None:
+    for name in ("qpos", "mocap_pos", "mocap_quat", "light", "imu_samples"):
+        if not np.isfinite(np.asarray(getattr(msg, name))).all():
+            raise MessageError(SIM_STATE, f"non-finite {name}")
+    if len(msg.imu_samples) % 7:
+        raise MessageError(SIM_STATE, "imu_samples length not a multiple of 7")
+
+
+_VALIDATORS = {
+    IMAGE: _validate_image,
+    POINTCLOUD2: _validate_pointcloud,
+    CAMERA_INFO: _validate_camera_info,
+    ODOMETRY: _validate_odometry,
+    TWIST: _validate_twist,
+    IMU: _validate_imu,
+    PATH: _validate_path,
+    POSE_STAMPED: _validate_pose_stamped,
+    SIM_STATE: _validate_sim_state,
+}
+
+
+def validate(msg: Any, msgtype: str) -> None:
+    """Raise :class:`MessageError` if ``msg`` must not be passed on to a consumer."""
+    if getattr(msg, "__msgtype__", msgtype) != msgtype:
+        raise MessageError(msgtype, f"got a {msg.__msgtype__}")
+    check = _VALIDATORS.get(msgtype)
+    if check is not None:
+        check(msg)
+
+
+def decode(data: bytes | memoryview, msgtype: str) -> Any:
+    """Deserialize and validate in one go (what every subscriber does)."""
+    msg = deserialize(data, msgtype)
+    validate(msg, msgtype)
+    return msg

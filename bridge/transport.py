@@ -1,0 +1,232 @@
+"""Transports: real Zenoh sessions and an in-memory bus with the same interface.
+
+Topology (chosen and tested with three processes): the launcher holds one Zenoh session
+in **router** mode listening on ``tcp/127.0.0.1:<port>``; every node process opens one
+session in **client** mode connected to it, multicast scouting off. Across hosts, run
+``zenohd`` (or a launcher) on one machine and point ``--connect`` at it; see the README.
+(With zenoh 1.10, peers connected to one hub with gossip off receive nothing from each
+other, which is why we do not use peer mode with a hub.)
+
+Every put carries an 8-byte attachment: the lockstep *visibility tag* (the tick from which
+a receiver may see the message, see :mod:`bridge.node`). The payload itself is plain CDR,
+so ROS 2 tools bridged with zenoh-bridge-ros2dds read it unchanged and ignore the tag.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import threading
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+log = logging.getLogger(__name__)
+
+TAG = struct.Struct("<Q")
+NO_TAG = 0
+
+# A received payload is handed over as (key, payload bytes, visibility tag).
+RawCallback = Callable[[str, bytes, int], None]
+
+
+@dataclass(frozen=True)
+class QoS:
+    """Per-topic delivery settings.
+
+    ``sensor``: high-rate data where the newest sample matters: congestion DROP, and the
+    node keeps only the latest message. ``command``: small, must arrive, lowest latency:
+    BLOCK + express. ``reliable``: must arrive, order matters (lockstep control, status).
+    In lockstep mode every topic is made lossless (BLOCK), since a run must be a function
+    of scenario and seed; DROP applies in realtime mode only.
+    """
+
+    name: str
+    drop: bool
+    express: bool
+    latest_only: bool
+
+
+QOS = {
+    "sensor": QoS("sensor", drop=True, express=False, latest_only=True),
+    "command": QoS("command", drop=False, express=True, latest_only=False),
+    "reliable": QoS("reliable", drop=False, express=True, latest_only=False),
+}
+
+
+def resolve_key(name: str, namespace: str = "scout", prefix: str = "") -> str:
+    """ROS 2 topic name -> Zenoh key, as zenoh-bridge-ros2dds maps it.
+
+    ``odom`` -> ``scout/odom``; ``/sim/clock`` -> ``sim/clock``; a run prefix ``run7``
+    gives ``run7/scout/odom``. (rmw_zenoh would instead use
+    ``<domain>/<namespace>/<topic>/<type>/<hash>``; see the README's robot section.)
+    """
+    key = name[1:] if name.startswith("/") else (f"{namespace}/{name}" if namespace else name)
+    key = key.strip("/")
+    return f"{prefix.strip('/')}/{key}" if prefix else key
+
+
+def zenoh_config(
+    mode: str = "client",
+    connect: list[str] | tuple[str, ...] = (),
+    listen: list[str] | tuple[str, ...] = (),
+    multicast_scouting: bool = False,
+    shm_pool_bytes: int = 64 * 1024 * 1024,
+):
+    """The one place that builds a Zenoh config.
+
+    Loopback tests and local runs: a router at ``tcp/127.0.0.1:PORT`` and clients that
+    connect to it, scouting off. Multi-host: the same with the router's address. The SHM
+    pool holds several 640x480 RGB-D frames (0.9 MB + 0.6 MB each) in flight.
+    """
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("transport/shared_memory/enabled", "true")
+    conf.insert_json5("transport/shared_memory/transport_optimization/pool_size", str(int(shm_pool_bytes)))
+    return conf
+
+
+class Transport:
+    """What a node runtime needs from a transport."""
+
+    prefix: str = ""
+
+    def declare_publisher(self, key: str, qos: QoS, lockstep: bool) -> Callable[[bytes, int], None]:
+        raise NotImplementedError
+
+    def subscribe(self, key: str, callback: RawCallback) -> None:
+        raise NotImplementedError
+
+    def liveliness_token(self, key: str) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class ZenohTransport(Transport):
+    """One Zenoh session per process; keys are already resolved (namespace + prefix)."""
+
+    def __init__(self, session, prefix: str = ""):
+        self.session = session
+        self.prefix = prefix
+        self._entities: list = []
+
+    @classmethod
+    def open(cls, connect: list[str] | tuple[str, ...], prefix: str = "", mode: str = "client"):
+        import zenoh
+
+        return cls(zenoh.open(zenoh_config(mode=mode, connect=connect)), prefix)
+
+    def declare_publisher(self, key: str, qos: QoS, lockstep: bool) -> Callable[[bytes, int], None]:
+        import zenoh
+
+        drop = qos.drop and not lockstep
+        pub = self.session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK,
+            # Lockstep ordering relies on one priority for all keys (per-priority FIFO queues).
+            express=qos.express or lockstep,
+        )
+        self._entities.append(pub)
+        pack = TAG.pack
+
+        def put(payload: bytes, tag: int) -> None:
+            pub.put(payload, attachment=pack(tag))
+
+        return put
+
+    def subscribe(self, key: str, callback: RawCallback) -> None:
+        unpack = TAG.unpack
+
+        def on_sample(sample) -> None:
+            att = sample.attachment
+            tag = NO_TAG
+            if att is not None:
+                raw = att.to_bytes()
+                if len(raw) == TAG.size:
+                    tag = unpack(raw)[0]
+            callback(str(sample.key_expr), sample.payload.to_bytes(), tag)
+
+        self._entities.append(self.session.declare_subscriber(key, on_sample))
+
+    def liveliness_token(self, key: str) -> None:
+        self._entities.append(self.session.liveliness().declare_token(key))
+
+    def close(self) -> None:
+        for ent in reversed(self._entities):
+            try:
+                ent.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        self._entities.clear()
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+
+@dataclass
+class LocalBus:
+    """In-memory bus: synchronous delivery in publish order, for in-process runs and tests.
+
+    Delivery is immediate and deterministic; lockstep visibility (what a node may see at
+    tick k) is enforced by the node runtime with the same tags as over Zenoh.
+    """
+
+    subscribers: dict[str, list[RawCallback]] = field(default_factory=lambda: defaultdict(list))
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    tap: list[Callable[[str, bytes, int], None]] = field(default_factory=list)
+
+    def transport(self, prefix: str = "") -> LocalTransport:
+        return LocalTransport(self, prefix)
+
+    def deliver(self, key: str, payload: bytes, tag: int) -> None:
+        for fn in self.tap:
+            fn(key, payload, tag)
+        for pattern, callbacks in list(self.subscribers.items()):
+            if key_matches(pattern, key):
+                for cb in list(callbacks):
+                    cb(key, payload, tag)
+
+
+class LocalTransport(Transport):
+    def __init__(self, bus: LocalBus, prefix: str = ""):
+        self.bus = bus
+        self.prefix = prefix
+
+    def declare_publisher(self, key: str, qos: QoS, lockstep: bool) -> Callable[[bytes, int], None]:
+        def put(payload: bytes, tag: int) -> None:
+            self.bus.deliver(key, payload, tag)
+
+        return put
+
+    def subscribe(self, key: str, callback: RawCallback) -> None:
+        self.bus.subscribers[key].append(callback)
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Zenoh key-expression match for the forms we use: literal chunks, ``*`` and ``**``."""
+    if pattern == key:
+        return True
+    p, k = pattern.split("/"), key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        while i < len(p):
+            if p[i] == "**":
+                return any(match(i + 1, jj) for jj in range(j, len(k) + 1))
+            if j >= len(k) or (p[i] != "*" and p[i] != k[j]):
+                return False
+            i, j = i + 1, j + 1
+        return j == len(k)
+
+    return match(0, 0)

@@ -1,0 +1,251 @@
+"""Sim time: the lockstep co-simulation master and the in-process executor.
+
+The world owns sim time. In ``lockstep`` mode the master advances one tick only when
+every registered, alive participant has acknowledged the previous one, like an FMI
+master's doStep; a participant that misses its deadline is reported by name and taken
+out of the barrier (it rejoins when it acknowledges again), so a hung process never
+stalls a run forever. In ``realtime`` mode ticks are paced by the wall clock instead.
+
+The same :class:`~bridge.node.NodeRuntime` objects run either over Zenoh
+(:class:`ZenohBarrier`) or sequentially in one process (:class:`LocalBarrier`); the
+visibility tags make both produce identical message logs.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge import messages as msgs
+from bridge.node import NodeRuntime
+from bridge.process import TICK_ACK_KEY, TICK_KEY, control_key
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TickStats:
+    ticks: int = 0
+    barrier_wall_s: float = 0.0
+    missed: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+
+
+class Barrier:
+    def run_tick(self, tick: int, now: float, dt: float, expected: dict[str, int]) -> dict[str, int]:
+        """Let every participant handle ``tick``; return the counts of what they published."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class LocalBarrier(Barrier):
+    """Participants in this process, stepped one after another in a fixed order."""
+
+    def __init__(self, participants: list[NodeRuntime]):
+        self.participants = participants
+
+    def run_tick(self, tick: int, now: float, dt: float, expected: dict[str, int]) -> dict[str, int]:
+        total: dict[str, int] = defaultdict(int)
+        for rt in self.participants:
+            for k, n in rt.handle_tick(tick, now, expected, tick + 1).items():
+                total[k] += n
+        return dict(total)
+
+
+class ZenohBarrier(Barrier):
+    """Publishes Tick on ``sim/tick`` and collects TickAck from ``sim/tick_ack``."""
+
+    def __init__(self, session, prefix: str, participants: list[str], deadline_s: float = 5.0,
+                 on_missed=None):
+        self.session = session
+        self.prefix = prefix
+        self.registered = list(participants)
+        self.deadline_s = deadline_s
+        self.on_missed = on_missed
+        self.alive: set[str] = set()
+        self.excluded: set[str] = set()
+        self.stats = TickStats()
+        self._cond = threading.Condition()
+        self._acks: dict[int, dict[str, object]] = defaultdict(dict)
+        import zenoh
+
+        self._tick_pub = session.declare_publisher(
+            control_key(TICK_KEY, prefix), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        self._subs = [
+            session.declare_subscriber(control_key(TICK_ACK_KEY, prefix), self._on_ack),
+            session.liveliness().declare_subscriber(
+                control_key("/_cosim/alive/*", prefix), self._on_alive, history=True
+            ),
+        ]
+
+    def _on_alive(self, sample) -> None:
+        import zenoh
+
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(name)
+            else:
+                self.alive.discard(name)
+                log.warning("participant %s left (liveliness lost)", name)
+            self._cond.notify_all()
+
+    def _on_ack(self, sample) -> None:
+        try:
+            ack = msgs.decode(sample.payload.to_bytes(), msgs.TICK_ACK)
+        except msgs.MessageError as err:
+            log.error("bad tick ack: %s", err)
+            return
+        with self._cond:
+            self._acks[int(ack.tick)][ack.node] = ack
+            if ack.node in self.excluded:
+                self.excluded.discard(ack.node)
+                log.info("participant %s is back in the barrier", ack.node)
+            self._cond.notify_all()
+
+    def wait_alive(self, timeout_s: float) -> list[str]:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                missing = [p for p in self.registered if p not in self.alive]
+                if not missing or time.monotonic() > deadline:
+                    return missing
+                self._cond.wait(0.05)
+
+    def run_tick(self, tick: int, now: float, dt: float, expected: dict[str, int]) -> dict[str, int]:
+        t0 = time.perf_counter()
+        msg = msgs.make(msgs.TICK, tick=tick, stamp=msgs.time_msg(now), dt=dt, keys=list(expected),
+                        counts=np.array(list(expected.values()), dtype=np.uint32))
+        self._tick_pub.put(msgs.serialize(msg))
+        deadline = time.monotonic() + self.deadline_s
+        with self._cond:
+            while True:
+                waiting = [p for p in self.registered
+                           if p in self.alive and p not in self.excluded and p not in self._acks[tick]]
+                if not waiting:
+                    break
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    for p in waiting:
+                        self.excluded.add(p)
+                        self.stats.missed[p] += 1
+                        log.error("participant %s missed the deadline of tick %d (%.1f s)", p, tick, self.deadline_s)
+                        if self.on_missed:
+                            self.on_missed(p, tick)
+                    break
+                self._cond.wait(left)
+            acks = self._acks.pop(tick, {})
+            for old in [k for k in self._acks if k < tick]:
+                self._acks.pop(old)
+        total: dict[str, int] = defaultdict(int)
+        for ack in acks.values():
+            for k, n in zip(ack.keys, ack.counts, strict=True):
+                total[k] += int(n)
+        self.stats.ticks += 1
+        self.stats.barrier_wall_s += time.perf_counter() - t0
+        return dict(total)
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+
+
+class LockstepMaster:
+    """Drives the master runtime (the world) and a barrier of participants, tick by tick."""
+
+    def __init__(self, master: NodeRuntime, barrier: Barrier, dt: float, realtime: bool = False):
+        self.master = master
+        self.barrier = barrier
+        self.dt = dt
+        self.realtime = realtime
+        self.tick_index = 0
+        self.now = 0.0
+        self._expected_for_master: dict[str, int] = {}
+        self._wall_start: float | None = None
+        self._sim_start = 0.0
+
+    def step(self) -> None:
+        k = self.tick_index
+        now = self.now
+        if self.realtime:
+            if self._wall_start is None:
+                self._wall_start, self._sim_start = time.monotonic(), now
+            lag = (now - self._sim_start) - (time.monotonic() - self._wall_start)
+            if lag > 0:
+                time.sleep(lag)
+        own = self.master.handle_tick(k, now, self._expected_for_master, k)
+        expected = dict(self._expected_for_master)
+        for key, n in own.items():
+            expected[key] = expected.get(key, 0) + n
+        self._expected_for_master = self.barrier.run_tick(k, now, self.dt, expected)
+        self.tick_index += 1
+        # Integer tick count times dt keeps sim time free of accumulated rounding.
+        self.now = round(self.tick_index * self.dt, 9)
+
+
+def run_master_process(argv: list[str] | None = None) -> int:
+    """A bare master over Zenoh for tests and benchmarks: ``python -m cosim.clock --master ...``."""
+    import argparse
+    import json
+    import sys
+
+    from bridge.process import ProcessPresence, StopFlag, load_node_class
+    from bridge.transport import ZenohTransport
+
+    parser = argparse.ArgumentParser(description="Lockstep master running a demo/master node over Zenoh.")
+    parser.add_argument("--master", required=True, help="package.module:ClassName of the master node")
+    parser.add_argument("--params", default="{}")
+    parser.add_argument("--participants", default="", help="comma-separated node names")
+    parser.add_argument("--ticks", type=int, default=100)
+    parser.add_argument("--dt", type=float, default=0.01)
+    parser.add_argument("--deadline-s", type=float, default=5.0)
+    parser.add_argument("--connect", action="append", default=[])
+    parser.add_argument("--prefix", default="")
+    parser.add_argument("--namespace", default="scout")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--report", default="", help="write a JSON summary here")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level="INFO", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    node = load_node_class(args.master)(**json.loads(args.params))
+    stop = StopFlag()
+    stop.install_signal_handlers()
+    transport = ZenohTransport.open(args.connect, prefix=args.prefix)
+    runtime = NodeRuntime(node, transport, namespace=args.namespace, seed=args.seed, lockstep=True)
+    participants = [p for p in args.participants.split(",") if p]
+    barrier = ZenohBarrier(transport.session, args.prefix, participants, deadline_s=args.deadline_s)
+    presence = ProcessPresence(transport, node.name)
+    missing = barrier.wait_alive(30.0)
+    if missing:
+        log.error("participants never came up: %s", missing)
+        return 1
+    master = LockstepMaster(runtime, barrier, args.dt)
+    t0 = time.perf_counter()
+    while master.tick_index < args.ticks and not stop.event.is_set():
+        master.step()
+    wall = time.perf_counter() - t0
+    summary = {"ticks": master.tick_index, "wall_s": wall, "ticks_per_s": master.tick_index / wall if wall else 0.0,
+               "missed": dict(barrier.stats.missed)}
+    if args.report:
+        with open(args.report, "w") as f:
+            json.dump(summary, f)
+    runtime.shutdown()
+    barrier.close()
+    presence.close()
+    transport.close()
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(run_master_process())

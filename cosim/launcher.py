@@ -1,0 +1,349 @@
+"""Launcher / supervisor: start a run's processes, watch them, stop them cleanly.
+
+The launcher holds the Zenoh router of a local run (a session in router mode listening on
+a free loopback port), starts every process of the launch description in its own process
+group with ``--connect`` pointing at that router, streams their logs with a ``[name]``
+prefix, and detects death (exit code or signal, within 0.1 s) and hangs (no heartbeat
+for 1.5 s, e.g. SIGSTOP). On Ctrl-C / SIGTERM / exit it sends a shutdown message, then
+SIGTERM, then SIGKILL to each process group: no orphans.
+
+Launch description (YAML or dict)::
+
+    nodes:
+      - name: world                 # must equal the node's own name
+        module: cosim.world_process # run as `python -m module ARGS`, or:
+      - name: controller
+        node: policies.nodes:ControllerNode   # any bridge.node.Node, via bridge.process
+        params: {max_speed: 0.8}
+        restart: on_failure         # never (default) | on_failure | always
+        max_restarts: 2
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from bridge import messages as msgs
+from bridge.process import SHUTDOWN_KEY, control_key
+from bridge.transport import zenoh_config
+
+log = logging.getLogger(__name__)
+
+HANG_TIMEOUT_S = 1.5
+POLL_S = 0.05
+
+
+class LaunchError(ValueError):
+    pass
+
+
+@dataclass
+class NodeSpec:
+    name: str
+    node: str | None = None
+    module: str | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+    args: list[str] = field(default_factory=list)
+    restart: str = "never"
+    max_restarts: int = 3
+    link_faults: list[dict[str, Any]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if (self.node is None) == (self.module is None):
+            raise LaunchError(f"node {self.name!r}: give exactly one of 'node' (module:Class) or 'module'")
+        if self.restart not in ("never", "on_failure", "always"):
+            raise LaunchError(f"node {self.name!r}: restart must be never|on_failure|always, got {self.restart!r}")
+
+
+def load_launch(source: str | Path | dict) -> list[NodeSpec]:
+    data = source if isinstance(source, dict) else yaml.safe_load(Path(source).read_text())
+    if not isinstance(data, dict) or not isinstance(data.get("nodes"), list):
+        raise LaunchError(f"{source}: a launch description needs a 'nodes' list")
+    specs = []
+    for i, entry in enumerate(data["nodes"]):
+        unknown = set(entry) - set(NodeSpec.__dataclass_fields__)
+        if unknown:
+            raise LaunchError(f"{source}: nodes[{i}] has unknown keys {sorted(unknown)}")
+        specs.append(NodeSpec(**entry))
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise LaunchError(f"{source}: duplicate node names in {names}")
+    return specs
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class NodeFailure:
+    name: str
+    kind: str  # exited | signal | hung
+    detail: str
+    wall_time: float
+
+    def code(self) -> str:
+        return f"node_died:{self.name}" if self.kind != "hung" else f"node_hung:{self.name}"
+
+
+@dataclass
+class _Proc:
+    spec: NodeSpec
+    popen: subprocess.Popen
+    started: float
+    restarts: int = 0
+    last_heartbeat: float = 0.0
+    reported: bool = False
+    stopped_on_purpose: bool = False
+
+
+class Launcher:
+    def __init__(
+        self,
+        specs: list[NodeSpec],
+        *,
+        prefix: str = "",
+        namespace: str = "scout",
+        seed: int = 0,
+        mode: str = "lockstep",
+        log_dir: Path | None = None,
+        echo_logs: bool = True,
+        on_failure: Callable[[NodeFailure], None] | None = None,
+        env: dict[str, str] | None = None,
+    ):
+        self.specs = specs
+        self.prefix = prefix
+        self.namespace = namespace
+        self.seed = seed
+        self.mode = mode
+        self.log_dir = log_dir
+        self.echo_logs = echo_logs
+        self.on_failure = on_failure
+        self.env = env or {}
+        self.port = free_tcp_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.session = None
+        self.procs: dict[str, _Proc] = {}
+        self.failures: list[NodeFailure] = []
+        self.alive: set[str] = set()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._monitor: threading.Thread | None = None
+        self._subs: list[Any] = []
+
+    # --- lifecycle ---
+
+    def __enter__(self) -> Launcher:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.shutdown()
+
+    def start(self) -> None:
+        import zenoh
+
+        self.session = zenoh.open(zenoh_config(mode="router", listen=[self.endpoint]))
+        self._subs.append(
+            self.session.liveliness().declare_subscriber(
+                control_key("/_cosim/alive/*", self.prefix), self._on_alive, history=True
+            )
+        )
+        self._subs.append(
+            self.session.declare_subscriber(control_key("/_cosim/heartbeat/*", self.prefix), self._on_heartbeat)
+        )
+        for spec in self.specs:
+            self._spawn(spec)
+        self._monitor = threading.Thread(target=self._watch, name="launcher-monitor", daemon=True)
+        self._monitor.start()
+
+    def command_for(self, spec: NodeSpec) -> list[str]:
+        common = ["--connect", self.endpoint, "--prefix", self.prefix, "--seed", str(self.seed)]
+        if spec.node is not None:
+            return [
+                sys.executable, "-m", "bridge.process", "--node", spec.node, "--params", json.dumps(spec.params),
+                "--namespace", self.namespace, "--mode", self.mode, "--link-faults", json.dumps(spec.link_faults),
+                *common, *spec.args,
+            ]
+        return [sys.executable, "-m", str(spec.module), *common, *spec.args]
+
+    def _spawn(self, spec: NodeSpec, restarts: int = 0) -> None:
+        env = {**os.environ, **self.env, "PYTHONUNBUFFERED": "1"}
+        popen = subprocess.Popen(
+            self.command_for(spec),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,  # own process group: we can signal the whole tree
+            env=env,
+            text=True,
+            bufsize=1,
+        )
+        proc = _Proc(spec, popen, time.monotonic(), restarts=restarts, last_heartbeat=time.monotonic())
+        with self._lock:
+            self.procs[spec.name] = proc
+        threading.Thread(target=self._pump, args=(spec.name, popen), daemon=True).start()
+
+    def _pump(self, name: str, popen: subprocess.Popen) -> None:
+        sink = None
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            sink = open(self.log_dir / f"{name}.log", "a")  # noqa: SIM115 - closed below
+        try:
+            for line in popen.stdout:  # type: ignore[union-attr]
+                if sink:
+                    sink.write(line)
+                    sink.flush()
+                if self.echo_logs:
+                    sys.stderr.write(f"[{name}] {line}")
+        finally:
+            if sink:
+                sink.close()
+
+    def _on_alive(self, sample) -> None:
+        import zenoh
+
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(name)
+            else:
+                self.alive.discard(name)
+
+    def _on_heartbeat(self, sample) -> None:
+        try:
+            hb = msgs.decode(sample.payload.to_bytes(), msgs.HEARTBEAT)
+        except msgs.MessageError:
+            return
+        with self._lock:
+            proc = self.procs.get(hb.node)
+            if proc is not None and proc.popen.pid == hb.pid:
+                proc.last_heartbeat = time.monotonic()
+
+    def wait_alive(self, timeout_s: float = 30.0, names: list[str] | None = None) -> None:
+        names = names or [s.name for s in self.specs]
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                missing = [n for n in names if n not in self.alive]
+            if not missing:
+                return
+            if self.failures:
+                raise LaunchError(f"node failed during start-up: {self.failures[0].detail}")
+            time.sleep(0.02)
+        raise LaunchError(f"nodes not alive after {timeout_s:.0f} s: {missing}")
+
+    # --- supervision ---
+
+    def _record(self, failure: NodeFailure) -> None:
+        log.error("node %s %s: %s", failure.name, failure.kind, failure.detail)
+        with self._lock:
+            self.failures.append(failure)
+        if self.on_failure:
+            self.on_failure(failure)
+
+    def _watch(self) -> None:
+        while not self._stop.is_set():
+            now = time.monotonic()
+            with self._lock:
+                procs = list(self.procs.values())
+            for proc in procs:
+                if proc.reported or proc.stopped_on_purpose:
+                    continue
+                rc = proc.popen.poll()
+                if rc is not None:
+                    proc.reported = True
+                    if rc < 0:
+                        detail = f"killed by signal {signal.Signals(-rc).name}"
+                        kind = "signal"
+                    else:
+                        detail = f"exited with code {rc}"
+                        kind = "exited"
+                    if rc != 0 or proc.spec.restart == "always":
+                        self._record(NodeFailure(proc.spec.name, kind, f"{proc.spec.name} {detail}", time.time()))
+                        self._maybe_restart(proc, rc)
+                elif now - proc.last_heartbeat > HANG_TIMEOUT_S and now - proc.started > 5.0:
+                    proc.reported = True
+                    self._record(NodeFailure(
+                        proc.spec.name, "hung",
+                        f"{proc.spec.name} missed heartbeats for {now - proc.last_heartbeat:.1f} s (hung or stopped)",
+                        time.time(),
+                    ))
+            self._stop.wait(POLL_S)
+
+    def _maybe_restart(self, proc: _Proc, rc: int) -> None:
+        spec = proc.spec
+        wanted = spec.restart == "always" or (spec.restart == "on_failure" and rc != 0)
+        if wanted and proc.restarts < spec.max_restarts and not self._stop.is_set():
+            log.warning("restarting %s (%d/%d)", spec.name, proc.restarts + 1, spec.max_restarts)
+            self._spawn(spec, restarts=proc.restarts + 1)
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        """Fault injection: signal one node's process group."""
+        with self._lock:
+            proc = self.procs[name]
+        os.killpg(proc.popen.pid, sig)
+
+    def pids(self) -> dict[str, int]:
+        with self._lock:
+            return {n: p.popen.pid for n, p in self.procs.items()}
+
+    def shutdown(self, grace_s: float = 3.0) -> None:
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        with self._lock:
+            procs = list(self.procs.values())
+            for p in procs:
+                p.stopped_on_purpose = True
+        if self.session is not None:
+            try:
+                self.session.put(control_key(SHUTDOWN_KEY, self.prefix), b"")
+            except Exception:
+                pass
+        for p in procs:
+            if p.popen.poll() is None:
+                try:
+                    os.killpg(p.popen.pid, signal.SIGCONT)  # a stopped process cannot handle SIGTERM
+                    os.killpg(p.popen.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace_s
+        for p in procs:
+            left = max(0.0, deadline - time.monotonic())
+            try:
+                p.popen.wait(timeout=left)
+            except subprocess.TimeoutExpired:
+                pass
+            try:
+                os.killpg(p.popen.pid, signal.SIGKILL)  # the group, even if the leader already exited
+            except (ProcessLookupError, PermissionError):
+                pass
+            try:
+                p.popen.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                log.error("process %s (pid %d) did not die", p.spec.name, p.popen.pid)
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        if self.session is not None:
+            self.session.close()
+            self.session = None

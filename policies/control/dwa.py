@@ -1,0 +1,502 @@
+"""Dynamic Window Approach (DWA) local controller that tracks a docking plan in the odometry frame.
+
+Why a segment-aware DWA: VPG plans (and DVDP predictions) contain in-place rotations, i.e.
+several poses at one position. A plain DWA that scores distance to a carrot cannot express
+"turn here without moving", so the plan is split into *rotate* segments (consecutive poses
+closer than ``rotation_eps_m``) and *translate* segments. Rotations are executed in place
+with a rate law that respects the angular acceleration limit and is checked for footprint
+sweep collisions; translations use the classical dynamic window over ``(v, w)``:
+
+* the window is the set of velocities reachable within one control period under the SCOUT
+  Mini's linear and angular acceleration limits, intersected with the velocity limits;
+* each sample is forward-simulated as a constant-``(v, w)`` arc over ``horizon_s``;
+* the score sums path following (mean cross-track distance), progress along the path,
+  heading (against the path tangent), clearance (LiDAR points against the robot's
+  rectangular footprint) and speed; trajectories whose footprint comes closer than
+  ``clearance_margin_m`` to any point are inadmissible.
+
+Near the dock the caller passes ``ignore_region`` (a box in ``base_link`` around the dock) so
+the dock itself is not an obstacle, as Nav2's docking server does. The final centimetres of
+the last segment are driven slowly and straight (``w = 0``).
+
+Collision checking is exact point-to-rectangle distance, vectorised in numpy, on points
+cropped to the reachable disc and thinned on a ``voxel_m`` grid; the thinning error (half a
+cell diagonal) is added to the margin so the check stays conservative.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass(frozen=True)
+class DwaParams:
+    """Limits, sampling and weights. Defaults are docking limits for the AgileX SCOUT Mini.
+
+    The SCOUT Mini can do ~2.7 m/s (AgileX spec sheet); docking uses far lower speeds, as
+    Nav2's docking defaults do (0.15-0.25 m/s). Footprint: 0.612 m x 0.580 m (AgileX spec,
+    length x width), ``base_link`` at its centre unless ``footprint_offset_x_m`` says otherwise.
+    """
+
+    v_max: float = 0.35
+    v_min: float = 0.0
+    w_max: float = 1.0
+    acc_lin: float = 0.8
+    acc_ang: float = 2.0
+    control_period_s: float = 0.05
+    horizon_s: float = 1.5
+    sim_dt_s: float = 0.1
+    n_v: int = 7
+    n_w: int = 15
+    w_path: float = 5.0
+    w_progress: float = 3.0
+    w_heading: float = 0.4
+    w_clearance: float = 0.08
+    w_speed: float = 0.2
+    w_obstacle: float = 3.0
+    probe_length_m: float = 2.0
+    probe_max_s: float = 6.0
+    probe_steps: int = 20
+    footprint_length_m: float = 0.612
+    footprint_width_m: float = 0.580
+    footprint_offset_x_m: float = 0.0
+    clearance_margin_m: float = 0.03
+    clearance_soft_m: float = 0.35
+    voxel_m: float = 0.02
+    rotation_eps_m: float = 0.005
+    yaw_tol_rad: float = 0.015
+    pos_tol_m: float = 0.01
+    goal_tol_m: float = 0.004
+    slow_zone_m: float = 0.35
+    slow_speed: float = 0.1
+    final_straight_m: float = 0.08
+    final_speed: float = 0.04
+    rot_kp: float = 2.5
+    rot_min_w: float = 0.08
+
+    def __post_init__(self) -> None:
+        for name in ("v_max", "w_max", "acc_lin", "acc_ang", "control_period_s", "horizon_s", "sim_dt_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"DwaParams.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.n_v < 2 or self.n_w < 3:
+            raise ValueError(f"DwaParams: need n_v >= 2 and n_w >= 3, got {self.n_v}, {self.n_w}")
+        if self.v_min > 0:
+            raise ValueError(f"DwaParams.v_min must be <= 0 (stopping must be possible), got {self.v_min}")
+
+
+@dataclass(frozen=True)
+class BoxRegion:
+    """Oriented box in ``base_link`` (centre, yaw, half extents); points inside are ignored."""
+
+    cx: float
+    cy: float
+    yaw: float
+    half_length: float
+    half_width: float
+
+    def contains(self, pts: np.ndarray) -> np.ndarray:
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        dx = pts[:, 0] - self.cx
+        dy = pts[:, 1] - self.cy
+        lx = c * dx + s * dy
+        ly = -s * dx + c * dy
+        return (np.abs(lx) <= self.half_length) & (np.abs(ly) <= self.half_width)
+
+
+def footprint_distance(
+    points: np.ndarray, poses: np.ndarray, params: DwaParams, chunk: int = 512
+) -> np.ndarray:
+    """Min distance from ``points`` (N,2) to the footprint at each of ``poses`` (..., 3); 0 inside.
+
+    Everything is in one frame. Returns an array shaped like ``poses[..., 0]``.
+    """
+    shape = poses.shape[:-1]
+    flat = poses.reshape(-1, 3)
+    if len(points) == 0:
+        return np.full(shape, np.inf)
+    c = np.cos(flat[:, 2])[:, None]
+    s = np.sin(flat[:, 2])[:, None]
+    hl = params.footprint_length_m / 2
+    hw = params.footprint_width_m / 2
+    # Rotate the pose translation instead of every point: local = R^T p - R^T t.
+    tx = c[:, 0] * flat[:, 0] + s[:, 0] * flat[:, 1] + params.footprint_offset_x_m
+    ty = -s[:, 0] * flat[:, 0] + c[:, 0] * flat[:, 1]
+    tx, ty = tx[:, None], ty[:, None]
+    best = np.full(flat.shape[0], np.inf)
+    for i in range(0, len(points), chunk):
+        px = points[None, i : i + chunk, 0]
+        py = points[None, i : i + chunk, 1]
+        ex = np.abs(c * px + s * py - tx)
+        ex -= hl
+        np.maximum(ex, 0.0, out=ex)
+        ey = np.abs(c * py - s * px - ty)
+        ey -= hw
+        np.maximum(ey, 0.0, out=ey)
+        ex *= ex
+        ey *= ey
+        ex += ey
+        np.minimum(best, ex.min(axis=1), out=best)
+    return np.sqrt(best).reshape(shape)
+
+
+@dataclass
+class _Segment:
+    kind: str  # "rotate" | "translate"
+    i0: int
+    i1: int
+    yaw_target: float = 0.0
+    pts: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1]) if len(self.s) else 0.0
+
+
+def _densify(pts: np.ndarray, step: float) -> np.ndarray:
+    out = [pts[:1]]
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        n = max(1, math.ceil(float(np.linalg.norm(b - a)) / step))
+        f = np.arange(1, n + 1)[:, None] / n
+        out.append(a + f * (b - a))
+    return np.concatenate(out, axis=0)
+
+
+def split_segments(path_xy: np.ndarray, path_yaw: np.ndarray, params: DwaParams) -> list[_Segment]:
+    """Split a plan into rotate / translate segments (see the module docstring)."""
+    n = len(path_xy)
+    if n < 2:
+        return []
+    step = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
+    rot = step < params.rotation_eps_m
+    segs: list[_Segment] = []
+    i = 0
+    while i < n - 1:
+        j = i
+        while j < n - 1 and rot[j] == rot[i]:
+            j += 1
+        if rot[i]:
+            dyaw = float(np.sum(_wrap(np.diff(path_yaw[i : j + 1]))))
+            if abs(dyaw) > params.yaw_tol_rad * 0.5:
+                segs.append(_Segment("rotate", i, j, yaw_target=float(path_yaw[j])))
+        else:
+            pts = _densify(path_xy[i : j + 1], 0.02)
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+            if s[-1] > params.pos_tol_m * 0.5:
+                segs.append(_Segment("translate", i, j, pts=pts, s=s))
+        i = j
+    return segs
+
+
+class DwaController:
+    """Stateful tracker: remembers which segment of the current plan it is in and its progress.
+
+    A new plan (different arrays) resets the progress. ``compute`` is pure numpy and never
+    blocks; call it at ``params.control_period_s``.
+    """
+
+    def __init__(self, params: DwaParams | None = None) -> None:
+        self.params = params or DwaParams()
+        self._path_key: tuple | None = None
+        self._segs: list[_Segment] = []
+        self._seg_idx = 0
+        self._s_prog = 0.0
+        p = self.params
+        self._t = np.arange(1, int(round(p.horizon_s / p.sim_dt_s)) + 1) * p.sim_dt_s
+
+    # ----------------------------------------------------------------- plan bookkeeping
+    def reset(self) -> None:
+        """Forget the plan (the next ``compute`` starts tracking from its first segment)."""
+        self._path_key = None
+        self._segs = []
+        self._seg_idx = 0
+        self._s_prog = 0.0
+
+    def _set_path(self, path_xy: np.ndarray, path_yaw: np.ndarray) -> None:
+        key = (path_xy.shape, path_xy.tobytes(), path_yaw.tobytes())
+        if key == self._path_key:
+            return
+        self._path_key = key
+        self._segs = split_segments(path_xy, path_yaw, self.params)
+        self._seg_idx = 0
+        self._s_prog = 0.0
+
+    def remaining_translation_m(self, pose_xy: np.ndarray | None = None) -> float:
+        """Path length still to drive (current segment's remainder plus later segments)."""
+        total = 0.0
+        for k, seg in enumerate(self._segs[self._seg_idx :]):
+            if seg.kind == "translate":
+                total += seg.length - (self._s_prog if k == 0 else 0.0)
+        return max(total, 0.0)
+
+    @property
+    def segment_index(self) -> int:
+        return self._seg_idx
+
+    @property
+    def n_segments(self) -> int:
+        return len(self._segs)
+
+    # ----------------------------------------------------------------- helpers
+    def _window(self, v: float, w: float, v_cap: float) -> tuple[float, float, float, float]:
+        p = self.params
+        dt = p.control_period_s
+        v_lo = max(p.v_min, v - p.acc_lin * dt)
+        v_hi = min(v_cap, v + p.acc_lin * dt)
+        if v_hi < v_lo:  # above the cap: brake as hard as allowed, never above the limits
+            v_lo = v_hi = min(v_lo, p.v_max)
+        w_lo = max(-p.w_max, w - p.acc_ang * dt)
+        w_hi = min(p.w_max, w + p.acc_ang * dt)
+        if w_hi < w_lo:  # measured rate beyond the limit: the limit wins over the acceleration
+            w_lo = w_hi = min(max(w, -p.w_max), p.w_max)
+        return v_lo, v_hi, w_lo, w_hi
+
+    def _brake(self, v: float, w: float) -> tuple[float, float]:
+        p = self.params
+        dt = p.control_period_s
+        v_n = math.copysign(max(abs(v) - p.acc_lin * dt, 0.0), v)
+        w_n = math.copysign(max(abs(w) - p.acc_ang * dt, 0.0), w)
+        return v_n, w_n
+
+    def _arcs(self, v: np.ndarray, w: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Poses (M, K, 3) in the current base_link frame of constant (v, w) arcs at times t."""
+        v = v[:, None]
+        w = w[:, None]
+        t = t[None, :] if t.ndim == 1 else t
+        th = w * t
+        small = np.abs(w) < 1e-6
+        w_safe = np.where(small, 1.0, w)
+        x = np.where(small, v * t, v / w_safe * np.sin(th))
+        y = np.where(small, 0.5 * v * w * t * t, v / w_safe * (1.0 - np.cos(th)))
+        return np.stack([x, y, th], axis=-1)
+
+    def _prepare_points(self, obstacles_xy: np.ndarray | None, ignore_region: BoxRegion | None) -> np.ndarray:
+        p = self.params
+        if obstacles_xy is None or len(obstacles_xy) == 0:
+            return np.zeros((0, 2))
+        pts = np.asarray(obstacles_xy, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] < 2:
+            raise ValueError(f"DwaController.compute: obstacles_xy must be (N,2), got {pts.shape}")
+        pts = pts[:, :2]
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        reach = (
+            max(max(abs(p.v_max), abs(p.v_min)) * p.horizon_s, p.probe_length_m)
+            + math.hypot(p.footprint_length_m / 2 + abs(p.footprint_offset_x_m), p.footprint_width_m / 2)
+            + p.clearance_soft_m
+        )
+        pts = pts[np.einsum("ij,ij->i", pts, pts) <= reach * reach]
+        if ignore_region is not None and len(pts):
+            pts = pts[~ignore_region.contains(pts)]
+        if p.voxel_m > 0 and len(pts):
+            cells = np.floor(pts / p.voxel_m).astype(np.int64)
+            _, first = np.unique(cells, axis=0, return_index=True)
+            pts = pts[np.sort(first)]
+        return pts
+
+    # ----------------------------------------------------------------- main entry
+    def compute(
+        self,
+        pose: tuple[float, float, float],
+        velocity: tuple[float, float],
+        path_xy: np.ndarray,
+        path_yaw: np.ndarray,
+        obstacles_xy: np.ndarray | None,
+        ignore_region: BoxRegion | None = None,
+    ) -> tuple[float, float, dict[str, Any]]:
+        """One control step. ``pose``/path in the odom frame, obstacles in ``base_link``.
+
+        Returns ``(v, w, info)``; ``info`` has ``mode`` (rotate | translate | final | done |
+        blocked | no_path), ``goal_reached``, ``blocked``, ``segment``, ``n_segments``,
+        ``remaining_m``, ``min_clearance_m``, ``n_points``.
+        """
+        p = self.params
+        path_xy = np.asarray(path_xy, dtype=np.float64)
+        path_yaw = np.asarray(path_yaw, dtype=np.float64)
+        if path_xy.ndim != 2 or path_xy.shape[1] != 2 or path_yaw.shape != (len(path_xy),):
+            raise ValueError(
+                "DwaController.compute: need path_xy (L,2) and path_yaw (L,), "
+                f"got {path_xy.shape}, {path_yaw.shape}"
+            )
+        x, y, th = (float(a) for a in pose)
+        v0, w0 = (float(a) for a in velocity)
+        self._set_path(path_xy, path_yaw)
+        pts = self._prepare_points(obstacles_xy, ignore_region)
+        info: dict[str, Any] = {
+            "goal_reached": False,
+            "blocked": False,
+            "n_points": int(len(pts)),
+            "n_segments": len(self._segs),
+        }
+        if not self._segs:
+            info.update(mode="no_path", segment=0, remaining_m=0.0, min_clearance_m=math.inf)
+            return (*self._brake(v0, w0), info)
+
+        here = np.array([x, y])
+        c, s = math.cos(th), math.sin(th)
+        cur_clear = float(footprint_distance(pts, np.zeros((1, 3)), p)[0])
+        info["min_clearance_m"] = cur_clear
+        safety = p.clearance_margin_m + (p.voxel_m * math.sqrt(0.5) if p.voxel_m > 0 else 0.0)
+        threshold = min(safety, cur_clear - 1e-4)
+
+        # Advance through finished segments (at most all of them in one call).
+        while self._seg_idx < len(self._segs):
+            seg = self._segs[self._seg_idx]
+            if seg.kind == "rotate":
+                if abs(float(_wrap(seg.yaw_target - th))) <= p.yaw_tol_rad:
+                    self._seg_idx += 1
+                    self._s_prog = 0.0
+                    continue
+                break
+            end_dir = seg.pts[-1] - seg.pts[-2]
+            end_dir /= np.linalg.norm(end_dir)
+            last = self._seg_idx == len(self._segs) - 1
+            tol = p.goal_tol_m if last else p.pos_tol_m
+            if float(np.dot(here - seg.pts[-1], end_dir)) >= -tol:
+                self._seg_idx += 1
+                self._s_prog = 0.0
+                continue
+            break
+        info["segment"] = self._seg_idx
+        if self._seg_idx >= len(self._segs):
+            info.update(mode="done", goal_reached=True, remaining_m=0.0)
+            return 0.0, 0.0, info
+
+        seg = self._segs[self._seg_idx]
+        last = self._seg_idx == len(self._segs) - 1
+        if seg.kind == "rotate":
+            info["remaining_m"] = self.remaining_translation_m()
+            return self._rotate(seg, th, v0, w0, pts, threshold, info)
+
+        # Progress along the translate segment (monotonic, local window).
+        win = (seg.s >= self._s_prog - 0.05) & (seg.s <= self._s_prog + 1.0)
+        idx = np.flatnonzero(win)
+        d2 = np.sum((seg.pts[idx] - here) ** 2, axis=1)
+        self._s_prog = max(self._s_prog, float(seg.s[idx[int(np.argmin(d2))]]))
+        end_dir = seg.pts[-1] - seg.pts[-2]
+        end_dir /= np.linalg.norm(end_dir)
+        along_to_end = float(-np.dot(here - seg.pts[-1], end_dir))
+        remaining_seg = max(along_to_end, 0.0)
+        info["remaining_m"] = self.remaining_translation_m()
+
+        if last and along_to_end <= p.final_straight_m:
+            return self._final_straight(along_to_end, v0, w0, pts, threshold, info)
+
+        # Speed cap: stop at the segment end; slow zone near the goal.
+        v_cap = min(p.v_max, math.sqrt(2.0 * p.acc_lin * 0.6 * remaining_seg))
+        v_cap = max(v_cap, p.final_speed if last else 0.03)
+        if last and along_to_end <= p.slow_zone_m:
+            v_cap = min(v_cap, p.slow_speed)
+        v_lo, v_hi, w_lo, w_hi = self._window(v0, w0, v_cap)
+        vs = np.linspace(v_lo, v_hi, p.n_v)
+        ws = np.linspace(w_lo, w_hi, p.n_w)
+        if w_lo < 0 < w_hi:
+            ws = np.sort(np.append(ws, 0.0))
+        V, W = (a.ravel() for a in np.meshgrid(vs, ws, indexing="ij"))
+        # One set of arcs per sample: the control horizon (fixed times, scored on the path) and
+        # an extension to a fixed probe length (why: the arc length to the first footprint contact
+        # makes arcs heading into an obstacle costly before they become inadmissible; otherwise
+        # slow straight arcs stay admissible until the robot is wedged: classic DWA's "dist").
+        K = len(self._t)
+        t_probe = np.clip(p.probe_length_m / np.maximum(np.abs(V), 0.05), p.horizon_s, p.probe_max_s)
+        ext = np.linspace(1.0 / p.probe_steps, 1.0, p.probe_steps)[None, :]
+        tk = np.concatenate(
+            [np.broadcast_to(self._t, (len(V), K)), p.horizon_s + (t_probe[:, None] - p.horizon_s) * ext], 1
+        )
+        arcs = self._arcs(V, W, tk)  # (M, K + probe_steps, 3) in base_link
+        traj = arcs[:, :K]
+
+        # Local path (remaining part of this segment) in base_link.
+        sel = (seg.s >= self._s_prog - 0.02) & (seg.s <= self._s_prog + p.v_max * p.horizon_s + 0.5)
+        local = seg.pts[sel] - here
+        lp = np.stack([c * local[:, 0] + s * local[:, 1], -s * local[:, 0] + c * local[:, 1]], axis=1)
+        ls = seg.s[sel]
+        tang = np.diff(seg.pts, axis=0)
+        tang_yaw = np.arctan2(tang[:, 1], tang[:, 0])
+        tang_yaw = np.append(tang_yaw, tang_yaw[-1])[sel] - th
+
+        ddx = traj[:, :, None, 0] - lp[None, None, :, 0]
+        ddy = traj[:, :, None, 1] - lp[None, None, :, 1]
+        d2 = ddx * ddx + ddy * ddy  # (M, K, S)
+        nearest = d2.argmin(axis=2)
+        cross = np.sqrt(np.take_along_axis(d2, nearest[..., None], axis=2)[..., 0])
+        end_near = nearest[:, -1]
+        progress = ls[end_near] - self._s_prog
+        heading_err = np.abs(_wrap(traj[:, -1, 2] - tang_yaw[end_near]))
+
+        clear = np.full(len(V), np.inf)
+        d_coll = np.full(len(V), np.inf)
+        if len(pts):
+            fd = footprint_distance(pts, arcs, p)
+            clear = fd[:, :K].min(axis=1)
+            hit = fd <= threshold
+            first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
+            arc_len = (np.abs(V)[:, None] + 0.35 * np.abs(W)[:, None]) * tk  # a radian counts ~0.35 m
+            d_coll = np.where(first >= 0, arc_len[np.arange(len(V)), np.maximum(first, 0)], np.inf)
+        # Admissible: collision-free over the horizon and able to brake before the first contact.
+        brake_ok = V * V - 2.0 * p.acc_lin * np.maximum(d_coll - 0.02, 0.0) <= 1e-12
+        admissible = (clear > threshold) & brake_ok
+        obstacle_cost = 1.0 - np.minimum(d_coll, p.probe_length_m) / p.probe_length_m
+        span = max(p.v_max * p.horizon_s, 1e-6)
+        cost = (
+            p.w_path * cross.mean(axis=1) / span
+            - p.w_progress * progress / span
+            + p.w_heading * heading_err / math.pi
+            + p.w_clearance * p.clearance_soft_m / np.maximum(np.minimum(clear, p.clearance_soft_m), 1e-3)
+            + p.w_speed * (p.v_max - V) / p.v_max
+            + p.w_obstacle * obstacle_cost
+        )
+        info["mode"] = "translate"
+        if not np.any(admissible):
+            info.update(mode="blocked", blocked=True)
+            return (*self._brake(v0, w0), info)
+        cost = np.where(admissible, cost, np.inf)
+        k = int(np.argmin(cost))
+        info["traj_clearance_m"] = float(clear[k])
+        return float(V[k]), float(W[k]), info
+
+    def _rotate(self, seg: _Segment, th: float, v0: float, w0: float, pts, threshold, info):
+        p = self.params
+        err = float(_wrap(seg.yaw_target - th))
+        # Rate law: P control capped by the rate from which we can still stop at the target.
+        w_des = math.copysign(
+            max(min(p.rot_kp * abs(err), math.sqrt(2.0 * p.acc_ang * 0.7 * abs(err)), p.w_max), p.rot_min_w),
+            err,
+        )
+        v_lo, v_hi, w_lo, w_hi = self._window(v0, w0, 0.0)
+        v_cmd = min(max(0.0, v_lo), v_hi)
+        w_cmd = min(max(w_des, w_lo), w_hi)
+        info["mode"] = "rotate"
+        if len(pts):
+            # Sweep the footprint through the remaining rotation (in place).
+            ang = np.linspace(0.0, err, max(2, int(abs(err) / 0.05) + 2))[1:]
+            poses = np.stack([np.zeros_like(ang), np.zeros_like(ang), ang], axis=1)
+            if float(footprint_distance(pts, poses, p).min()) <= threshold:
+                info.update(mode="blocked", blocked=True)
+                return (*self._brake(v0, w0), info)
+        return v_cmd, w_cmd, info
+
+    def _final_straight(self, along_to_end: float, v0: float, w0: float, pts, threshold, info):
+        p = self.params
+        info["mode"] = "final"
+        v_lo, v_hi, w_lo, w_hi = self._window(v0, w0, p.final_speed)
+        w_cmd = min(max(0.0, w_lo), w_hi)
+        v_des = min(p.final_speed, max(along_to_end / p.control_period_s, 0.005))
+        v_cmd = min(max(v_des, v_lo), v_hi)
+        if len(pts):
+            dist = np.linspace(0.0, max(along_to_end, 0.0) + 0.01, 8)[1:]
+            poses = np.stack([dist, np.zeros_like(dist), np.zeros_like(dist)], axis=1)
+            if float(footprint_distance(pts, poses, p).min()) <= threshold:
+                info.update(mode="blocked", blocked=True)
+                return (*self._brake(v0, w0), info)
+        return v_cmd, w_cmd, info

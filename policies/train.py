@@ -1,0 +1,461 @@
+"""Training (``cosim train``): Adam, batch 16, validation each epoch, exact resume, fine-tuning.
+
+Output directory layout:
+
+- ``config.json``: the model config (``config_to_dict``) and the training arguments.
+- ``last.safetensors`` / ``best.safetensors``: model weights after the latest epoch / with the
+  lowest validation loss; the config JSON is in the safetensors metadata, so
+  ``policies.evaluate.load_checkpoint`` rebuilds the model from the file alone.
+- ``resume.safetensors``: weights + Adam state + RNG state + progress (epoch, batch within the
+  epoch), one file written atomically every ``checkpoint_every`` steps and at each epoch end.
+  After ``kill -9`` the same command continues from there; the batch order is a pure function
+  of (seed, epoch), so the resumed run replays exactly the batches the killed one would have.
+- ``history.jsonl``: one line per epoch (train loss, validation loss and metrics).
+
+Validation uses the dataset's ``val`` split when present, else every ``round(1/val_fraction)``-th
+train sample (by id) is held out; the ``eval`` split is never used during training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import save as st_save
+from tqdm import tqdm
+
+from policies import metrics as M
+from policies.data import DockingDataset, atomic_write_bytes, load_index, make_loader
+from policies.evaluate import (
+    CKPT_FORMAT,
+    CKPT_VERSION,
+    CheckpointError,
+    check_state_dict,
+    checkpoint_file,
+    config_from_checkpoint,
+    dvdp_api,
+    load_tensors,
+    predict_dataset,
+    read_checkpoint_meta,
+    resolve_device,
+    score_predictions,
+)
+
+log = logging.getLogger(__name__)
+
+RESUME_FILE = "resume.safetensors"
+
+
+class TrainError(ValueError):
+    """Bad training input (config, data, output directory); the message says what and where."""
+
+
+# --------------------------------------------------------------------------------------------
+# Config
+# --------------------------------------------------------------------------------------------
+
+
+def _read_config_file(path: str | Path) -> dict:
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"config file {p} does not exist")
+    text = p.read_text()
+    try:
+        if p.suffix in (".yaml", ".yml"):
+            import yaml
+
+            d = yaml.safe_load(text)
+        else:
+            d = json.loads(text)
+    except Exception as e:
+        raise TrainError(f"config file {p}: cannot parse ({e})") from e
+    if not isinstance(d, dict):
+        raise TrainError(f"config file {p}: expected a mapping of config fields, got {type(d).__name__}")
+    return d
+
+
+def resolve_config(policy: str, config_file: str | Path | None = None, overrides: dict | None = None) -> Any:
+    """Config for ``policy``: registered defaults, then the file's fields, then ``overrides``.
+
+    A file may be a full ``config_to_dict`` dump (it has ``model``) or a partial mapping of
+    overrides. Its ``model`` must equal ``policy``.
+    """
+    api = dvdp_api()
+    if hasattr(api, "list_models") and policy not in api.list_models():
+        raise TrainError(f"unknown policy {policy!r}; registered: {list(api.list_models())}")
+    fields = _read_config_file(config_file) if config_file else {}
+    if "model" in fields and fields["model"] != policy:
+        raise TrainError(
+            f"config file {config_file} is for model {fields['model']!r}, not --policy {policy!r}"
+        )
+    fields = {**fields, **(overrides or {})}
+    mismatch = getattr(api, "ConfigMismatchError", ValueError)
+    try:
+        if "model" in fields:
+            base = api.config_to_dict(api.get_config(policy))
+            return api.config_from_dict({**base, **fields})
+        return api.get_config(policy, **fields)
+    except (TypeError, ValueError, KeyError, mismatch) as e:
+        where = f"config file {config_file}" if config_file else "overrides"
+        raise TrainError(f"{where}: invalid config for {policy!r}: {e}") from e
+
+
+# --------------------------------------------------------------------------------------------
+# Checkpoints
+# --------------------------------------------------------------------------------------------
+
+
+def _cpu_tensors(sd: dict[str, torch.Tensor], prefix: str = "") -> dict[str, torch.Tensor]:
+    # clone: safetensors refuses tensors that share storage (tied weights, views)
+    return {prefix + k: v.detach().to("cpu").contiguous().clone() for k, v in sd.items()}
+
+
+def save_checkpoint(path: str | Path, model: torch.nn.Module, cfg: Any, **info: Any) -> Path:
+    """Model weights + config (metadata) as one safetensors file, written atomically."""
+    meta = {
+        "format": CKPT_FORMAT,
+        "version": CKPT_VERSION,
+        "config": json.dumps(dvdp_api().config_to_dict(cfg), sort_keys=True),
+        "info": json.dumps(info, sort_keys=True),
+    }
+    return atomic_write_bytes(path, st_save(_cpu_tensors(model.state_dict()), metadata=meta))
+
+
+def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    sd = opt.state_dict()
+    tensors, scalars = {}, {}
+    for pid, state in sd["state"].items():
+        for k, v in state.items():
+            if torch.is_tensor(v):
+                tensors[f"optim.{pid}.{k}"] = v.detach().cpu().contiguous().clone()
+            else:
+                scalars[f"{pid}.{k}"] = v
+    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
+
+
+def _optimizer_state(tensors: dict[str, torch.Tensor], info: dict) -> dict:
+    state: dict[int, dict] = {}
+    for key, v in tensors.items():
+        _, pid, k = key.split(".", 2)
+        state.setdefault(int(pid), {})[k] = v
+    for key, v in info["scalars"].items():
+        pid, k = key.split(".", 1)
+        state.setdefault(int(pid), {})[k] = v
+    return {"state": state, "param_groups": info["param_groups"]}
+
+
+def save_resume(
+    out: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, cfg: Any, progress: dict
+) -> Path:
+    tensors = _cpu_tensors(model.state_dict(), "model.")
+    opt_t, opt_info = _optimizer_tensors(opt)
+    tensors.update(opt_t)
+    tensors["rng.torch"] = torch.get_rng_state()
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        tensors["rng.cuda"] = torch.cuda.get_rng_state()
+    meta = {
+        "format": CKPT_FORMAT,
+        "version": CKPT_VERSION,
+        "kind": "resume",
+        "config": json.dumps(dvdp_api().config_to_dict(cfg), sort_keys=True),
+        "optimizer": json.dumps(opt_info),
+        "progress": json.dumps(progress, sort_keys=True),
+    }
+    return atomic_write_bytes(out / RESUME_FILE, st_save(tensors, metadata=meta))
+
+
+# --------------------------------------------------------------------------------------------
+# Training
+# --------------------------------------------------------------------------------------------
+
+
+def _split_ids(data_dir: Path, val_fraction: float) -> tuple[list[int], list[int]]:
+    index = load_index(data_dir)
+    train_ids = index.ids("train")
+    if not train_ids:
+        have = sorted({e["split"] for e in index.entries})
+        raise TrainError(f"dataset {data_dir}: no 'train' samples (splits present: {have or 'none'})")
+    val_ids = index.ids("val")
+    if not val_ids and val_fraction > 0:
+        every = max(2, round(1.0 / val_fraction))
+        val_ids = train_ids[::every]
+        held = set(val_ids)
+        train_ids = [i for i in train_ids if i not in held]
+    return train_ids, val_ids
+
+
+def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def _validate(model, ds, batch_size, device) -> dict:
+    pred = predict_dataset(model, ds, batch_size, device)
+    agg = M.aggregate(score_predictions(ds, pred))
+    return {"val_loss": pred["loss"], **{f"val_{k}": v for k, v in agg.items() if k != "n"}}
+
+
+def train(
+    data_dir: str | Path,
+    policy: str,
+    out_dir: str | Path,
+    config_file: str | Path | None = None,
+    init: str | Path | None = None,
+    epochs: int = 30,
+    batch_size: int = 16,
+    lr: float = 1e-4,
+    seed: int = 0,
+    device: str = "auto",
+    resume: bool = True,
+    num_workers: int = 0,
+    val_fraction: float = 0.1,
+    max_steps: int | None = None,
+    checkpoint_every: int = 200,
+    overrides: dict | None = None,
+    progress: bool = True,
+    grad_clip: float | None = 1.0,
+) -> dict:
+    """Train ``policy`` on ``data_dir`` into ``out_dir``; returns a summary dict.
+
+    ``resume``: continue from ``out_dir/resume.safetensors`` if present (its config must match).
+    ``init``: start from another checkpoint's weights (sim-then-real fine-tuning: train on
+    the virtual set, then ``--init`` that run on the real set); ignored when resuming, since
+    the resumed state already contains it. ``max_steps`` stops after that many optimiser
+    steps in total (a resumable stop, used for budgets and tests). The paper specifies Adam
+    and batch 16 only; ``lr`` 1e-4 and gradient clipping at norm 1 are this project's choices.
+    """
+    data_dir, out = Path(data_dir), Path(out_dir)
+    dev = resolve_device(device)
+    if batch_size < 1 or epochs < 0:
+        raise TrainError(f"batch_size must be >= 1 and epochs >= 0, got {batch_size}, {epochs}")
+    api = dvdp_api()
+    cfg = resolve_config(policy, config_file, overrides)
+    cfg_dict = api.config_to_dict(cfg)
+    train_ids, val_ids = _split_ids(data_dir, val_fraction)
+    q = getattr(cfg, "num_points", None)
+    train_ds = DockingDataset(data_dir, None, ids=train_ids, num_points=q)
+    val_ds = DockingDataset(data_dir, None, ids=val_ids, num_points=q) if val_ids else None
+    out.mkdir(parents=True, exist_ok=True)
+    steps_per_epoch = math.ceil(len(train_ds) / batch_size)
+
+    fork_devices = [dev.index or 0] if dev.type == "cuda" else []
+    with torch.random.fork_rng(devices=fork_devices):
+        torch.manual_seed(seed)
+        model = api.build_model(cfg).to(dev)
+        opt = torch.optim.Adam(model.parameters(), lr=lr)
+        state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "best_val_loss": None, "history": []}
+        resume_path = out / RESUME_FILE
+        if resume and resume_path.exists():
+            state = _load_resume(resume_path, model, opt, cfg_dict, dev)
+            log.info("resuming %s at epoch %d, batch %d", out, state["epoch"], state["step_in_epoch"])
+        elif init is not None:
+            _init_from(init, model, cfg_dict)
+        meta = {
+            "config": cfg_dict,
+            "train": {
+                "data": str(data_dir),
+                "policy": policy,
+                "init": str(init) if init else None,
+                "epochs": epochs,
+                "batch_size": batch_size,
+                "lr": lr,
+                "seed": seed,
+                "optimizer": "Adam",
+                "grad_clip": grad_clip,
+                "n_train": len(train_ds),
+                "n_val": len(val_ds) if val_ds else 0,
+            },
+        }
+        atomic_write_bytes(out / "config.json", json.dumps(meta, indent=2, sort_keys=True).encode())
+        stopped = False
+        t0 = time.monotonic()
+        while state["epoch"] < epochs and not stopped:
+            ep = state["epoch"]
+            loader = make_loader(
+                train_ds,
+                batch_size,
+                shuffle=True,
+                seed=seed,
+                epoch=ep,
+                start_sample=state["step_in_epoch"] * batch_size,
+                num_workers=num_workers,
+            )
+            bar = tqdm(
+                total=steps_per_epoch,
+                initial=state["step_in_epoch"],
+                desc=f"epoch {ep + 1}/{epochs}",
+                disable=not progress,
+                dynamic_ncols=True,
+                file=sys.stderr,
+            )
+            ep_loss = state.setdefault("epoch_loss_sum", 0.0)
+            ep_n = state.setdefault("epoch_loss_n", 0)
+            model.train()
+            for batch in loader:
+                loss, parts = model.loss(_to(batch, dev))
+                lv = float(loss.detach())
+                if not math.isfinite(lv):
+                    raise FloatingPointError(
+                        f"non-finite loss {lv} at epoch {ep}, batch {state['step_in_epoch']} "
+                        f"(samples {batch['sample_id'].tolist()}); lower --lr"
+                    )
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if grad_clip:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+                opt.step()
+                state["step_in_epoch"] += 1
+                state["global_step"] += 1
+                ep_loss += lv * len(batch["sample_id"])
+                ep_n += len(batch["sample_id"])
+                state["epoch_loss_sum"], state["epoch_loss_n"] = ep_loss, ep_n
+                bar.update(1)
+                bar.set_postfix(loss=f"{lv:.4f}", avg=f"{ep_loss / ep_n:.4f}", refresh=False)
+                if max_steps is not None and state["global_step"] >= max_steps:
+                    stopped = True
+                if stopped or state["global_step"] % checkpoint_every == 0:
+                    save_resume(out, model, opt, cfg, _progress(state))
+                if stopped:
+                    break
+            bar.close()
+            if stopped and state["step_in_epoch"] < steps_per_epoch:
+                break
+            # epoch complete
+            row = {"epoch": ep + 1, "global_step": state["global_step"], "train_loss": ep_loss / max(ep_n, 1)}
+            if val_ds is not None:
+                row.update(_validate(model, val_ds, batch_size, dev))
+            row["wall_s"] = time.monotonic() - t0
+            state["history"].append(row)
+            with open(out / "history.jsonl", "a") as f:
+                f.write(json.dumps(row) + "\n")
+            log.info(
+                "epoch %d: %s",
+                ep + 1,
+                {k: round(v, 5) if isinstance(v, float) else v for k, v in row.items()},
+            )
+            info = {"epoch": ep + 1, "global_step": state["global_step"], "val_loss": row.get("val_loss")}
+            save_checkpoint(out / "last.safetensors", model, cfg, **info)
+            score = row.get("val_loss", row["train_loss"])
+            if state["best_val_loss"] is None or score < state["best_val_loss"]:
+                state["best_val_loss"] = score
+                save_checkpoint(out / "best.safetensors", model, cfg, **info)
+            state.update(epoch=ep + 1, step_in_epoch=0, epoch_loss_sum=0.0, epoch_loss_n=0)
+            save_resume(out, model, opt, cfg, _progress(state))
+    return {
+        "out_dir": str(out),
+        "epochs_done": state["epoch"],
+        "global_step": state["global_step"],
+        "stopped_early": stopped,
+        "best_val_loss": state["best_val_loss"],
+        "history": state["history"],
+        "device": str(dev),
+    }
+
+
+def _progress(state: dict) -> dict:
+    return {k: state[k] for k in state}
+
+
+def _load_resume(path: Path, model, opt, cfg_dict: dict, dev: torch.device) -> dict:
+    meta = read_checkpoint_meta(path)
+    saved = json.loads(meta["config"])
+    if saved != json.loads(json.dumps(cfg_dict, sort_keys=True)):
+        diff = sorted(k for k in set(saved) | set(cfg_dict) if saved.get(k) != cfg_dict.get(k))
+        raise TrainError(
+            f"{path} belongs to a run with another config (differs in {diff}); "
+            "use a new --out directory, or --no-resume to overwrite"
+        )
+    tensors = load_tensors(path)
+    model_t = {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}
+    check_state_dict(model, model_t, str(path))
+    model.load_state_dict(model_t)
+    opt_t = {k: v for k, v in tensors.items() if k.startswith("optim.")}
+    opt.load_state_dict(_optimizer_state(opt_t, json.loads(meta["optimizer"])))
+    torch.set_rng_state(tensors["rng.torch"])
+    if "rng.cuda" in tensors and dev.type == "cuda":
+        torch.cuda.set_rng_state(tensors["rng.cuda"])
+    return json.loads(meta["progress"])
+
+
+def _init_from(init: str | Path, model: torch.nn.Module, cfg_dict: dict) -> None:
+    p = checkpoint_file(init)
+    init_cfg = config_from_checkpoint(p)
+    init_dict = dvdp_api().config_to_dict(init_cfg)
+    if init_dict.get("model") != cfg_dict.get("model"):
+        raise CheckpointError(
+            f"--init {p} is a {init_dict.get('model')!r} model, not {cfg_dict.get('model')!r}"
+        )
+    tensors = load_tensors(p)
+    check_state_dict(model, tensors, str(p))
+    model.load_state_dict(tensors)
+    log.info("initialised weights from %s", p)
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="cosim train", description="Train a registered policy on a docking dataset"
+    )
+    p.add_argument("--data", required=True, help="dataset directory (policies.data format)")
+    p.add_argument("--policy", required=True, help="registered model name, e.g. dvdp, dvdp_compact")
+    p.add_argument("--out", required=True, help="output directory (checkpoints, history)")
+    p.add_argument("--config", default=None, help="JSON/YAML file of config fields overriding the defaults")
+    p.add_argument("--init", default=None, help="checkpoint to fine-tune from (sim-then-real)")
+    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    p.add_argument("--val-fraction", type=float, default=0.1)
+    p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--checkpoint-every", type=int, default=200)
+    p.add_argument("--no-resume", action="store_true", help="start over even if OUT holds a resumable run")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the summary as the last line of stdout")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        summary = train(
+            args.data,
+            args.policy,
+            args.out,
+            config_file=args.config,
+            init=args.init,
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            seed=args.seed,
+            device=args.device,
+            resume=not args.no_resume,
+            num_workers=args.workers,
+            val_fraction=args.val_fraction,
+            max_steps=args.max_steps,
+            checkpoint_every=args.checkpoint_every,
+            progress=not args.no_progress,
+        )
+    except (FileNotFoundError, TrainError, CheckpointError, ValueError) as e:
+        print(f"cosim train: error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(summary, default=float))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    logging.basicConfig(level=logging.INFO)
+    sys.exit(main())

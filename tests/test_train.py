@@ -1,0 +1,330 @@
+"""Training and evaluation commands: loss goes down, exact resume (also after kill -9),
+bit-identical save -> load, clear errors for config mismatch and missing checkpoints, metrics table.
+
+The networks of ``policies.dvdp`` are built elsewhere; these tests install a tiny stand-in model
+with the same API (``install_standin``) so they stay fast and independent of the real nets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+from safetensors import safe_open
+from safetensors.torch import save as st_save
+from torch import nn
+
+import policies.dvdp as dvdp_mod
+from policies import data as D
+from policies import evaluate as E
+from policies import train as T
+
+ROOT = Path(__file__).resolve().parents[1]
+STANDIN = "tiny_standin"
+
+
+class StandinMismatch(ValueError):
+    pass
+
+
+@dataclasses.dataclass
+class TinyConfig:
+    model: str = STANDIN
+    num_points: int = 32
+    width: int = 8
+    size: int = 24
+    oracle_offset: float | None = None  # predict the ground truth shifted by this (evaluation tests)
+
+
+class TinyModel(nn.Module):
+    """Both streams (RGB conv, metric-depth conv) -> linear head -> (xy, unit cs) per point."""
+
+    def __init__(self, cfg: TinyConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        w, q = cfg.width, cfg.num_points
+        self.rgb = nn.Sequential(nn.Conv2d(3, w, 3, 2, 1), nn.ReLU(), nn.AdaptiveAvgPool2d(3))
+        self.depth = nn.Sequential(nn.Conv2d(1, w, 3, 2, 1), nn.ReLU(), nn.AdaptiveAvgPool2d(3))
+        self.head = nn.Linear(2 * w * 9, q * 4)
+
+    def forward(self, batch):
+        s = self.cfg.size
+        rgb = batch["rgb"].permute(0, 3, 1, 2).float() / 255.0
+        d = (batch["depth"].float() / batch["depth_scale"].view(-1, 1, 1)).unsqueeze(1)
+        rgb = F.interpolate(rgb, size=(s, s), mode="bilinear", align_corners=False)
+        d = F.interpolate(d, size=(s, s), mode="nearest")
+        f = torch.cat([self.rgb(rgb).flatten(1), self.depth(d).flatten(1)], 1)
+        out = self.head(f).view(len(f), self.cfg.num_points, 4)
+        return {"xy": out[..., :2], "cs": F.normalize(out[..., 2:], dim=-1)}
+
+    def loss(self, batch):
+        out = self(batch)
+        cs = torch.stack([torch.cos(batch["path_yaw"]), torch.sin(batch["path_yaw"])], -1)
+        lp, lo = F.l1_loss(out["xy"], batch["path_xy"]), F.l1_loss(out["cs"], cs)
+        loss = 0.63 * lp + 0.37 * lo
+        return loss, {"pos": float(lp.detach()), "ori": float(lo.detach())}
+
+    @torch.no_grad()
+    def predict(self, batch):
+        if self.cfg.oracle_offset is not None:
+            yaw = batch["path_yaw"]
+            return {
+                "xy": batch["path_xy"] + self.cfg.oracle_offset,
+                "cs": torch.stack([yaw.cos(), yaw.sin()], -1),
+            }
+        return self(batch)
+
+
+def install_standin(setattr_=setattr) -> None:
+    """Expose the stand-in through the ``policies.dvdp`` API, delegating other names to the real one."""
+    real = {
+        n: getattr(dvdp_mod, n, None)
+        for n in ("list_models", "get_config", "config_to_dict", "config_from_dict", "build_model")
+    }
+    mismatch = getattr(dvdp_mod, "ConfigMismatchError", StandinMismatch)
+    fields = {f.name for f in dataclasses.fields(TinyConfig)}
+
+    def list_models():
+        return [STANDIN, *(real["list_models"]() if real["list_models"] else [])]
+
+    def get_config(name, **kw):
+        if name == STANDIN:
+            bad = set(kw) - fields
+            if bad:
+                raise mismatch(f"unknown fields {sorted(bad)} for {STANDIN}")
+            return TinyConfig(**kw)
+        return real["get_config"](name, **kw)
+
+    def config_to_dict(cfg):
+        return dataclasses.asdict(cfg) if isinstance(cfg, TinyConfig) else real["config_to_dict"](cfg)
+
+    def config_from_dict(d):
+        if d.get("model") == STANDIN:
+            if set(d) != fields:
+                raise mismatch(f"fields {sorted(set(d) ^ fields)} differ between checkpoint and code")
+            return TinyConfig(**d)
+        return real["config_from_dict"](d)
+
+    def build_model(cfg):
+        return TinyModel(cfg) if isinstance(cfg, TinyConfig) else real["build_model"](cfg)
+
+    for name, fn in [
+        ("list_models", list_models),
+        ("get_config", get_config),
+        ("config_to_dict", config_to_dict),
+        ("config_from_dict", config_from_dict),
+        ("build_model", build_model),
+        ("ConfigMismatchError", mismatch),
+    ]:
+        setattr_(dvdp_mod, name, fn)
+
+
+@pytest.fixture(autouse=True)
+def standin(monkeypatch):
+    install_standin(monkeypatch.setattr)
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ds")
+    D.write_synthetic_dataset(root, 20, seed=5, chunk_size=8, width=48, height=36)
+    return root
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    with safe_open(str(path), framework="pt") as f:
+        return {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+
+
+KW = dict(epochs=2, batch_size=4, lr=3e-3, seed=3, device="cpu", val_fraction=0.25, progress=False)
+
+
+def test_training_lowers_loss_and_writes_checkpoints(data_dir, tmp_path):
+    out = tmp_path / "run"
+    s = T.train(data_dir, STANDIN, out, **{**KW, "epochs": 5})
+    hist = [json.loads(x) for x in (out / "history.jsonl").read_text().splitlines()]
+    assert len(hist) == 5 == s["epochs_done"]
+    assert hist[-1]["train_loss"] < 0.6 * hist[0]["train_loss"]
+    assert {"val_loss", "val_l2_m", "val_fdpe_m", "val_sr_pct"} <= set(hist[0])
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["config"]["model"] == STANDIN and cfg["train"]["batch_size"] == 4
+    assert cfg["train"]["n_train"] == 12 and cfg["train"]["n_val"] == 4  # 16 train ids, every 4th held out
+    for name in ("last.safetensors", "best.safetensors", "resume.safetensors"):
+        assert (out / name).is_file()
+    model, _ = E.load_checkpoint(out)
+    assert isinstance(model, TinyModel) and not model.training
+
+
+def test_resume_continues_exactly(data_dir, tmp_path):
+    ref = tmp_path / "ref"
+    T.train(data_dir, STANDIN, ref, **KW)
+    cut = tmp_path / "cut"
+    first = T.train(data_dir, STANDIN, cut, **KW, max_steps=5)  # 3 steps per epoch: stops mid-epoch 2
+    assert first["stopped_early"] and first["epochs_done"] == 1
+    T.train(data_dir, STANDIN, cut, **KW)
+    a, b = weights(ref / "last.safetensors"), weights(cut / "last.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    ha = [json.loads(x) for x in (ref / "history.jsonl").read_text().splitlines()]
+    hb = [json.loads(x) for x in (cut / "history.jsonl").read_text().splitlines()]
+    assert [h["train_loss"] for h in ha] == [h["train_loss"] for h in hb]
+
+
+CHILD = r"""
+import sys, torch
+sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
+torch.set_num_threads(1)
+import test_train as tt
+from policies import train as T
+tt.install_standin()
+calls = [0]
+real_loss = tt.TinyModel.loss
+def loss(self, batch):
+    calls[0] += 1
+    # calls: steps 1-3, validation, step 4 (checkpoint), step 5 (not saved), step 6 -> killed here
+    if calls[0] == 7:
+        print("blocked", flush=True)
+        sys.stdin.read()
+    return real_loss(self, batch)
+tt.TinyModel.loss = loss
+T.train({data!r}, tt.STANDIN, {out!r}, checkpoint_every=4, **tt.KW)
+print("finished", flush=True)
+"""
+
+
+def test_kill9_mid_epoch_then_rerun_continues(data_dir, tmp_path):
+    ref = tmp_path / "ref"
+    T.train(data_dir, STANDIN, ref, **KW)
+    out = tmp_path / "killed"
+    code = CHILD.format(root=str(ROOT), tests=str(ROOT / "tests"), data=str(data_dir), out=str(out))
+    child = subprocess.Popen(
+        [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        line = child.stdout.readline()
+        assert line.strip() == "blocked", line
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    meta = E.read_checkpoint_meta(out / T.RESUME_FILE)
+    assert json.loads(meta["progress"])["global_step"] == 4
+    T.train(data_dir, STANDIN, out, checkpoint_every=4, **KW)  # the same command again
+    a, b = weights(ref / "last.safetensors"), weights(out / "last.safetensors")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert len((out / "history.jsonl").read_text().splitlines()) == 2  # epoch 1 line written once
+
+
+def test_save_load_bit_identical(data_dir, tmp_path):
+    cfg = dvdp_mod.get_config(STANDIN, width=6)
+    torch.manual_seed(0)
+    model = dvdp_mod.build_model(cfg).eval()
+    T.save_checkpoint(tmp_path / "m.safetensors", model, cfg, note="x")
+    loaded, cfg2 = E.load_checkpoint(tmp_path / "m.safetensors")
+    assert cfg2 == cfg
+    batch = next(iter(D.make_loader(D.DockingDataset(data_dir, "eval"), batch_size=4, shuffle=False)))
+    p1, p2 = model.predict(batch), loaded.predict(batch)
+    assert torch.equal(p1["xy"], p2["xy"]) and torch.equal(p1["cs"], p2["cs"])
+
+
+def test_config_mismatch_gives_clear_error(tmp_path):
+    cfg = dvdp_mod.get_config(STANDIN)
+    model = dvdp_mod.build_model(cfg)
+    sd = {k: v.contiguous() for k, v in model.state_dict().items()}
+
+    def write(name, cfg_dict, tensors=sd):
+        meta = {"format": E.CKPT_FORMAT, "version": E.CKPT_VERSION, "config": json.dumps(cfg_dict)}
+        (tmp_path / name).write_bytes(st_save(tensors, metadata=meta))
+        return tmp_path / name
+
+    good = dataclasses.asdict(cfg)
+    p = write("extra.safetensors", {**good, "dropout": 0.1})  # a field the code no longer has
+    with pytest.raises(E.CheckpointError, match=r"extra\.safetensors: its config does not match the code"):
+        E.load_checkpoint(p)
+    p = write("shape.safetensors", {**good, "width": 4})  # config fine, weights from another width
+    with pytest.raises(E.CheckpointError, match=r"weights do not fit .* of other shape"):
+        E.load_checkpoint(p)
+    p = write("name.safetensors", {**good, "model": "dvdp_v0"})
+    with pytest.raises(E.CheckpointError, match="'dvdp_v0', which this code does not know"):
+        E.load_checkpoint(p)
+    (tmp_path / "junk.safetensors").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(E.CheckpointError, match="junk.safetensors"):
+        E.load_checkpoint(tmp_path / "junk.safetensors")
+
+
+def test_missing_checkpoint_and_cli_exit_codes(data_dir, tmp_path, capsys):
+    with pytest.raises(FileNotFoundError, match="nope.safetensors does not exist"):
+        E.load_checkpoint(tmp_path / "nope.safetensors")
+    with pytest.raises(FileNotFoundError, match="holds none of"):
+        E.load_checkpoint(tmp_path)
+    assert E.main(["--data", str(data_dir), "--ckpt", str(tmp_path / "nope.safetensors")]) == 2
+    assert "nope.safetensors does not exist" in capsys.readouterr().err
+    assert T.main(["--data", str(data_dir), "--policy", "no_such_net", "--out", str(tmp_path / "o")]) == 2
+    assert "unknown policy 'no_such_net'" in capsys.readouterr().err
+
+
+def test_resume_refuses_another_config_and_init_checks_model(data_dir, tmp_path):
+    out = tmp_path / "run"
+    T.train(data_dir, STANDIN, out, **{**KW, "epochs": 1})
+    with pytest.raises(T.TrainError, match=r"another config \(differs in \['width'\]\)"):
+        T.train(data_dir, STANDIN, out, **KW, overrides={"width": 4})
+    cfg_file = tmp_path / "cfg.json"
+    cfg_file.write_text(json.dumps({"widht": 4}))
+    with pytest.raises(T.TrainError, match="cfg.json: invalid config"):
+        T.train(data_dir, STANDIN, tmp_path / "x", config_file=cfg_file, **KW)
+    # sim-then-real: --init starts from the other run's weights (epochs=0 leaves them untouched)
+    model = dvdp_mod.build_model(dvdp_mod.get_config(STANDIN))
+    T._init_from(out / "last.safetensors", model, dataclasses.asdict(dvdp_mod.get_config(STANDIN)))
+    ref = weights(out / "last.safetensors")
+    assert all(torch.equal(v, ref[k]) for k, v in model.state_dict().items())
+    fine = T.train(data_dir, STANDIN, tmp_path / "fine", init=out / "last.safetensors", **{**KW, "epochs": 1})
+    assert fine["epochs_done"] == 1
+    other = dataclasses.asdict(dvdp_mod.get_config(STANDIN, width=4))
+    with pytest.raises(E.CheckpointError, match="weights do not fit"):
+        T._init_from(out / "last.safetensors", dvdp_mod.build_model(TinyConfig(width=4)), other)
+
+
+def test_evaluate_table_json_markdown_and_plot(data_dir, tmp_path, capsys):
+    paths = []
+    for name, off in (("oracle", 0.0), ("shifted", 0.1)):
+        cfg = dvdp_mod.get_config(STANDIN, oracle_offset=off)
+        paths.append(T.save_checkpoint(tmp_path / f"{name}.safetensors", dvdp_mod.build_model(cfg), cfg))
+    res = E.evaluate(data_dir, paths, split="eval", out_dir=tmp_path / "ev", n_plots=3, progress=False)
+    text = capsys.readouterr().out
+    assert "L2 Dis." in text and "FDOE" in text and "SR" in text
+    oracle, shifted = res["methods"]
+    assert oracle["n"] == 4 and oracle["l2_m"] == 0 and oracle["sr_pct"] == 100
+    assert oracle["fdoe_deg"] == pytest.approx(0, abs=1e-4)  # float32 cos/sin -> atan2
+    # +0.1 m in x and y: every point is off by 0.1 * sqrt(2) > 0.05 m -> no success
+    assert shifted["l2_m"] == pytest.approx(0.1 * np.sqrt(2), rel=1e-5) and shifted["sr_pct"] == 0
+    assert shifted["final_ok_pct"] == 0
+    assert res["expert_check"] == {"collision_free_pct": 100.0, "plausible_pct": 100.0}
+    assert oracle["name"] != shifted["name"]
+    saved = json.loads((tmp_path / "ev" / "eval.json").read_text())
+    assert saved["methods"][1]["fdpe_m"] == pytest.approx(shifted["fdpe_m"])
+    assert "| Method |" in (tmp_path / "ev" / "eval.md").read_text()
+    assert (tmp_path / "ev" / "paths.png").stat().st_size > 10_000
+
+
+def test_real_registered_models_round_trip(tmp_path):
+    """Once policies.dvdp lands: every registered variant's checkpoint reloads bit-identically."""
+    names = [n for n in dvdp_mod.list_models() if n == "dvdp_compact"]
+    if not names:
+        pytest.skip("policies.dvdp registers no dvdp_compact yet")
+    cfg = dvdp_mod.get_config(names[0])
+    torch.manual_seed(0)
+    model = dvdp_mod.build_model(cfg).eval()
+    T.save_checkpoint(tmp_path / "c.safetensors", model, cfg)
+    loaded, _ = E.load_checkpoint(tmp_path / "c.safetensors")
+    a, b = model.state_dict(), loaded.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
