@@ -25,7 +25,7 @@ from scipy import ndimage
 
 from cosim.scenario import Randomize
 from robots.scout_mini import ScoutMiniParams, load_params
-from robots.scout_mini.model import COL_PLATE, COL_WORLD, add_robot, configure_options
+from robots.scout_mini.model import COL_GROUND, COL_PLATE, COL_WORLD, add_robot, configure_options
 
 log = logging.getLogger(__name__)
 
@@ -121,7 +121,9 @@ def _randomize_from(randomize: Any) -> Randomize:
         return Randomize(**randomize)
     try:
         return Randomize(
-            textures=bool(randomize.textures), lighting=bool(randomize.lighting), clutter=int(randomize.clutter)
+            textures=bool(randomize.textures),
+            lighting=bool(randomize.lighting),
+            clutter=int(randomize.clutter),
         )
     except AttributeError as e:
         raise TypeError(f"build_scene: randomize must be Randomize or a mapping, got {randomize!r}") from e
@@ -236,7 +238,9 @@ class SceneBuild:
 
 # name: (room x range, room y range, ceiling?, furniture catalogue)
 # furniture: (kind, hx range, hy range, height range, against_wall, shape)
-_FURNITURE: dict[str, list[tuple[str, tuple[float, float], tuple[float, float], tuple[float, float], bool, str]]] = {
+_FURNITURE: dict[
+    str, list[tuple[str, tuple[float, float], tuple[float, float], tuple[float, float], bool, str]]
+] = {
     "bedroom": [
         ("bed", (0.95, 1.05), (0.7, 0.9), (0.45, 0.6), True, "box"),
         ("nightstand", (0.2, 0.25), (0.2, 0.25), (0.45, 0.6), True, "box"),
@@ -308,7 +312,9 @@ def _tag_texture(px_per_cell: int = 16) -> np.ndarray:
     """AprilTag 36h11 id 0 with a one-cell white quiet zone, as an RGB image (drawn by OpenCV)."""
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
     marker = cv2.aruco.generateImageMarker(dictionary, 0, 8 * px_per_cell)
-    img = cv2.copyMakeBorder(marker, px_per_cell, px_per_cell, px_per_cell, px_per_cell, cv2.BORDER_CONSTANT, value=255)
+    img = cv2.copyMakeBorder(
+        marker, px_per_cell, px_per_cell, px_per_cell, px_per_cell, cv2.BORDER_CONSTANT, value=255
+    )
     return np.ascontiguousarray(np.repeat(img[:, :, None], 3, axis=2))
 
 
@@ -381,7 +387,9 @@ class _Builder:
         self, lx: float, ly: float, wall_rgba: list[float], heights: Mapping[str, float] | None = None
     ) -> None:
         """Four walls around the interior; ``heights`` lowers some (fences, railings)."""
-        tex = self.builtin_texture("wall_tex", wall_rgba[:3], (np.asarray(wall_rgba[:3]) * 0.9).tolist(), "flat")
+        tex = self.builtin_texture(
+            "wall_tex", wall_rgba[:3], (np.asarray(wall_rgba[:3]) * 0.9).tolist(), "flat"
+        )
         mat = self.material("wall_mat", [1, 1, 1, 1], tex, repeat=(1.0, 1.0))
         hx, hy, t = lx / 2, ly / 2, WALL_T / 2
         hts = {n: (heights or {}).get(n, WALL_H) / 2 for n in ("wall_n", "wall_s", "wall_e", "wall_w")}
@@ -430,8 +438,8 @@ class _Builder:
             type=mujoco.mjtGeom.mjGEOM_PLANE,
             size=[lx / 2 + 2, ly / 2 + 2, 0.1],
             material=mat,
-            contype=COL_WORLD,
-            conaffinity=COL_WORLD,
+            contype=COL_WORLD | COL_GROUND,
+            conaffinity=COL_WORLD | COL_GROUND,
             friction=[1.0, 0.005, 0.0001],
         )
 
@@ -455,7 +463,9 @@ class _Builder:
         h *= np.clip(dist / 1.0, 0.0, 1.0)
         top = 2 * amp
         data = np.clip((h + amp) / top, 0.0, 1.0)
-        self.spec.add_hfield(name="terrain", size=[rx, ry, top, 0.1], nrow=n, ncol=n, userdata=data.ravel().tolist())
+        self.spec.add_hfield(
+            name="terrain", size=[rx, ry, top, 0.1], nrow=n, ncol=n, userdata=data.ravel().tolist()
+        )
         c1, c2 = self.colour(colours["floor1"], 0.12)[:3], self.colour(colours["floor2"], 0.12)[:3]
         tex = self.builtin_texture("ground_tex", c1, c2, "checker")
         mat = self.material("ground_mat", [1, 1, 1, 1], tex, repeat=(8.0, 8.0))
@@ -465,8 +475,8 @@ class _Builder:
             hfieldname="terrain",
             pos=[0, 0, -amp],
             material=mat,
-            contype=COL_WORLD,
-            conaffinity=COL_WORLD,
+            contype=COL_WORLD | COL_GROUND,
+            conaffinity=COL_WORLD | COL_GROUND,
             friction=[1.0, 0.005, 0.0001],
         )
         self.heightfield = (data * top, (rx, ry), -amp)
@@ -507,7 +517,9 @@ class _Builder:
             nchannel=3,
         )
         tex.data = img.tobytes()
-        tag_mat = self.spec.add_material(name="dock_tag_mat", rgba=[1, 1, 1, 1], texuniform=False, texrepeat=[1, 1])
+        tag_mat = self.spec.add_material(
+            name="dock_tag_mat", rgba=[1, 1, 1, 1], texuniform=False, texrepeat=[1, 1]
+        )
         tag_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "dock_tag_tex"
         half = TAG_SIZE * 10 / 8 / 2  # quiet zone included
         # A flat box facing +x; its +x face carries the texture (orientation checked by a test that
@@ -521,7 +533,16 @@ class _Builder:
             contype=0,
             conaffinity=0,
         )
-        self.obstacles.append(Footprint("dock_body", *self._dock_local(x, y, yaw, -DOCK_DEPTH / 2), yaw, DOCK_DEPTH / 2, DOCK_HALF_WIDTH, DOCK_HEIGHT))
+        self.obstacles.append(
+            Footprint(
+                "dock_body",
+                *self._dock_local(x, y, yaw, -DOCK_DEPTH / 2),
+                yaw,
+                DOCK_DEPTH / 2,
+                DOCK_HALF_WIDTH,
+                DOCK_HEIGHT,
+            )
+        )
 
     @staticmethod
     def _dock_local(x: float, y: float, yaw: float, dx: float) -> tuple[float, float]:
@@ -582,7 +603,9 @@ class _Builder:
                 break
         self.info["clutter_placed"] = placed
         if placed < count:
-            log.debug("scene %s seed %d: placed %d of %d clutter objects", self.scene, self.seed, placed, count)
+            log.debug(
+                "scene %s seed %d: placed %d of %d clutter objects", self.scene, self.seed, placed, count
+            )
 
     def fault_bodies(self) -> None:
         """Mocap bodies for fault injection, parked out of sight until moved in."""
@@ -643,7 +666,11 @@ class _Builder:
                 lights.append({"name": "sun", "dir": d, "intensity": intensity})
                 continue
             if self.rand.lighting:
-                pos = [float(self.rng.uniform(-lx / 3, lx / 3)), float(self.rng.uniform(-ly / 3, ly / 3)), 2.3]
+                pos = [
+                    float(self.rng.uniform(-lx / 3, lx / 3)),
+                    float(self.rng.uniform(-ly / 3, ly / 3)),
+                    2.3,
+                ]
                 tilt = self.rng.normal(0, 0.35, 2)
                 d = (np.array([tilt[0], tilt[1], -1.0]) / np.linalg.norm([tilt[0], tilt[1], -1.0])).tolist()
             else:
@@ -730,7 +757,12 @@ def build_scene(
     cx, cy = dx + math.cos(dyaw) * c_len / 2, dy + math.sin(dyaw) * c_len / 2
     corridor = Footprint("corridor", cx, cy, dyaw, c_len / 2, CORRIDOR_HALF_WIDTH)
     dock_zone = Footprint(
-        "dock_zone", dx - math.cos(dyaw) * DOCK_DEPTH / 2, dy - math.sin(dyaw) * DOCK_DEPTH / 2, dyaw, 0.3, 0.6
+        "dock_zone",
+        dx - math.cos(dyaw) * DOCK_DEPTH / 2,
+        dy - math.sin(dyaw) * DOCK_DEPTH / 2,
+        dyaw,
+        0.3,
+        0.6,
     )
 
     if outdoor:
@@ -742,7 +774,9 @@ def build_scene(
         b.windows(lx, ly, walls, dock_wall)
     if scene == "balcony":
         glass = b.material("railing_glass", [0.7, 0.85, 0.9, 0.35])
-        b.static_box("wall_railing_glass", (0, -ly / 2 - WALL_T / 2, 1.6), (lx / 2, 0.01, 0.5), 0.0, glass, False)
+        b.static_box(
+            "wall_railing_glass", (0, -ly / 2 - WALL_T / 2, 1.6), (lx / 2, 0.01, 0.5), 0.0, glass, False
+        )
     b.dock(dx, dy, dyaw)
     b.clutter(lx, ly, rand.clutter, [corridor, dock_zone], dock_wall)
     b.lights(lx, ly, outdoor)

@@ -24,7 +24,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from cosim.scenes import HIDDEN_Z, SceneBuild, build_scene
+from cosim.scenes import HIDDEN_Z, Footprint, SceneBuild, build_scene, rects_overlap
 from robots.scout_mini.model import WHEELS
 
 log = logging.getLogger(__name__)
@@ -115,7 +115,7 @@ def _category(name: str) -> str:
 @dataclass
 class _Geoms:
     robot: np.ndarray
-    ignore: np.ndarray  # floor / terrain / plates: never a collision
+    ignore: np.ndarray  # floor / terrain / visual: never a collision
     dock_body: np.ndarray
     names: list[str] = field(default_factory=list)
 
@@ -133,7 +133,9 @@ class World:
         m = self.model
         p = self.robot
         self._dt = float(m.opt.timestep)
-        self._watchdog = float(self.params.watchdog_s if self.params.watchdog_s is not None else p.motion_watchdog_s)
+        self._watchdog = float(
+            self.params.watchdog_s if self.params.watchdog_s is not None else p.motion_watchdog_s
+        )
 
         self._base_id = m.body("base_link").id
         jnt = m.joint("base_free")
@@ -149,13 +151,13 @@ class World:
         names = [m.geom(i).name for i in range(m.ngeom)]
         robot_bodies = {i for i in range(m.nbody) if self._is_robot_body(i)}
         robot = np.array([m.geom_bodyid[i] in robot_bodies for i in range(m.ngeom)])
-        ignore = np.array(
-            [n.startswith(("floor", "robot_contact", "dock_contact")) or m.geom_contype[i] == 0 for i, n in enumerate(names)]
-        )
-        dock_body = np.array([n.startswith("dock_body") for n in names])
+        ignore = np.array([n.startswith("floor") or m.geom_contype[i] == 0 for i, n in enumerate(names)])
+        # The dock (housing and plates) may be touched gently; only a bump above the speed limit counts.
+        dock_body = np.array([n.startswith(("dock_body", "dock_contact")) for n in names])
         self._g = _Geoms(robot=robot, ignore=ignore, dock_body=dock_body, names=names)
         self._plates = {
-            side: (m.geom(f"robot_contact_{side}").id, m.geom(f"dock_contact_{side}").id) for side in ("l", "r")
+            side: (m.geom(f"robot_contact_{side}").id, m.geom(f"dock_contact_{side}").id)
+            for side in ("l", "r")
         }
         self._mocap: dict[str, tuple[int, int]] = {}
         for i in range(m.ngeom):
@@ -206,7 +208,7 @@ class World:
         if not all(math.isfinite(v) for v in (x, y, yaw)):
             raise ValueError(f"World.reset: start pose must be finite, got {start_pose!r}")
         q = self._qadr
-        d.qpos[q : q + 3] = (x, y, self.build.ground_height(x, y) + 0.002)
+        d.qpos[q : q + 3] = (x, y, self.build.ground_height(x, y))
         d.qpos[q + 3 : q + 7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
         mujoco.mj_forward(m, d)
         self._target = (0.0, 0.0)
@@ -249,7 +251,9 @@ class World:
     def _update_ctrl(self, now: float) -> None:
         if now - self._last_cmd > self._watchdog:
             if not self._watchdog_tripped and self._last_cmd > -math.inf:
-                log.info("base watchdog: no cmd_vel for %.3f s at t=%.3f, stopping", now - self._last_cmd, now)
+                log.info(
+                    "base watchdog: no cmd_vel for %.3f s at t=%.3f, stopping", now - self._last_cmd, now
+                )
             self._watchdog_tripped = self._last_cmd > -math.inf
             tv, tw = 0.0, 0.0
         else:
@@ -284,6 +288,8 @@ class World:
             self._imu_acc = np.zeros((n, 3))
         sd = d.sensordata
         ga, aa = self._gyro_adr, self._acc_adr
+        self._acc_ds = 0.0
+        self._acc_dth = 0.0
         for k in range(n):
             t0 = d.time
             self._update_ctrl(t0)
@@ -296,6 +302,8 @@ class World:
             self._scan_contacts(t0)
             self._integrate_odometry()
         self._imu_n = n if self.params.record_imu else 0
+        # Twist over the whole step() call: one 2 ms step of a quantized encoder is too coarse.
+        self._odom_vw = (self._acc_ds / (n * self._dt), self._acc_dth / (n * self._dt))
         return n
 
     # ------------------------------------------------------------------------------------------
@@ -320,10 +328,11 @@ class World:
         o[0] += ds * math.cos(mid)
         o[1] += ds * math.sin(mid)
         o[2] = _wrap(o[2] + dth)
-        self._odom_vw = (ds / self._dt, dth / self._dt)
+        self._acc_ds += ds
+        self._acc_dth += dth
 
     def odometry(self) -> Odometry:
-        """Wheel-encoder odometry (never ground truth); the twist is over the last physics step."""
+        """Wheel-encoder odometry (never ground truth); the twist is averaged over the last ``step``."""
         x, y, yaw = self._odom
         return Odometry(float(self.data.time), x, y, yaw, *self._odom_vw)
 
@@ -418,14 +427,13 @@ class World:
     def docking_state(self) -> DockingState:
         """Plate contacts and the error to the docked pose; success per ARCHITECTURE (5 cm, 5 deg)."""
         d = self.data
-        con = d.contact
-        g = con.geom[: d.ncon]
-        dist = con.dist[: d.ncon]
         tol = self.params.plate_touch_tolerance_m
         touching = {}
+        fromto = np.zeros(6)
         for side, (rg, dg) in self._plates.items():
-            hit = ((g[:, 0] == rg) & (g[:, 1] == dg)) | ((g[:, 0] == dg) & (g[:, 1] == rg))
-            touching[side] = bool(np.any(hit & (dist <= tol)))
+            # Signed distance from the current kinematics (no contact margin needed; see model.py).
+            dist = mujoco.mj_geomDistance(self.model, d, rg, dg, 0.05, fromto)
+            touching[side] = bool(dist <= tol)
         gt = self.ground_truth()
         dx, dy, dyaw = self.build.docked_pose()
         pos_err = math.hypot(gt.x - dx, gt.y - dy)
@@ -459,8 +467,6 @@ class World:
         b = self.build
         x, y, yaw = pose
         hx, hy = self.robot.footprint_half_extents
-        from cosim.scenes import Footprint, rects_overlap
-
         fp = Footprint("robot", x, y, yaw, hx, hy)
         if not b.in_room(fp.corners(), margin=clearance):
             return False
@@ -494,7 +500,9 @@ class World:
             val = start_spec[key] if isinstance(start_spec, Mapping) else getattr(start_spec, key)
             lo, hi = (val, val) if isinstance(val, (int, float)) else (val[0], val[1])
             if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-                raise ValueError(f"sample_start: robot.start.{key} must be [lo, hi] with lo <= hi, got {val!r}")
+                raise ValueError(
+                    f"sample_start: robot.start.{key} must be [lo, hi] with lo <= hi, got {val!r}"
+                )
             ranges[key] = (float(lo), float(hi))
         ox, oy, oyaw = self.build.dock_pose
         for _ in range(max_tries):
@@ -603,12 +611,14 @@ class World:
         }
 
     @staticmethod
-    def apply_render_state(model: mujoco.MjModel, data: mujoco.MjData, state: Mapping[str, np.ndarray]) -> None:
+    def apply_render_state(
+        model: mujoco.MjModel, data: mujoco.MjData, state: Mapping[str, np.ndarray]
+    ) -> None:
         """Apply :meth:`render_state` output to another process's copy of the same scene."""
         if state["qpos"].shape != data.qpos.shape:
             raise ValueError(
-                f"apply_render_state: qpos has {state['qpos'].shape[0]} values, model has {data.qpos.shape[0]}"
-                " (was the same scene built?)"
+                f"apply_render_state: qpos has {state['qpos'].shape[0]} values, "
+                f"model has {data.qpos.shape[0]} (was the same scene built?)"
             )
         data.time = float(state["time"][0])
         data.qpos[:] = state["qpos"]

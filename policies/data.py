@@ -275,7 +275,9 @@ def encode_sample(sample: Sample, rgb_codec: str = "png", jpeg_quality: int = 95
         "rgb": rgb_buf,
         "depth": _png(sample.depth, png_level),
         # an empty map (no occupancy information, e.g. some real recordings) is stored as 0 bytes
-        "obstacle_map": _png(sample.obstacle_map, png_level) if sample.obstacle_map.size else np.zeros(0, np.uint8),
+        "obstacle_map": _png(sample.obstacle_map, png_level)
+        if sample.obstacle_map.size
+        else np.zeros(0, np.uint8),
         "scalars": np.frombuffer(json.dumps(scalars).encode(), dtype=np.uint8),
         "meta": np.frombuffer(json.dumps(sample.meta, sort_keys=True).encode(), dtype=np.uint8),
     }

@@ -56,6 +56,11 @@ def test_round_trip_bit_exact(tmp_path):
     with D.ShardWriter(tmp_path / "b") as w:
         w.add(0, s, "train")
     assert np.array_equal(D.DatasetReader(tmp_path / "b").sample(0).depth, s.depth)
+    # a recording without occupancy information keeps its empty map
+    s.obstacle_map = np.zeros((0, 0), np.uint8)
+    with D.ShardWriter(tmp_path / "c") as w:
+        w.add(0, s, "train")
+    assert D.DatasetReader(tmp_path / "c").sample(0).obstacle_map.shape == (0, 0)
 
 
 def test_jpeg_colour_is_lossy_but_depth_stays_exact(tmp_path):

@@ -118,7 +118,10 @@ def test_uncertainty_matches_finite_differences_and_cache():
     plus, minus = depth.clone(), depth.clone()
     plus[0, v, u] += h
     minus[0, v, u] -= h
-    fd = (bp(plus, scale, K, torch.eye(4)[None])["pts_cam"][0, i] - bp(minus, scale, K, torch.eye(4)[None])["pts_cam"][0, i]) / (2 * h)
+    fd = (
+        bp(plus, scale, K, torch.eye(4)[None])["pts_cam"][0, i]
+        - bp(minus, scale, K, torch.eye(4)[None])["pts_cam"][0, i]
+    ) / (2 * h)
     torch.testing.assert_close(J[i], fd, rtol=1e-3, atol=1e-9)
     # Sigma = J sigma_d^2 J^T; its trace drives the pooling weight
     cov = point_covariance(out["J"], out["sigma_raw"])[0, i]

@@ -64,9 +64,13 @@ def test_scene_builds_for_20_seeds_with_free_start_and_reachable_dock(scene):
 def test_sampler_rejects_impossible_spec_with_a_clear_error():
     world = World(build_scene("study", 0, {"clutter": 0}))
     with pytest.raises(ValueError, match="study"):
-        world.sample_start({"distance_m": [30, 40], "bearing_deg": 0, "heading_deg": 0}, np.random.default_rng(0), 50)
+        world.sample_start(
+            {"distance_m": [30, 40], "bearing_deg": 0, "heading_deg": 0}, np.random.default_rng(0), 50
+        )
     with pytest.raises(ValueError, match="distance_m"):
-        world.sample_start({"distance_m": [3, 1], "bearing_deg": 0, "heading_deg": 0}, np.random.default_rng(0))
+        world.sample_start(
+            {"distance_m": [3, 1], "bearing_deg": 0, "heading_deg": 0}, np.random.default_rng(0)
+        )
 
 
 def test_unknown_scene_names_the_choices():

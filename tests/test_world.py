@@ -37,6 +37,9 @@ def test_drives_2m_straight_within_2_percent_and_odometry_agrees():
     odo = w.odometry()
     assert math.hypot(odo.x, odo.y) == pytest.approx(dist, rel=0.01)  # no skid when driving straight
     assert abs(odo.yaw) < math.radians(0.5) and abs(gt.yaw) < math.radians(0.5)
+    w.set_cmd(0.5, 0.0)
+    _drive(w, 0.5, 0.0, 1.0)
+    assert w.odometry().v == pytest.approx(w.ground_truth().v, abs=0.03)  # encoder speed, 20 ms window
 
 
 def test_in_place_rotation_tracks_command_within_measured_slip_and_odometry_drifts():
@@ -49,12 +52,19 @@ def test_in_place_rotation_tracks_command_within_measured_slip_and_odometry_drif
         w.set_cmd(0.0, 1.0)
         w.step(CTRL)
         rates.append(w.ground_truth().w)
-    # The firmware uses the geometric track, so the robot turns 1/factor as fast as commanded.
-    assert np.mean(rates) == pytest.approx(1.0 / factor, rel=0.15)
+    # The firmware turns (v, w) into wheel speeds with cmd_track_factor x the geometric track; the
+    # floor needs `factor` x, so the robot turns cmd_factor / factor as fast as commanded.
+    cmd_factor = w.robot.skid_cmd_track_factor
+    assert np.mean(rates) == pytest.approx(cmd_factor / factor, rel=0.15)
     true_turn = math.atan2(math.sin(w.ground_truth().yaw - yaw0), math.cos(w.ground_truth().yaw - yaw0))
     odo_turn = w.odometry().yaw - odo0
     odo_turn = math.atan2(math.sin(odo_turn), math.cos(odo_turn))
-    assert odo_turn > 1.5 * true_turn > 0  # encoder odometry over-reports rotation when skidding
+    # Encoder odometry uses odom_track_factor x the geometric track: it over-reports rotation.
+    # (The effective track grows with wheel speed, 2.08 at 1 rad/s command to ~2.4 here, so only a
+    # lower bound is fixed: at least the ratio of the nominal factors.)
+    over = factor / w.robot.skid_odom_track_factor
+    assert over > 1.05
+    assert odo_turn > over * true_turn > 0
 
 
 def test_measured_effective_track_factor_matches_params():
@@ -138,12 +148,18 @@ def test_driving_into_dock_at_speed_records_a_dock_body_collision():
     build = build_scene("study", 1, {"clutter": 0})
     w = World(build)
     ox, oy, oyaw = build.dock_pose
-    # Off-centre so the chassis (not the plates) hits the housing.
-    px, py = build.dock_frame_point(1.3, 0.15)
+    for lateral, hit in ((0.0, "dock_contact"), (0.35, "dock_body")):  # plates head-on; housing off-centre
+        px, py = build.dock_frame_point(1.3, lateral)
+        w.reset((px, py, oyaw + math.pi))
+        _drive(w, 0.8, 0.0, 2.5)
+        hits = [c for c in w.collisions() if c.geom.startswith(hit)]
+        assert hits and hits[0].speed_mps > w.params.dock_bump_speed_mps, (lateral, w.collisions())
+    # A slow, straight approach onto the plates docks without any collision.
+    px, py = build.dock_frame_point(0.6, 0.0)
     w.reset((px, py, oyaw + math.pi))
-    _drive(w, 0.8, 0.0, 2.5)
-    hits = [c for c in w.collisions() if c.geom.startswith("dock_body")]
-    assert hits and hits[0].speed_mps > w.params.dock_bump_speed_mps
+    _drive(w, 0.05, 0.0, 6.5)
+    assert w.collisions() == []
+    assert w.docking_state().success
 
 
 def test_fault_obstacle_is_hit_and_named_and_lights_change():

@@ -28,7 +28,9 @@ from policies.dvdp.modeling_dvdp import StreamInputs, farthest_point_sample, gat
 
 
 def conv3(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv3d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm3d(cout), nn.ReLU(inplace=True))
+    return nn.Sequential(
+        nn.Conv3d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm3d(cout), nn.ReLU(inplace=True)
+    )
 
 
 class Res3(nn.Module):
@@ -69,12 +71,16 @@ class AnyGraspEncoder(nn.Module):
     def __init__(self, cfg):
         super().__init__()
         if any(g % 4 for g in cfg.voxel_grid):
-            raise ValueError(f"DVDPConfig.voxel_grid={cfg.voxel_grid} must be divisible by 4 (two downsamplings)")
+            raise ValueError(
+                f"DVDPConfig.voxel_grid={cfg.voxel_grid} must be divisible by 4 (two downsamplings)"
+            )
         self.grid = tuple(int(g) for g in cfg.voxel_grid)
         lo = torch.tensor(cfg.voxel_bounds_m[0::2], dtype=torch.float32)
         hi = torch.tensor(cfg.voxel_bounds_m[1::2], dtype=torch.float32)
         self.register_buffer("lo", lo, persistent=False)
-        self.register_buffer("cell", (hi - lo) / torch.tensor(self.grid, dtype=torch.float32), persistent=False)
+        self.register_buffer(
+            "cell", (hi - lo) / torch.tensor(self.grid, dtype=torch.float32), persistent=False
+        )
         self.seeds = cfg.seed_points
         self.unet = DenseUNet3D(5, cfg.voxel_widths)
         self.pos_emb = mlp([3, 64, cfg.d_model])

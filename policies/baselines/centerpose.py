@@ -11,7 +11,6 @@ convolutions are plain 3x3 convolutions, as in the DVDP trunk.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from policies.dvdp.modeling_dvdp import DLASeg, StreamInputs, adaptive_pool

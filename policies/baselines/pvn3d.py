@@ -28,7 +28,11 @@ from .resnet import ResNetPSP
 
 def sample_pixels(fmap: Tensor, uv: Tensor) -> Tensor:
     """Bilinear features at normalised pixels: fmap (B,C,h,w), uv (B,M,2) in [-1,1] -> (B,M,C)."""
-    return F.grid_sample(fmap, uv[:, :, None, :], mode="bilinear", align_corners=False).squeeze(-1).transpose(1, 2)
+    return (
+        F.grid_sample(fmap, uv[:, :, None, :], mode="bilinear", align_corners=False)
+        .squeeze(-1)
+        .transpose(1, 2)
+    )
 
 
 class DenseFusion(nn.Module):
@@ -46,7 +50,9 @@ class DenseFusion(nn.Module):
         e1 = torch.cat([r1, g1], -1)  # (B,M,d)
         e2 = torch.cat([F.relu(self.r2(r1)), F.relu(self.g2(g1))], -1)  # (B,M,2d)
         m = valid[..., None].to(e2.dtype)
-        g = (F.relu(self.glob(e2)) * m).sum(1, keepdim=True) / m.sum(1, keepdim=True).clamp_min(1.0)  # (B,1,2d)
+        g = (F.relu(self.glob(e2)) * m).sum(1, keepdim=True) / m.sum(1, keepdim=True).clamp_min(
+            1.0
+        )  # (B,1,2d)
         return self.out(torch.cat([e1, e2, g.expand(-1, e1.shape[1], -1)], -1))  # (B,M,d)
 
 

@@ -23,7 +23,8 @@ class _Stage(nn.Module):
             else None
         )
         self.blocks = nn.ModuleList(
-            [BasicBlock(cin, cout, stride, dilation)] + [BasicBlock(cout, cout, 1, dilation) for _ in range(blocks - 1)]
+            [BasicBlock(cin, cout, stride, dilation)]
+            + [BasicBlock(cout, cout, 1, dilation) for _ in range(blocks - 1)]
         )
 
     def forward(self, x: Tensor) -> Tensor:
@@ -36,7 +37,9 @@ class _Stage(nn.Module):
 class ResNetPSP(nn.Module):
     """(B,3,S,S) -> PSP features (B, psp_dim, S/8, S/8) and the PSP cells' global vector."""
 
-    def __init__(self, blocks: tuple[int, ...], width: int, psp_dim: int, bins: tuple[int, ...] = (1, 2, 3, 6)):
+    def __init__(
+        self, blocks: tuple[int, ...], width: int, psp_dim: int, bins: tuple[int, ...] = (1, 2, 3, 6)
+    ):
         super().__init__()
         w = width
         self.stem = nn.Sequential(conv_bn_relu(3, w, 7, stride=2), nn.MaxPool2d(3, 2, 1))  # stride 4

@@ -457,7 +457,8 @@ class DwaController:
             + p.w_obstacle * obstacle_cost
         )
         info["mode"] = "translate"
-        if not np.any(admissible):
+        moving = (np.abs(V) > 1e-3) | (np.abs(W) > 1e-3)
+        if not np.any(admissible & moving):  # standing still is the only safe option
             info.update(mode="blocked", blocked=True)
             return (*self._brake(v0, w0), info)
         cost = np.where(admissible, cost, np.inf)

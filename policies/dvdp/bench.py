@@ -81,7 +81,9 @@ def bench_policy(
             with torch.no_grad():
                 if trunk_key not in out["trunks"]:
                     trunk = DLASeg(cfg.dla_levels, cfg.dla_channels).eval()
-                    x = torch.randn(1, 3, cfg.input_size, cfg.input_size, generator=torch.Generator().manual_seed(seed))
+                    x = torch.randn(
+                        1, 3, cfg.input_size, cfg.input_size, generator=torch.Generator().manual_seed(seed)
+                    )
                     out["trunks"][trunk_key] = {
                         "params": sum(p.numel() for p in trunk.parameters()),
                         "flops": count_flops(lambda t=trunk, x=x: t(x)),
@@ -90,15 +92,15 @@ def bench_policy(
                 trunk_ms = out["trunks"][trunk_key]["eager_fp32"]["median_ms"]
                 r: dict[str, Any] = {
                     "params": sum(p.numel() for p in model.parameters()),
-                    "flops": count_flops(lambda: model.predict(batch)),
+                    "flops": count_flops(lambda m=model, b=batch: m.predict(b)),
                     "input_size": cfg.input_size,
                     "trunk": trunk_key,
-                    "eager_fp32": _time(lambda: model.predict(batch), repeats, warmup),
+                    "eager_fp32": _time(lambda m=model, b=batch: m.predict(b), repeats, warmup),
                 }
                 if channels_last:
                     model.to(memory_format=torch.channels_last)
                     model.channels_last_input = True
-                    r["channels_last"] = _time(lambda: model.predict(batch), repeats, warmup)
+                    r["channels_last"] = _time(lambda m=model, b=batch: m.predict(b), repeats, warmup)
                     model.to(memory_format=torch.contiguous_format)
                     model.channels_last_input = False
             if onnx:
@@ -109,7 +111,7 @@ def bench_policy(
                     path = export_onnx(model, Path(tmp) / f"{name}.onnx", batch)
                     sess = onnx_session(path, threads)
                     r["onnx_export_s"] = time.perf_counter() - t0
-                    r["onnxruntime"] = _time(lambda s=sess: run_onnx(s, batch), repeats, warmup)
+                    r["onnxruntime"] = _time(lambda s=sess, b=batch: run_onnx(s, b), repeats, warmup)
                     with torch.no_grad():
                         ref = model.predict(batch)
                     got = run_onnx(sess, batch)

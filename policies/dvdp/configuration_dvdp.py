@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 ENCODERS = ("dvdp", "centerpose", "anygrasp", "pvn3d", "hoang")
@@ -219,7 +219,7 @@ def config_from_dict(d: dict[str, Any]) -> DVDPConfig:
     missing = sorted(set(known) - set(d))
     if unknown or missing:
         raise ConfigMismatchError(
-            "config does not match the code (unknown: %s; missing: %s)" % (unknown, missing),
+            f"config does not match the code (unknown: {unknown}; missing: {missing})",
             unknown + missing,
         )
     name = d["model"]
@@ -229,7 +229,9 @@ def config_from_dict(d: dict[str, Any]) -> DVDPConfig:
     try:
         cfg.validate()
     except ValueError as exc:
-        raise ConfigMismatchError(str(exc), [f for f in known if f"DVDPConfig.{f}" in str(exc)] or ["?"]) from exc
+        raise ConfigMismatchError(
+            str(exc), [f for f in known if f"DVDPConfig.{f}" in str(exc)] or ["?"]
+        ) from exc
     return cfg
 
 
@@ -238,7 +240,6 @@ __all__ = [
     "DVDPConfig",
     "config_from_dict",
     "config_to_dict",
-    "field",
     "get_config",
     "list_models",
     "register_model",

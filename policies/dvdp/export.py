@@ -37,8 +37,12 @@ class InferenceGraph(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, rgb: Tensor, depth: Tensor, depth_scale: Tensor, K: Tensor, T: Tensor) -> tuple[Tensor, Tensor]:
-        out = self.model.predict({"rgb": rgb, "depth": depth, "depth_scale": depth_scale, "K": K, "T_base_camera": T})
+    def forward(
+        self, rgb: Tensor, depth: Tensor, depth_scale: Tensor, K: Tensor, T: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        out = self.model.predict(
+            {"rgb": rgb, "depth": depth, "depth_scale": depth_scale, "K": K, "T_base_camera": T}
+        )
         return out["xy"], out["cs"]
 
 
@@ -61,7 +65,11 @@ def example_inputs(batch: dict[str, Tensor]) -> tuple[Tensor, ...]:
 
 
 def export_onnx(
-    model: DockingPathModel, path: str | Path, batch: dict[str, Tensor], opset: int = 17, constant_folding: bool = True
+    model: DockingPathModel,
+    path: str | Path,
+    batch: dict[str, Tensor],
+    opset: int = 17,
+    constant_folding: bool = True,
 ) -> Path:
     """Trace ``model.predict`` on ``batch`` (its shapes are baked in) and write ``path``.
 

@@ -114,7 +114,9 @@ class Root(nn.Module):
 class Tree(nn.Module):
     """Hierarchical deep aggregation tree of DLA (Yu et al. 2018), levels >= 1."""
 
-    def __init__(self, levels: int, cin: int, cout: int, stride: int = 1, level_root: bool = False, root_dim: int = 0):
+    def __init__(
+        self, levels: int, cin: int, cout: int, stride: int = 1, level_root: bool = False, root_dim: int = 0
+    ):
         super().__init__()
         if root_dim == 0:
             root_dim = 2 * cout
@@ -134,7 +136,9 @@ class Tree(nn.Module):
             nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout)) if cin != cout else None
         )
 
-    def forward(self, x: Tensor, residual: Tensor | None = None, children: list[Tensor] | None = None) -> Tensor:
+    def forward(
+        self, x: Tensor, residual: Tensor | None = None, children: list[Tensor] | None = None
+    ) -> Tensor:
         children = [] if children is None else children
         bottom = self.downsample(x) if self.downsample is not None else x
         residual = self.project(bottom) if self.project is not None else bottom
@@ -306,7 +310,9 @@ class FAP(nn.Module):
     def __init__(self, cfg: DVDPConfig, cin: int):
         super().__init__()
         self.ppm = PPMCells(cin, cfg.ppm_bins, cfg.fap_dim)
-        self.mlp = nn.Sequential(nn.Linear(cfg.fap_dim, cfg.z_dim), nn.ReLU(), nn.Linear(cfg.z_dim, cfg.z_dim))
+        self.mlp = nn.Sequential(
+            nn.Linear(cfg.fap_dim, cfg.z_dim), nn.ReLU(), nn.Linear(cfg.z_dim, cfg.z_dim)
+        )
 
     def forward(self, f_dla: Tensor) -> tuple[list[Tensor], Tensor, Tensor]:
         cells = self.ppm(f_dla)  # [(B,512,b,b)]
@@ -496,7 +502,9 @@ def ball_query(xyz: Tensor, centres: Tensor, radius: float, k: int, valid: Tenso
 class SetAbstraction(nn.Module):
     """PointNet++ SSG set abstraction with uncertainty-aware max pooling."""
 
-    def __init__(self, npoint: int, radius: float, nsample: int, cin: int, mlp: tuple[int, ...], weighted: bool):
+    def __init__(
+        self, npoint: int, radius: float, nsample: int, cin: int, mlp: tuple[int, ...], weighted: bool
+    ):
         super().__init__()
         self.npoint, self.radius, self.nsample, self.weighted = npoint, radius, nsample, weighted
         layers: list[nn.Module] = []
@@ -541,7 +549,9 @@ class PointNet2(nn.Module):
     def forward(self, pc: dict[str, Tensor]) -> dict[str, Tensor]:
         if pc["pts"].shape[1] > self.fps_points:
             idx = farthest_point_sample(pc["pts"], self.fps_points, pc["valid"])
-            pc = {k: gather_points(v, idx) for k, v in pc.items() if k in ("pts", "valid", "w", "uv", "pts_cam")}
+            pc = {
+                k: gather_points(v, idx) for k, v in pc.items() if k in ("pts", "valid", "w", "uv", "pts_cam")
+            }
         for sa in self.sas:
             pc = sa(pc)
         return pc
@@ -689,7 +699,9 @@ class PathDecoder(nn.Module):
         self.inp = nn.Linear(2, d)
         self.pos = nn.Parameter(torch.randn(self.T, d) * 0.02)
         self.queries = None if self.autoregressive else nn.Parameter(torch.randn(self.T, d) * 0.02)
-        self.layers = nn.ModuleList(DecoderLayer(d, cfg.dec_heads, cfg.dec_ff, cfg.dropout) for _ in range(cfg.dec_layers))
+        self.layers = nn.ModuleList(
+            DecoderLayer(d, cfg.dec_heads, cfg.dec_ff, cfg.dropout) for _ in range(cfg.dec_layers)
+        )
         self.ln_f = nn.LayerNorm(d)
         self.head = nn.Linear(d, 2)
 
@@ -706,7 +718,7 @@ class PathDecoder(nn.Module):
         return tokens
 
     def _tokens(self, prev: Tensor) -> Tensor:
-        """Queries q_1 = e_start, q_t = embed(y_{t-1}), plus positional embedding: prev (B,t-1,2) -> (B,t,d)."""
+        """Queries q_1 = e_start, q_t = embed(y_{t-1}), + positional embedding: (B,t-1,2) -> (B,t,d)."""
         B = prev.shape[0]
         start = self.start.expand(B, 1, -1)
         tok = torch.cat([start, self.inp(prev)], 1) if prev.shape[1] else start
@@ -767,7 +779,9 @@ class DockingPathModel(nn.Module):
         if rgb.dim() != 4 or rgb.shape[-1] != 3:
             raise ValueError(f"batch['rgb'] must be (B,H,W,3), got {tuple(rgb.shape)}")
         if depth.dim() != 3 or depth.shape[0] != rgb.shape[0]:
-            raise ValueError(f"batch['depth'] must be (B,H,W) with B={rgb.shape[0]}, got {tuple(depth.shape)}")
+            raise ValueError(
+                f"batch['depth'] must be (B,H,W) with B={rgb.shape[0]}, got {tuple(depth.shape)}"
+            )
         if batch["K"].shape[-2:] != (3, 3):
             raise ValueError(f"batch['K'] must be (B,3,3), got {tuple(batch['K'].shape)}")
         if targets:
@@ -790,7 +804,11 @@ class DockingPathModel(nn.Module):
                 img = img.contiguous(memory_format=torch.channels_last)
         if self.encoder.uses_depth:
             pc = self.backproject(
-                batch["depth"], batch["depth_scale"], batch["K"], batch.get("T_base_camera"), batch.get("dist_coeffs")
+                batch["depth"],
+                batch["depth_scale"],
+                batch["K"],
+                batch.get("T_base_camera"),
+                batch.get("dist_coeffs"),
             )
         return StreamInputs(img, pc)
 
@@ -811,7 +829,10 @@ class DockingPathModel(nn.Module):
         self._check(batch, targets=True)
         mem = self.encode(batch)
         xy_t, cs_t = self.targets(batch)
-        return {"xy": self.pos_decoder.teacher_forced(mem, xy_t), "cs": self.ori_decoder.teacher_forced(mem, cs_t)}
+        return {
+            "xy": self.pos_decoder.teacher_forced(mem, xy_t),
+            "cs": self.ori_decoder.teacher_forced(mem, cs_t),
+        }
 
     @staticmethod
     def targets(batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
@@ -825,7 +846,11 @@ class DockingPathModel(nn.Module):
         pos = (out["xy"] - xy_t).abs().sum(-1).mean()
         ori = (out["cs"] - cs_t).abs().sum(-1).mean()
         loss = self.cfg.loss_alpha * pos + self.cfg.loss_beta * ori
-        return loss, {"loss": float(loss.detach()), "pos_l1": float(pos.detach()), "ori_l1": float(ori.detach())}
+        return loss, {
+            "loss": float(loss.detach()),
+            "pos_l1": float(pos.detach()),
+            "ori_l1": float(ori.detach()),
+        }
 
 
 def build_model(cfg: DVDPConfig) -> DockingPathModel:

@@ -84,7 +84,12 @@ class ScoutMiniParams:
         a = self.wheels_wheelbase_m / 2
         b = self.wheels_track_m / 2
         r = self.wheels_radius_m - self.wheels_static_deflection_m / 2
-        return {"wheel_fl": (a, b, r), "wheel_fr": (a, -b, r), "wheel_rl": (-a, b, r), "wheel_rr": (-a, -b, r)}
+        return {
+            "wheel_fl": (a, b, r),
+            "wheel_fr": (a, -b, r),
+            "wheel_rl": (-a, b, r),
+            "wheel_rr": (-a, -b, r),
+        }
 
     @property
     def contact_front_x_m(self) -> float:
@@ -143,4 +148,11 @@ def load_hardware(path: Path | str = HARDWARE_PATH) -> dict[str, Any]:
         return yaml.safe_load(f)
 
 
-__all__ = ["ScoutMiniParams", "load_params", "load_params_raw", "load_hardware", "PARAMS_PATH", "HARDWARE_PATH"]
+__all__ = [
+    "ScoutMiniParams",
+    "load_params",
+    "load_params_raw",
+    "load_hardware",
+    "PARAMS_PATH",
+    "HARDWARE_PATH",
+]

@@ -1,9 +1,10 @@
 """Build the SCOUT Mini into a MuJoCo ``MjSpec`` from :class:`ScoutMiniParams`.
 
 Collision geometry is deliberately cheap so that the closed loop runs in real time on two cores:
-one box for the chassis, one sphere per tyre (one contact point each, which also gives the
-lateral scrubbing that makes skid-steer turning slip), and two thin boxes for the charging plates
-that only collide with the dock's plates. Everything else is visual (``contype = conaffinity = 0``).
+one box for the chassis, one sphere per tyre touching only the ground (one contact point each,
+which also gives the lateral scrubbing that makes skid-steer turning slip), and two thin boxes for
+the charging plates that only collide with the dock's plates. Everything else is visual
+(``contype = conaffinity = 0``).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ WHEELS = ("wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")
 # Collision bit masks shared with cosim.scenes.
 COL_WORLD = 1  # floor, walls, furniture, dock housing, chassis, tyres
 COL_PLATE = 2  # charging plates collide only with each other
+COL_GROUND = 4  # tyres touch only the ground (floor / terrain carry COL_WORLD | COL_GROUND)
 
 VISUAL_GROUP = 2  # robot visual geoms
 COLLISION_GROUP = 3  # robot collision geoms (hidden in the camera by default)
@@ -107,8 +109,8 @@ def add_robot(
             material="scout_body",
             density=0,
         )
-    # Charging plates: thin boxes standing proud of the front bumper. margin/gap make MuJoCo report
-    # them in data.contact from 10 mm away while the constraint acts only on actual touch.
+    # Charging plates: thin boxes standing proud of the front bumper (no margin: a margin contact
+    # would push the robot off the dock; the world measures plate distance with mj_geomDistance).
     hs = p.charging_contact_half_size_m
     for side, sign in (("l", 1.0), ("r", -1.0)):
         base.add_geom(
@@ -118,8 +120,6 @@ def add_robot(
             pos=[p.charging_contact_x_m, sign * p.charging_contact_y_m, p.charging_contact_z_m],
             contype=COL_PLATE,
             conaffinity=COL_PLATE,
-            margin=0.01,
-            gap=0.01,
             group=VISUAL_GROUP,
             material="scout_plate",
             density=0,
@@ -184,8 +184,8 @@ def add_robot(
             name=f"{name}_tyre",
             type=mujoco.mjtGeom.mjGEOM_SPHERE,
             size=[r + p.wheels_static_deflection_m / 2, 0, 0],
-            contype=COL_WORLD,
-            conaffinity=COL_WORLD,
+            contype=COL_GROUND,
+            conaffinity=COL_GROUND,
             condim=3,
             priority=1,
             friction=[p.wheels_friction, 0.005, 0.0001],
@@ -242,8 +242,8 @@ def build_robot_spec(params: ScoutMiniParams | None = None, timestep: float = 0.
         name="floor",
         type=mujoco.mjtGeom.mjGEOM_PLANE,
         size=[20, 20, 0.1],
-        contype=COL_WORLD,
-        conaffinity=COL_WORLD,
+        contype=COL_WORLD | COL_GROUND,
+        conaffinity=COL_WORLD | COL_GROUND,
         rgba=[0.6, 0.6, 0.6, 1],
     )
     spec.worldbody.add_light(name="sun", pos=[0, 0, 5], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])

@@ -50,9 +50,9 @@ skid:
   # Track the emulated base firmware uses to turn (v, w) into wheel speeds. 1.0 = geometric track,
   # as a firmware that does not know the floor; the robot then turns slower than commanded, by
   # 1 / effective_track_factor, exactly as a real skid-steer base does.
-  cmd_track_factor: {value: 1.0, source: "choice: raw firmware kinematics", verified: false}
+  cmd_track_factor: {value: 2.08, source: "choice: firmware compensates the measured effective track (so the commanded yaw rate is achieved on this floor; the lead chose this so closed loops are not dominated by a 2x turn-rate error)", verified: false}
   # Track the wheel odometry uses (raw encoder odometry, geometric): rotation is over-reported.
-  odom_track_factor: {value: 1.0, source: "choice: raw encoder odometry", verified: false}
+  odom_track_factor: {value: 1.9, source: "choice: odometry calibrated with a slightly wrong track (a typical hand calibration); rotation is over-reported by ~9 % when skidding, which the EKF corrects with the gyro", verified: false}
 sensors:
   d455_x_m: {value: 0.29, source: "estimate: front of the top plate, lens just behind the bumper line", verified: false}
   d455_y_m: {value: 0.0, source: "estimate: centred", verified: false}

@@ -7,3 +7,5 @@ string phase
 string result_code
 string message
 uint32 retries
+# incremented when the controller wants a (new) plan, e.g. after backing off
+uint32 plan_request

@@ -1,0 +1,366 @@
+"""The world process: MuJoCo physics, the emulated SCOUT base, sim time, episodes, faults.
+
+The world is the lockstep master (it owns sim time). Per tick it applies the newest
+``scout/cmd_vel`` to the base (the base's own 0.5 s watchdog stops it when commands stop),
+steps physics, and publishes wheel odometry ``scout/odom``, ``sim/clock``, the render state
+``sim/state`` for the sensor processes, scoring data under ``sim/ground_truth``, and the
+*privileged* dock pose on ``scout/oracle/dock_pose`` (the one named channel through which
+the simulation leaks ground truth; only the ``expert`` policy reads it).
+
+An episode begins with a ``sim/episode`` "begin" message (scene arguments and start pose,
+so sensor processes rebuild the same scene) and a docking start request on
+``scout/dock/start``; it ends, at a deterministic tick, when the docking status reports
+``docked``/``failed`` (plus a short settle time) or at the scenario's timeout.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from bridge import messages as msgs
+from bridge.node import Input, Node, NodeIO, Output
+
+log = logging.getLogger(__name__)
+
+TICK_DT_S = 0.02  # control period of the world and the lockstep tick
+START_DELAY_S = 0.3  # docking request this long after an episode begins (sensors warm up)
+SETTLE_S = 0.5  # after docked/failed, keep simulating this long before scoring
+TRACE_PERIOD_S = 0.1
+ORACLE_PERIOD_S = 0.1
+
+
+@dataclass
+class EpisodeSpec:
+    index: int
+    seed: int
+    scene: str
+    randomize: dict[str, Any]
+    start: dict[str, Any]  # distance_m / bearing_deg / heading_deg ranges
+    timeout_s: float
+    faults: list[dict[str, Any]] = field(default_factory=list)
+    position_tol_m: float = 0.05
+    heading_tol_deg: float = 5.0
+
+    @classmethod
+    def from_scenario(cls, scenario, index: int) -> EpisodeSpec:
+        sd = scenario.to_dict()
+        return cls(
+            index=index,
+            seed=scenario.seed + index,
+            scene=scenario.world.scene,
+            randomize=sd["world"]["randomize"],
+            start=sd["robot"]["start"],
+            timeout_s=scenario.pass_.timeout_s,
+            faults=sd["faults"],
+            position_tol_m=scenario.pass_.final_position_error_m,
+            heading_tol_deg=scenario.pass_.final_heading_error_deg,
+        )
+
+
+def pack_render_state(state: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    light = np.concatenate([
+        state["light_diffuse"].reshape(-1), state["light_active"].reshape(-1).astype(np.float64),
+        state["fault_geom_size"].reshape(-1),
+    ]).astype(np.float32)
+    return {"qpos": state["qpos"], "mocap_pos": state["mocap_pos"].reshape(-1),
+            "mocap_quat": state["mocap_quat"].reshape(-1), "light": light}
+
+
+def unpack_render_state(msg: Any, template: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Inverse of :func:`pack_render_state`, shaped like the receiver's own render state."""
+    nl = template["light_diffuse"].shape[0]
+    nf = template["fault_geom_size"].shape[0]
+    light = np.asarray(msg.light, dtype=np.float64)
+    if light.shape[0] != nl * 4 + nf * 3:
+        raise ValueError(f"sim/state light block has {light.shape[0]} values, scene needs {nl * 4 + nf * 3}"
+                         " (sensor and world built different scenes?)")
+    return {
+        "time": np.array([msgs.stamp_s(msg.header)]),
+        "qpos": np.asarray(msg.qpos, dtype=np.float64),
+        "mocap_pos": np.asarray(msg.mocap_pos, dtype=np.float64).reshape(-1, 3),
+        "mocap_quat": np.asarray(msg.mocap_quat, dtype=np.float64).reshape(-1, 4),
+        "light_diffuse": light[: nl * 3].reshape(nl, 3),
+        "light_active": light[nl * 3 : nl * 4].astype(np.uint8),
+        "fault_geom_ids": template["fault_geom_ids"],
+        "fault_geom_size": light[nl * 4 :].reshape(nf, 3),
+    }
+
+
+def build_world(spec_scene: str, seed: int, randomize: dict[str, Any]):
+    from cosim.scenes import build_scene
+    from cosim.world import World
+
+    return World(build_scene(spec_scene, seed, randomize))
+
+
+def to_robot_frame(pose_xyyaw: tuple[float, float, float], ref: tuple[float, float, float]):
+    dx, dy = pose_xyyaw[0] - ref[0], pose_xyyaw[1] - ref[1]
+    c, s = math.cos(ref[2]), math.sin(ref[2])
+    yaw = math.atan2(math.sin(pose_xyyaw[2] - ref[2]), math.cos(pose_xyyaw[2] - ref[2]))
+    return (c * dx + s * dy, -s * dx + c * dy, yaw)
+
+
+class WorldNode(Node):
+    name = "world"
+    period_s = 0.0
+    inputs: ClassVar[list[Input]] = [
+        Input("cmd_vel", msgs.TWIST),
+        Input("dock/status", msgs.DOCK_STATUS),
+        Input("dock/plan", msgs.PATH),
+    ]
+    outputs: ClassVar[list[Output]] = [
+        Output("/sim/clock", msgs.CLOCK),
+        Output("/sim/state", msgs.SIM_STATE),
+        Output("/sim/ground_truth", msgs.GROUND_TRUTH),
+        Output("/sim/episode", msgs.EPISODE_CONTROL),
+        Output("/sim/events", msgs.EVENT),
+        Output("odom", msgs.ODOMETRY, qos="sensor"),
+        Output("dock/start", msgs.DOCK_COMMAND, qos="command"),
+        Output("oracle/dock_pose", msgs.POSE_STAMPED),
+    ]
+
+    def __init__(self, episodes: list[EpisodeSpec] | list[dict] | None = None, tick_dt_s: float = TICK_DT_S):
+        self.queue = [e if isinstance(e, EpisodeSpec) else EpisodeSpec(**e) for e in (episodes or [])]
+        self.tick_dt_s = tick_dt_s
+        self.world = None
+        self.episode: EpisodeSpec | None = None
+        self.results: list[dict[str, Any]] = []
+        self.finished = False
+        self.faults = None
+        self._reset_episode_state()
+
+    def _reset_episode_state(self) -> None:
+        self.t0 = 0.0
+        self.started = False
+        self.end_at: float | None = None
+        self.end_reason: str | None = None
+        self.last_status: Any = None
+        self.trace: dict[str, list] = {"t": [], "gt": [], "odom": []}
+        self.plans: list[list[list[float]]] = []
+        self.events: list[dict[str, Any]] = []
+        self.path_length = 0.0
+        self._last_xy: tuple[float, float] | None = None
+        self._next_trace = 0.0
+        self._next_oracle = 0.0
+        self.start_pose = (0.0, 0.0, 0.0)
+
+    # --- episodes ---
+
+    def begin(self, io: NodeIO, spec: EpisodeSpec) -> None:
+        self.episode = spec
+        self._reset_episode_state()
+        self.world = build_world(spec.scene, spec.seed, spec.randomize)
+        rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 0xD0C]))
+        self.start_pose = self.world.sample_start(spec.start, rng)
+        self.world.reset(self.start_pose)
+        self.faults = None
+        if spec.faults:
+            from cosim.faults import WorldFaults
+            from cosim.scenario import parse_fault_list
+
+            self.faults = WorldFaults(parse_fault_list(spec.faults), self.world,
+                                      np.random.default_rng(np.random.SeedSequence([spec.seed, 0xFA17])))
+        self.t0 = io.now
+        desc = {**asdict(spec), "start_pose": list(self.start_pose), "dock_pose": list(self.world.build.dock_pose),
+                "docked_pose": list(self.world.build.docked_pose()), "t0": io.now}
+        io.publish("/sim/episode", msgs.make(msgs.EPISODE_CONTROL, header=io.now, command="begin",
+                                             episode=spec.index, seed=spec.seed, config_json=json.dumps(desc)))
+        log.info("episode %d: scene %s seed %d start %s", spec.index, spec.scene, spec.seed,
+                 tuple(round(v, 3) for v in self.start_pose))
+
+    def _finish(self, io: NodeIO) -> None:
+        w, spec = self.world, self.episode
+        ds = w.docking_state()
+        collisions = [c.geom for c in w.collisions()]
+        status = self.last_status
+        failure = None
+        success = bool(ds.success) and not collisions and self.end_reason != "timeout"
+        if not success:
+            if self.end_reason == "timeout":
+                failure = "timeout"
+            elif collisions:
+                failure = "collision"
+            elif status is not None and status.result_code not in ("", "success"):
+                failure = status.result_code
+            else:
+                failure = "not_docked"
+        result = {
+            "index": spec.index, "seed": spec.seed, "success": success,
+            "final_position_error_m": float(ds.position_error_m),
+            "final_heading_error_deg": float(math.degrees(abs(ds.heading_error_rad))),
+            "sim_time_s": round(io.now - self.t0, 6), "path_length_m": float(self.path_length),
+            "collisions": len(collisions), "failure": failure,
+            "collided_with": collisions, "plates_touching": dict(ds.plates_touching),
+            "dock_status": None if status is None else {"phase": status.phase, "result_code": status.result_code,
+                                                        "message": status.message, "retries": int(status.retries)},
+            "start_pose": list(self.start_pose), "dock_pose": list(w.build.dock_pose),
+            "trace": self.trace, "plans": self.plans, "events": self.events,
+            "obstacles": [{"center": [o.cx, o.cy], "size": [o.hx, o.hy], "yaw": o.yaw}
+                          for o in getattr(w.build, "obstacles", []) if hasattr(o, "cx")],
+            "room": list(w.build.room),
+        }
+        self.results.append(result)
+        io.publish("/sim/episode", msgs.make(msgs.EPISODE_CONTROL, header=io.now, command="end",
+                                             episode=spec.index, seed=spec.seed,
+                                             config_json=json.dumps({k: v for k, v in result.items()
+                                                                     if k not in ("trace", "plans")})))
+        log.info("episode %d done: success=%s failure=%s err=%.3f m %.1f deg", spec.index, success, failure,
+                 result["final_position_error_m"], result["final_heading_error_deg"])
+        self.episode = None
+
+    # --- per tick ---
+
+    def step(self, io: NodeIO) -> None:
+        io.publish("/sim/clock", msgs.clock(io.now))
+        if self.episode is None:
+            if not self.queue:
+                self.finished = True
+                return
+            self.begin(io, self.queue.pop(0))
+        w = self.world
+        t_ep = io.now - self.t0
+        for cmd in io.take("cmd_vel"):
+            w.set_cmd(cmd.linear.x, cmd.angular.z)
+        for st in io.take("dock/status"):
+            self.last_status = st
+            if st.phase in ("docked", "failed") and self.end_at is None and self.started:
+                self.end_at = io.now + SETTLE_S
+                self.end_reason = st.phase
+        for plan in io.take("dock/plan"):
+            xy, yaw = msgs.path_to_arrays(plan)
+            gt = w.ground_truth()
+            c, s = math.cos(gt.yaw), math.sin(gt.yaw)
+            world_xy = np.stack([gt.x + c * xy[:, 0] - s * xy[:, 1], gt.y + s * xy[:, 0] + c * xy[:, 1]], 1)
+            self.plans.append(world_xy.round(4).tolist())
+        if self.faults is not None:
+            for ev in self.faults.apply(t_ep):
+                self.events.append(ev.to_dict())
+                io.publish("/sim/events", msgs.make(msgs.EVENT, header=io.now, source="world", kind=ev.kind,
+                                                    detail_json=json.dumps(ev.to_dict())))
+        if not self.started and t_ep >= START_DELAY_S - 1e-9:
+            self.started = True
+            io.publish("dock/start", msgs.make(msgs.DOCK_COMMAND, header=io.now, command="start",
+                                               request_id=self.episode.index + 1))
+        w.step(self.tick_dt_s)
+        self._publish_state(io, t_ep)
+        if self.end_at is None and t_ep >= self.episode.timeout_s:
+            self.end_at, self.end_reason = io.now, "timeout"
+        if self.end_at is not None and io.now >= self.end_at - 1e-9:
+            self._finish(io)
+
+    def _publish_state(self, io: NodeIO, t_ep: float) -> None:
+        w = self.world
+        now = io.now + self.tick_dt_s  # state after this tick's physics
+        odom = w.odometry()
+        io.publish("odom", msgs.odometry(now, odom.x, odom.y, odom.yaw, odom.v, odom.w,
+                                         pose_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 5e-3),
+                                         twist_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 4e-3)))
+        packed = pack_render_state(w.render_state())
+        t_imu, gyro, acc = w.imu_samples()
+        imu = np.concatenate([np.asarray(t_imu).reshape(-1, 1) + (io.now - w.time + self.tick_dt_s)
+                              if len(t_imu) else np.zeros((0, 1)), np.asarray(gyro).reshape(-1, 3),
+                              np.asarray(acc).reshape(-1, 3)], axis=1) if len(t_imu) else np.zeros((0, 7))
+        io.publish("/sim/state", msgs.make(msgs.SIM_STATE, header=msgs.header(now, "world"), tick=io.tick,
+                                           episode=self.episode.index, imu_samples=imu.reshape(-1), **packed))
+        gt = w.ground_truth()
+        ds = w.docking_state()
+        if self._last_xy is not None:
+            self.path_length += math.hypot(gt.x - self._last_xy[0], gt.y - self._last_xy[1])
+        self._last_xy = (gt.x, gt.y)
+        if t_ep + 1e-9 >= self._next_trace:
+            self._next_trace += TRACE_PERIOD_S
+            self.trace["t"].append(round(t_ep, 4))
+            self.trace["gt"].append([round(gt.x, 4), round(gt.y, 4), round(gt.yaw, 4)])
+            self.trace["odom"].append([round(odom.x, 4), round(odom.y, 4), round(odom.yaw, 4)])
+            dx, dy, dyaw = w.build.dock_pose
+            io.publish("/sim/ground_truth", msgs.make(
+                msgs.GROUND_TRUTH, header=msgs.header(now, "world"), episode=self.episode.index,
+                robot_x=gt.x, robot_y=gt.y, robot_yaw=gt.yaw, dock_x=dx, dock_y=dy, dock_yaw=dyaw,
+                contact=any(ds.plates_touching.values()), docked=bool(ds.success),
+                position_error_m=float(ds.position_error_m),
+                heading_error_deg=float(math.degrees(abs(ds.heading_error_rad))),
+                collisions=[c.geom for c in w.collisions()]))
+        if t_ep + 1e-9 >= self._next_oracle:
+            self._next_oracle += ORACLE_PERIOD_S
+            rel = to_robot_frame(w.build.dock_pose, (gt.x, gt.y, gt.yaw))
+            io.publish("oracle/dock_pose", msgs.pose_stamped(now, *rel, frame_id="base_link"))
+
+    def stop(self, io: NodeIO) -> None:
+        if self.world is not None:
+            self.world.set_cmd(0.0, 0.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m cosim.world_process --scenario FILE --participants a,b --results FILE``."""
+    import argparse
+    import sys
+
+    from bridge.node import NodeRuntime
+    from bridge.process import ProcessPresence, StopFlag
+    from bridge.transport import ZenohTransport
+    from cosim.clock import LockstepMaster, ZenohBarrier
+    from cosim.scenario import ScenarioError, load_scenario
+
+    parser = argparse.ArgumentParser(description="The world process (lockstep master) of a cosim run.")
+    parser.add_argument("--scenario", required=True)
+    parser.add_argument("--episodes", type=int, default=None)
+    parser.add_argument("--first-episode", type=int, default=0)
+    parser.add_argument("--participants", default="")
+    parser.add_argument("--results", required=True, help="JSON-lines file, one line per finished episode")
+    parser.add_argument("--deadline-s", type=float, default=10.0)
+    parser.add_argument("--connect", action="append", default=[])
+    parser.add_argument("--prefix", default="")
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--log-level", default="INFO")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        scenario = load_scenario(args.scenario).with_overrides(episodes=args.episodes, seed=args.seed)
+    except ScenarioError as err:
+        log.error("%s", err)
+        return 2
+    specs = [EpisodeSpec.from_scenario(scenario, i)
+             for i in range(args.first_episode, scenario.episodes)]
+    node = WorldNode(specs)
+    stop = StopFlag()
+    stop.install_signal_handlers()
+    transport = ZenohTransport.open(args.connect, prefix=args.prefix)
+    runtime = NodeRuntime(node, transport, namespace=scenario.robot.namespace, seed=scenario.seed,
+                          lockstep=scenario.mode == "lockstep")
+    participants = [p for p in args.participants.split(",") if p]
+    barrier = ZenohBarrier(transport.session, args.prefix, participants, deadline_s=args.deadline_s)
+    presence = ProcessPresence(transport, node.name)
+    missing = barrier.wait_alive(60.0)
+    if missing:
+        log.error("participants never came up: %s", missing)
+        return 1
+    master = LockstepMaster(runtime, barrier, TICK_DT_S, realtime=scenario.mode == "realtime")
+    written = 0
+    wall0 = time.perf_counter()
+    with open(args.results, "a") as out:
+        while not node.finished and not stop.event.is_set():
+            master.step()
+            while written < len(node.results):
+                node.results[written]["wall_time_s"] = time.perf_counter() - wall0
+                out.write(json.dumps(node.results[written]) + "\n")
+                out.flush()
+                written += 1
+                wall0 = time.perf_counter()
+    runtime.shutdown()
+    barrier.close()
+    presence.close()
+    transport.close()
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

@@ -1,0 +1,382 @@
+"""Docking state machine, shaped like Nav2's docking server (opennav_docking), without transport.
+
+Phases: ``idle -> waiting_for_plan -> approach -> final_alignment -> docked | failed``, plus
+``backing_off`` between a recoverable failure and the re-plan. Each phase has a timeout;
+recoverable failures (``timeout``, ``collision_risk``, ``lost_dock``, ``no_contact``) are
+retried at most ``max_retries`` times by backing straight off to a staging pose
+``backoff_distance_m`` behind the robot and asking the policy for a new plan (the status'
+``plan_request`` counter increments). Failures are typed (:class:`Failure`); their string
+values are the ``failure`` codes of the run report, and :data:`NAV2_ERROR_CODES` maps them to
+the ``DockRobot`` action's error codes for a ROS 2 bridge.
+
+Why a pure class: ``update(now, inputs) -> (cmd, status)`` is a function of its inputs and
+its own state, so every path (timeouts, retries, cancel, stale inputs) is unit-testable with a
+simulated clock, and the controller node only moves messages in and out. The command is
+exactly ``(0.0, 0.0)`` in every phase that does not drive and in the update that leaves a
+driving phase, whatever the reason (zero velocity on every exit path).
+
+Plans arrive in the robot frame at planning time together with the odometry pose at that
+time (``Plan.origin_odom``); they are tracked in the odometry frame by the DWA controller.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import asdict, dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from policies.control.dwa import BoxRegion, DwaController, DwaParams, footprint_distance
+from policies.expert.vpg import frame_to_world
+
+log = logging.getLogger(__name__)
+
+
+class Phase(str, Enum):
+    IDLE = "idle"
+    WAITING_FOR_PLAN = "waiting_for_plan"
+    APPROACH = "approach"
+    FINAL_ALIGNMENT = "final_alignment"
+    BACKING_OFF = "backing_off"
+    DOCKED = "docked"
+    FAILED = "failed"
+
+
+class Failure(str, Enum):
+    TIMEOUT = "timeout"
+    NO_PLAN = "no_plan"
+    INVALID_PLAN = "invalid_plan"
+    COLLISION_RISK = "collision_risk"
+    LOST_DOCK = "lost_dock"
+    NO_CONTACT = "no_contact"
+    CANCELLED = "cancelled"
+    STALE_INPUTS = "stale_inputs"
+
+
+RETRYABLE = frozenset({Failure.TIMEOUT, Failure.COLLISION_RISK, Failure.LOST_DOCK, Failure.NO_CONTACT})
+
+NAV2_ERROR_CODES: dict[Failure | None, int] = {
+    None: 0,  # NONE
+    Failure.NO_PLAN: 904,  # FAILED_TO_DETECT_DOCK
+    Failure.INVALID_PLAN: 902,  # DOCK_NOT_VALID
+    Failure.LOST_DOCK: 904,  # FAILED_TO_DETECT_DOCK
+    Failure.COLLISION_RISK: 905,  # FAILED_TO_CONTROL
+    Failure.TIMEOUT: 905,  # FAILED_TO_CONTROL
+    Failure.NO_CONTACT: 906,  # FAILED_TO_CHARGE
+    Failure.STALE_INPUTS: 999,  # UNKNOWN
+    Failure.CANCELLED: 999,  # (Nav2 reports CANCELED as the goal status, not an error code)
+}
+"""Nav2 ``nav2_msgs/action/DockRobot`` error codes for each failure."""
+
+ACTIVE = (Phase.WAITING_FOR_PLAN, Phase.APPROACH, Phase.FINAL_ALIGNMENT, Phase.BACKING_OFF)
+DRIVING = (Phase.APPROACH, Phase.FINAL_ALIGNMENT, Phase.BACKING_OFF)
+
+
+@dataclass(frozen=True)
+class DockingParams:
+    """Timeouts, retries and geometry. Times in seconds of ``now`` (sim or robot time)."""
+
+    timeout_waiting_s: float = 10.0
+    timeout_approach_s: float = 90.0
+    timeout_final_s: float = 30.0
+    timeout_backoff_s: float = 15.0
+    max_retries: int = 2
+    backoff_distance_m: float = 0.4
+    backoff_speed: float = 0.1
+    stale_fail_s: float = 2.0
+    blocked_fail_s: float = 4.0
+    lost_dock_s: float = 3.0
+    contact_wait_s: float = 2.0
+    final_alignment_dist_m: float = 0.7
+    dock_ignore_dist_m: float = 1.2
+    contact_offset_m: float = 0.35
+    dock_depth_m: float = 0.4
+    dock_width_m: float = 0.6
+    dwa: DwaParams = field(default_factory=DwaParams)
+
+
+@dataclass
+class Plan:
+    """A plan as published: poses in the robot frame at planning time, plus that frame in odom."""
+
+    xy: np.ndarray
+    yaw: np.ndarray
+    origin_odom: tuple[float, float, float]
+    plan_id: int = 0
+
+
+@dataclass
+class DockingInputs:
+    """One update's inputs; ``None`` means absent or stale (the node applies staleness limits)."""
+
+    pose: tuple[float, float, float] | None = None
+    velocity: tuple[float, float] | None = None
+    obstacles_xy: np.ndarray | None = None
+    plan: Plan | None = None
+    start: bool = False
+    cancel: bool = False
+    dock_visible: bool | None = None
+    contact: bool | None = None
+    policy_failure: str | None = None
+
+
+@dataclass
+class DockingStatus:
+    phase: str
+    failure: str | None
+    retries: int
+    phase_time_s: float
+    plan_request: int
+    plan_id: int | None
+    controller_mode: str | None
+    detail: str
+    nav2_error_code: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class DockingStateMachine:
+    """See the module docstring. Not thread-safe; call from one node's step."""
+
+    def __init__(self, params: DockingParams | None = None) -> None:
+        self.params = params or DockingParams()
+        self.controller = DwaController(self.params.dwa)
+        self.phase = Phase.IDLE
+        self.failure: Failure | None = None
+        self.retries = 0
+        self.plan_request = 0
+        self.detail = ""
+        self._phase_t0 = 0.0
+        self._last_now: float | None = None
+        self._plan_xy: np.ndarray | None = None
+        self._plan_yaw: np.ndarray | None = None
+        self._plan_id: int | None = None
+        self._stale_since: float | None = None
+        self._blocked_since: float | None = None
+        self._lost_since: float | None = None
+        self._goal_since: float | None = None
+        self._backoff_from: tuple[float, float] | None = None
+        self._pending: Failure | None = None
+        self._mode: str | None = None
+
+    # ------------------------------------------------------------------ transitions
+    def _enter(self, now: float, phase: Phase, detail: str = "") -> None:
+        if phase != self.phase:
+            log.info("docking: %s -> %s %s", self.phase.value, phase.value, detail)
+        self.phase = phase
+        self._phase_t0 = now
+        self._blocked_since = self._lost_since = self._goal_since = None
+        if detail:
+            self.detail = detail
+
+    def _fail(self, now: float, failure: Failure, detail: str, pose) -> None:
+        if failure in RETRYABLE and self.retries < self.params.max_retries and pose is not None:
+            self._pending = failure
+            self._backoff_from = (pose[0], pose[1])
+            self._enter(now, Phase.BACKING_OFF, f"{failure.value}: {detail}; backing off")
+            return
+        self.failure = failure
+        self._enter(now, Phase.FAILED, f"{failure.value}: {detail}")
+
+    def _start(self, now: float) -> None:
+        self.failure = None
+        self.retries = 0
+        self._pending = None
+        self._plan_xy = self._plan_yaw = None
+        self._plan_id = None
+        self.controller.reset()
+        self.plan_request += 1
+        self._enter(now, Phase.WAITING_FOR_PLAN, "start requested")
+
+    def _accept_plan(self, plan: Plan) -> str | None:
+        xy = np.asarray(plan.xy, dtype=np.float64)
+        yaw = np.asarray(plan.yaw, dtype=np.float64)
+        if xy.ndim != 2 or xy.shape[1] != 2 or yaw.shape != (len(xy),) or len(xy) < 2:
+            return f"plan {plan.plan_id}: need xy (L>=2, 2) and yaw (L,), got {xy.shape}, {yaw.shape}"
+        if not (
+            np.all(np.isfinite(xy)) and np.all(np.isfinite(yaw)) and np.all(np.isfinite(plan.origin_odom))
+        ):
+            return f"plan {plan.plan_id}: non-finite values"
+        self._plan_xy, self._plan_yaw = frame_to_world(plan.origin_odom, xy, yaw)
+        self._plan_id = plan.plan_id
+        return None
+
+    # ------------------------------------------------------------------ main entry
+    def update(self, now: float, inputs: DockingInputs) -> tuple[tuple[float, float], DockingStatus]:
+        """Advance the machine to time ``now``; returns the velocity command and the status."""
+        if not math.isfinite(now):
+            raise ValueError(f"DockingStateMachine.update: now must be finite, got {now!r}")
+        if self._last_now is not None and now < self._last_now:
+            log.warning(
+                "docking: time went backwards (%.3f -> %.3f); restarting phase timers", self._last_now, now
+            )
+            self._phase_t0 = now
+            self._stale_since = self._blocked_since = self._lost_since = self._goal_since = None
+        self._last_now = now
+        cmd = self._update(now, inputs)
+        if self.phase not in DRIVING:
+            cmd = (0.0, 0.0)
+        return cmd, self.status(now)
+
+    def _update(self, now: float, inp: DockingInputs) -> tuple[float, float]:
+        p = self.params
+        self._mode = None
+        if inp.start and (inp.cancel is False) and self.phase not in ACTIVE:
+            self._start(now)
+        elif inp.start and self.phase in ACTIVE:
+            log.info("docking: start ignored, already %s", self.phase.value)
+        if inp.cancel and self.phase in ACTIVE:
+            self.failure = Failure.CANCELLED
+            self._enter(now, Phase.FAILED, "cancelled by request")
+            return 0.0, 0.0
+        if self.phase not in ACTIVE:
+            return 0.0, 0.0
+
+        # Staleness: stop at once, fail if it lasts.
+        need_obstacles = self.phase in DRIVING
+        stale = inp.pose is None or inp.velocity is None or (need_obstacles and inp.obstacles_xy is None)
+        if stale:
+            if self._stale_since is None:
+                self._stale_since = now
+            if now - self._stale_since > p.stale_fail_s:
+                what = "odometry" if inp.pose is None or inp.velocity is None else "lidar"
+                self.failure = Failure.STALE_INPUTS
+                self._enter(
+                    now, Phase.FAILED, f"stale_inputs: {what} silent for {now - self._stale_since:.1f} s"
+                )
+            return 0.0, 0.0
+        self._stale_since = None
+        pose, vel = inp.pose, inp.velocity
+        elapsed = now - self._phase_t0
+
+        if self.phase == Phase.WAITING_FOR_PLAN:
+            if inp.plan is not None:
+                err = self._accept_plan(inp.plan)
+                if err is not None:
+                    self.failure = Failure.INVALID_PLAN
+                    self._enter(now, Phase.FAILED, f"invalid_plan: {err}")
+                    return 0.0, 0.0
+                self.controller.reset()
+                self._enter(now, Phase.APPROACH, f"plan {inp.plan.plan_id} accepted")
+                elapsed = 0.0
+            elif elapsed > p.timeout_waiting_s:
+                why = f" (policy: {inp.policy_failure})" if inp.policy_failure else ""
+                self.failure = Failure.NO_PLAN
+                self._enter(now, Phase.FAILED, f"no_plan: none within {p.timeout_waiting_s:.0f} s{why}")
+                return 0.0, 0.0
+            else:
+                return 0.0, 0.0
+
+        if self.phase == Phase.BACKING_OFF:
+            return self._back_off(now, pose, vel, inp.obstacles_xy, elapsed)
+
+        # APPROACH / FINAL_ALIGNMENT
+        if inp.plan is not None and self.phase == Phase.APPROACH:
+            err = self._accept_plan(inp.plan)  # re-detection while approaching
+            if err is not None:
+                log.warning("docking: ignoring re-plan: %s", err)
+        timeout = p.timeout_approach_s if self.phase == Phase.APPROACH else p.timeout_final_s
+        if elapsed > timeout:
+            self._fail(now, Failure.TIMEOUT, f"{self.phase.value} exceeded {timeout:.0f} s", pose)
+            return 0.0, 0.0
+        if inp.dock_visible is False:
+            self._lost_since = now if self._lost_since is None else self._lost_since
+            if now - self._lost_since > p.lost_dock_s:
+                why = f" ({inp.policy_failure})" if inp.policy_failure else ""
+                self._fail(now, Failure.LOST_DOCK, f"dock not seen for {p.lost_dock_s:.0f} s{why}", pose)
+                return 0.0, 0.0
+        else:
+            self._lost_since = None
+
+        assert self._plan_xy is not None and self._plan_yaw is not None
+        remaining_before = self.controller.remaining_translation_m()
+        ignore = self._dock_region(pose) if remaining_before <= p.dock_ignore_dist_m else None
+        v, w, info = self.controller.compute(
+            pose, vel, self._plan_xy, self._plan_yaw, inp.obstacles_xy, ignore
+        )
+        self._mode = info.get("mode")
+        if info["goal_reached"]:
+            if inp.contact is False:
+                self._goal_since = now if self._goal_since is None else self._goal_since
+                if now - self._goal_since > p.contact_wait_s:
+                    self._fail(now, Failure.NO_CONTACT, "at the docked pose but no charging contact", pose)
+                return 0.0, 0.0
+            self._enter(now, Phase.DOCKED, "docked")
+            return 0.0, 0.0
+        if info["blocked"]:
+            self._blocked_since = now if self._blocked_since is None else self._blocked_since
+            if now - self._blocked_since > p.blocked_fail_s:
+                self._fail(now, Failure.COLLISION_RISK, f"blocked for {p.blocked_fail_s:.0f} s", pose)
+                return 0.0, 0.0
+        else:
+            self._blocked_since = None
+        if self.phase == Phase.APPROACH and info["remaining_m"] <= p.final_alignment_dist_m:
+            self._enter(now, Phase.FINAL_ALIGNMENT, "final alignment")
+        return v, w
+
+    def _dock_region(self, pose) -> BoxRegion:
+        """The dock, as a box in base_link, located from the plan's last pose (the docked pose)."""
+        p = self.params
+        gx, gy, gth = float(self._plan_xy[-1, 0]), float(self._plan_xy[-1, 1]), float(self._plan_yaw[-1])
+        front = p.dwa.footprint_length_m / 2 + p.dwa.footprint_offset_x_m
+        near, far = front - 0.02, p.contact_offset_m + p.dock_depth_m
+        mid = 0.5 * (near + far)
+        cx, cy = gx + mid * math.cos(gth), gy + mid * math.sin(gth)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        dx, dy = cx - pose[0], cy - pose[1]
+        return BoxRegion(
+            cx=c * dx + s * dy,
+            cy=-s * dx + c * dy,
+            yaw=math.remainder(gth - pose[2], 2 * math.pi),
+            half_length=0.5 * (far - near),
+            half_width=0.5 * p.dock_width_m + 0.05,
+        )
+
+    def _back_off(self, now, pose, vel, obstacles, elapsed) -> tuple[float, float]:
+        p = self.params
+        assert self._backoff_from is not None and self._pending is not None
+        travelled = math.hypot(pose[0] - self._backoff_from[0], pose[1] - self._backoff_from[1])
+        rear_blocked = False
+        if obstacles is not None and len(obstacles):
+            ign = self._dock_region(pose) if self._plan_xy is not None else None
+            pts = np.asarray(obstacles, dtype=np.float64)[:, :2]
+            if ign is not None:
+                pts = pts[~ign.contains(pts)]
+            probe = np.array([[-d, 0.0, 0.0] for d in (0.03, 0.06, 0.1)])
+            rear_blocked = float(footprint_distance(pts, probe, p.dwa).min()) <= p.dwa.clearance_margin_m
+        if travelled >= p.backoff_distance_m or rear_blocked or elapsed > p.timeout_backoff_s:
+            self.retries += 1
+            self.plan_request += 1
+            self.controller.reset()
+            why = "staging pose reached" if travelled >= p.backoff_distance_m else "back-off cut short"
+            self._enter(
+                now, Phase.WAITING_FOR_PLAN, f"retry {self.retries} after {self._pending.value} ({why})"
+            )
+            self._pending = None
+            return 0.0, 0.0
+        self._mode = "backing_off"
+        dt = p.dwa.control_period_s
+        v = max(-p.backoff_speed, vel[0] - p.dwa.acc_lin * dt)
+        return v, 0.0
+
+    def status(self, now: float | None = None) -> DockingStatus:
+        t = (now if now is not None else (self._last_now or 0.0)) - self._phase_t0
+        return DockingStatus(
+            phase=self.phase.value,
+            failure=self.failure.value if self.failure else None,
+            retries=self.retries,
+            phase_time_s=float(t),
+            plan_request=self.plan_request,
+            plan_id=self._plan_id,
+            controller_mode=self._mode,
+            detail=self.detail,
+            nav2_error_code=NAV2_ERROR_CODES[self.failure],
+        )
+
+    def stop(self) -> tuple[float, float]:
+        """What to publish on shutdown: zero velocity (the node calls this on every exit path)."""
+        return 0.0, 0.0

@@ -1,0 +1,349 @@
+"""The robot-side processes: the policy node (expert | marker | dvdp) and the controller.
+
+These run unchanged against the simulation or the real SCOUT Mini: they read only robot
+topics (camera, LiDAR, IMU, wheel odometry, docking requests) and never ``sim/**``. The
+one exception is explicit: the ``expert`` policy reads the privileged dock pose on
+``oracle/dock_pose`` (see :data:`policies.expert.vpg.PRIVILEGED_POSES_CHANNEL`); in the
+real world that channel would be a motion-capture system or does not exist.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections import deque
+from typing import Any, ClassVar
+
+import numpy as np
+
+from bridge import messages as msgs
+from bridge.node import Input, Node, NodeIO, Output
+
+log = logging.getLogger(__name__)
+
+ORACLE_TOPIC = "oracle/dock_pose"
+CAMERA_TOPICS = {
+    "color": "camera/color/image_raw",
+    "info": "camera/color/camera_info",
+    "depth": "camera/aligned_depth_to_color/image_raw",
+}
+DEFAULT_CONTACT_OFFSET_M = 0.326  # base_link -> dock mouth when docked (robot + dock geometry)
+# D455 optical frame -> base_link of the SCOUT Mini mount, used when no extrinsic is given.
+DEFAULT_T_BASE_CAMERA = [[0.0, 0.0, 1.0, 0.31], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.22], [0.0, 0.0, 0.0, 1.0]]
+
+
+def _pose_at(history: deque, t: float) -> tuple[float, float, float] | None:
+    """Odometry pose nearest to time ``t`` from a (t, pose) history."""
+    if not history:
+        return None
+    best = min(history, key=lambda item: abs(item[0] - t))
+    return best[1]
+
+
+class PolicyNode(Node):
+    """Plans the docking path on a start request and publishes it on ``dock/plan``."""
+
+    name = "policy"
+    period_s = 0.04
+    outputs: ClassVar[list[Output]] = [
+        Output("dock/plan", msgs.PATH),
+        Output("dock/policy_event", msgs.STRING),
+    ]
+
+    def __init__(
+        self,
+        policy: str = "expert",
+        contact_offset_m: float = DEFAULT_CONTACT_OFFSET_M,
+        T_base_camera: list[list[float]] | None = None,
+        policy_args: dict[str, Any] | None = None,
+    ):
+        from policies.registry import get_policy_config, list_policies
+
+        if policy not in list_policies():
+            raise ValueError(f"unknown policy {policy!r}; registered: {list_policies()}")
+        self.policy = policy
+        self.contact_offset_m = float(contact_offset_m)
+        self.T_base_camera = np.asarray(T_base_camera or DEFAULT_T_BASE_CAMERA, dtype=np.float64)
+        args = dict(policy_args or {})
+        self.inputs = [  # type: ignore[misc]
+            Input("dock/start", msgs.DOCK_COMMAND, queue_size=4),
+            Input("dock/status", msgs.DOCK_STATUS, staleness_s=1.0),
+            Input("odometry/filtered", msgs.ODOMETRY, staleness_s=0.5, queue_size=64),
+        ]
+        if policy == "expert":
+            self.inputs.append(Input(ORACLE_TOPIC, msgs.POSE_STAMPED, staleness_s=0.5))
+        else:
+            self.inputs += [
+                Input(CAMERA_TOPICS["color"], msgs.IMAGE, staleness_s=0.5, queue_size=1),
+                Input(CAMERA_TOPICS["info"], msgs.CAMERA_INFO, staleness_s=1.0, queue_size=1),
+                Input(CAMERA_TOPICS["depth"], msgs.IMAGE, staleness_s=0.5, queue_size=1),
+            ]
+        self.model = None
+        if policy == "expert":
+            self.config = get_policy_config("expert", contact_offset_m=self.contact_offset_m,
+                                            **{k: v for k, v in args.items() if k != "ckpt"})
+        elif policy == "marker":
+            from policies.marker import MarkerConfig, MarkerPolicy
+
+            cfg = get_policy_config("marker", contact_offset_m=self.contact_offset_m, **args)
+            self.marker = MarkerPolicy(cfg if isinstance(cfg, MarkerConfig) else MarkerConfig())
+        else:
+            ckpt = args.get("ckpt")
+            if not ckpt:
+                raise ValueError(f"policy {policy!r} needs policy_args.ckpt (a checkpoint from `cosim train`)")
+            from policies.evaluate import load_checkpoint
+
+            self.model, self.model_cfg = load_checkpoint(ckpt)
+            self.model.eval()
+        self.request_id: int | None = None
+        self.planned_for_request: tuple[int, int] | None = None
+        self.odom_history: deque = deque(maxlen=200)
+        self.plan_count = 0
+
+    def _event(self, io: NodeIO, **info: Any) -> None:
+        io.publish("dock/policy_event", msgs.string(json.dumps(info)))
+
+    def step(self, io: NodeIO) -> None:
+        for od in io.take("odometry/filtered"):
+            x, y, yaw, _, _ = msgs.odometry_to_tuple(od)
+            self.odom_history.append((msgs.stamp_s(od.header), (x, y, yaw)))
+        for cmd in io.take("dock/start"):
+            if cmd.command == "start" and cmd.request_id != self.request_id:
+                self.request_id = int(cmd.request_id)
+                self.planned_for_request = None
+                if self.policy == "marker":
+                    self.marker.reset()
+            elif cmd.command == "cancel":
+                self.request_id = None
+        if self.request_id is None:
+            return
+        status = io.latest("dock/status")
+        plan_request = int(status.plan_request) if status is not None else 1
+        if status is not None and status.phase in ("docked", "failed", "idle"):
+            return
+        wanted = (self.request_id, plan_request)
+        if self.policy == "marker":
+            self._step_marker(io, wanted)
+        elif self.planned_for_request != wanted:
+            planned = self._plan_expert(io) if self.policy == "expert" else self._plan_learned(io)
+            if planned:
+                self.planned_for_request = wanted
+
+    def _publish_plan(self, io: NodeIO, stamp: float, xy: np.ndarray, yaw: np.ndarray) -> None:
+        self.plan_count += 1
+        io.publish("dock/plan", msgs.path_from_arrays(stamp, xy, yaw, "base_link"))
+
+    def _plan_expert(self, io: NodeIO) -> bool:
+        from policies.expert.vpg import plan_vpg
+
+        item = io.latest_with_time(ORACLE_TOPIC)
+        if item is None:
+            return False
+        msg, stamp = item
+        dock = (msg.pose.position.x, msg.pose.position.y, msgs.yaw_from_quat(msg.pose.orientation))
+        xy, yaw = plan_vpg((0.0, 0.0, 0.0), dock, self.config.contact_offset_m, self.config.vpg_params())
+        self._publish_plan(io, stamp, xy, yaw)
+        return True
+
+    def _camera(self, io: NodeIO):
+        color = io.latest(CAMERA_TOPICS["color"])
+        info = io.latest(CAMERA_TOPICS["info"])
+        depth = io.latest(CAMERA_TOPICS["depth"])
+        if color is None or info is None:
+            return None
+        return color, info, depth
+
+    def _step_marker(self, io: NodeIO, wanted: tuple[int, int]) -> None:
+        frames = self._camera(io)
+        if frames is None:
+            return
+        color, info, depth = frames
+        stamp = msgs.stamp_s(color.header)
+        odom = _pose_at(self.odom_history, stamp) or (0.0, 0.0, 0.0)
+        K = np.asarray(info.k).reshape(3, 3)
+        depth_m = None
+        if depth is not None:
+            depth_m = msgs.image_to_array(depth).astype(np.float32) / 1000.0
+        result = self.marker.step(stamp, msgs.image_to_array(color), K, np.asarray(info.d), self.T_base_camera,
+                                  odom, depth_m)
+        force = self.planned_for_request != wanted and result.dock_pose_odom is not None
+        if result.plan_xy is not None:
+            self._publish_plan(io, stamp, result.plan_xy, result.plan_yaw)
+            self.planned_for_request = wanted
+        elif force:
+            from policies.expert.vpg import VpgParams, plan_vpg
+
+            cfg = self.marker.config
+            dock_base = _relative(odom, result.dock_pose_odom)
+            xy, yaw = plan_vpg((0.0, 0.0, 0.0), dock_base, cfg.contact_offset_m,
+                               VpgParams(standoff_m=cfg.standoff_m, step_m=cfg.step_m, step_rad=cfg.step_rad))
+            self._publish_plan(io, stamp, xy, yaw)
+            self.planned_for_request = wanted
+        self._event(io, visible=bool(result.visible), failure=result.failure)
+
+    def _plan_learned(self, io: NodeIO) -> bool:
+        import torch
+
+        frames = self._camera(io)
+        if frames is None or frames[2] is None:
+            return False
+        color, info, depth = frames
+        stamp = msgs.stamp_s(color.header)
+        rgb = msgs.image_to_array(color)
+        dep = msgs.image_to_array(depth)
+        batch = {
+            "rgb": torch.from_numpy(np.ascontiguousarray(rgb))[None],
+            "depth": torch.from_numpy(dep.astype(np.float32))[None],
+            "depth_scale": torch.tensor([1000.0]),
+            "K": torch.from_numpy(np.asarray(info.k, dtype=np.float32).reshape(3, 3))[None],
+            "T_base_camera": torch.from_numpy(self.T_base_camera.astype(np.float32))[None],
+        }
+        with torch.no_grad():
+            out = self.model.predict(batch)
+        xy = out["xy"][0].numpy().astype(np.float64)
+        cs = out["cs"][0].numpy().astype(np.float64)
+        yaw = np.arctan2(cs[:, 1], cs[:, 0])
+        # The network predicts the path from the start pose on; the plan starts at the robot.
+        xy = np.concatenate([[[0.0, 0.0]], xy])
+        yaw = np.concatenate([[0.0], yaw])
+        self._publish_plan(io, stamp, xy, yaw)
+        return True
+
+
+def _relative(ref: tuple[float, float, float], pose: tuple[float, float, float]) -> tuple[float, float, float]:
+    dx, dy = pose[0] - ref[0], pose[1] - ref[1]
+    c, s = math.cos(ref[2]), math.sin(ref[2])
+    return (c * dx + s * dy, -s * dx + c * dy, math.remainder(pose[2] - ref[2], 2 * math.pi))
+
+
+class ControllerNode(Node):
+    """EKF odometry + docking state machine + DWA; publishes ``cmd_vel`` and ``dock/status``."""
+
+    name = "controller"
+    period_s = 0.04
+    inputs: ClassVar[list[Input]] = [
+        Input("odom", msgs.ODOMETRY, staleness_s=0.3, queue_size=64),
+        Input("livox/imu", msgs.IMU, staleness_s=0.3, queue_size=256),
+        Input("livox/lidar", msgs.POINTCLOUD2, staleness_s=0.5, queue_size=1),
+        Input("dock/plan", msgs.PATH, queue_size=4),
+        Input("dock/start", msgs.DOCK_COMMAND, queue_size=4),
+        Input("dock/policy_event", msgs.STRING, staleness_s=1.0, queue_size=4),
+    ]
+    outputs: ClassVar[list[Output]] = [
+        Output("cmd_vel", msgs.TWIST, qos="command"),
+        Output("odometry/filtered", msgs.ODOMETRY),
+        Output("dock/status", msgs.DOCK_STATUS),
+    ]
+
+    def __init__(self, contact_offset_m: float = DEFAULT_CONTACT_OFFSET_M,
+                 lidar_mount_xyz: list[float] | None = None, use_ekf: bool = True,
+                 docking: dict[str, Any] | None = None):
+        from policies.control.docking import DockingParams
+
+        self.contact_offset_m = float(contact_offset_m)
+        self.lidar_mount = np.asarray(lidar_mount_xyz or _default_lidar_mount(), dtype=np.float64)
+        self.use_ekf = use_ekf
+        self.docking_params = DockingParams(contact_offset_m=self.contact_offset_m, **(docking or {}))
+        self._new_episode()
+
+    def _new_episode(self) -> None:
+        from policies.control.docking import DockingStateMachine
+        from policies.control.ekf import PlanarEkf
+
+        self.sm = DockingStateMachine(self.docking_params)
+        self.ekf = PlanarEkf()
+        self.ekf_initialised = False
+        self.history: deque = deque(maxlen=400)
+        self.request_id: int | None = None
+        self.plan_id = 0
+        self.last_wheel: tuple | None = None
+
+    def _fuse(self, io: NodeIO) -> tuple[float, float, float] | None:
+        """Feed odometry and gyro to the EKF in time order; return the newest fused pose."""
+        odoms = io.take("odom")
+        imus = io.take("livox/imu")
+        events = [(msgs.stamp_s(m.header), 0, m) for m in odoms] + [(msgs.stamp_s(m.header), 1, m) for m in imus]
+        events.sort(key=lambda e: (e[0], e[1]))
+        for t, kind, m in events:
+            if not self.ekf_initialised:
+                if kind != 0:
+                    continue
+                x, y, yaw, _, _ = msgs.odometry_to_tuple(m)
+                self.ekf.reset((x, y, yaw), t)
+                self.ekf_initialised = True
+            self.ekf.advance_to(t)
+            if kind == 0:
+                _, _, _, v, w = msgs.odometry_to_tuple(m)
+                self.last_wheel = msgs.odometry_to_tuple(m)
+                self.ekf.update_odom(v, w)
+            elif self.use_ekf:
+                self.ekf.update_gyro(m.angular_velocity.z)
+            self.history.append((t, self.pose()))
+        return self.pose() if self.ekf_initialised else None
+
+    def pose(self) -> tuple[float, float, float]:
+        if self.use_ekf or self.last_wheel is None:
+            return self.ekf.pose()
+        return self.last_wheel[:3]
+
+    def step(self, io: NodeIO) -> None:
+        from policies.control.docking import DockingInputs, Plan
+
+        start = cancel = False
+        for cmd in io.take("dock/start"):
+            if cmd.command == "start" and cmd.request_id != self.request_id:
+                self._new_episode()
+                self.request_id = int(cmd.request_id)
+                start = True
+            elif cmd.command == "cancel":
+                cancel = True
+        self._fuse(io)
+        fresh = io.latest("odom") is not None and self.ekf_initialised
+        pose = self.pose() if fresh else None
+        velocity = self.ekf.velocity() if fresh else None
+        if pose is not None:
+            io.publish("odometry/filtered", msgs.odometry(io.now, *pose, *velocity))
+        cloud = io.latest("livox/lidar")
+        obstacles = None
+        if cloud is not None:
+            pts = msgs.pointcloud_to_array(cloud)
+            # Points between 5 cm above the floor and the robot's height are obstacles.
+            z = pts[:, 2] + self.lidar_mount[2]
+            keep = (z > 0.05) & (z < 0.6)
+            obstacles = pts[keep, :2].astype(np.float64) + self.lidar_mount[:2]
+        plan = None
+        for p in io.take("dock/plan"):
+            xy, yaw = msgs.path_to_arrays(p)
+            origin = _pose_at(self.history, msgs.stamp_s(p.header)) or pose
+            if origin is not None:
+                self.plan_id += 1
+                plan = Plan(xy=xy, yaw=yaw, origin_odom=origin, plan_id=self.plan_id)
+        visible = None
+        for ev in io.take("dock/policy_event"):
+            try:
+                visible = bool(json.loads(ev.data).get("visible"))
+            except (ValueError, AttributeError):
+                pass
+        inputs = DockingInputs(pose=pose, velocity=velocity, obstacles_xy=obstacles, plan=plan, start=start,
+                               cancel=cancel, dock_visible=visible)
+        (v, w), status = self.sm.update(io.now, inputs)
+        io.publish("cmd_vel", msgs.twist(v, w))
+        io.publish("dock/status", msgs.make(
+            msgs.DOCK_STATUS, header=io.now, request_id=self.request_id or 0, phase=status.phase,
+            result_code="success" if status.phase == "docked" else (status.failure or ""),
+            message=status.detail[:200], retries=status.retries, plan_request=status.plan_request))
+
+    def stop(self, io: NodeIO) -> None:
+        # Zero velocity on every exit path; the base watchdog stops it anyway after 0.5 s.
+        io.publish("cmd_vel", msgs.twist(0.0, 0.0))
+
+
+def _default_lidar_mount() -> list[float]:
+    try:
+        from robots.scout_mini import load_params
+
+        p = load_params()
+        return [p.sensors_mid360_x_m, p.sensors_mid360_y_m, p.sensors_mid360_z_m]
+    except Exception:  # robot description not installed: the mount of the reference robot
+        return [0.0, 0.0, 0.35]
