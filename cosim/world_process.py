@@ -126,8 +126,10 @@ class WorldNode(Node):
         Output("oracle/dock_pose", msgs.POSE_STAMPED),
     ]
 
-    def __init__(self, episodes: list[EpisodeSpec] | list[dict] | None = None, tick_dt_s: float = TICK_DT_S):
+    def __init__(self, episodes: list[EpisodeSpec] | list[dict] | None = None, tick_dt_s: float = TICK_DT_S,
+                 faults: tuple = ()):
         self.queue = [e if isinstance(e, EpisodeSpec) else EpisodeSpec(**e) for e in (episodes or [])]
+        self.fault_list = tuple(faults)
         self.tick_dt_s = tick_dt_s
         self.world = None
         self.episode: EpisodeSpec | None = None
@@ -161,11 +163,10 @@ class WorldNode(Node):
         self.start_pose = self.world.sample_start(spec.start, rng)
         self.world.reset(self.start_pose)
         self.faults = None
-        if spec.faults:
+        if self.fault_list:
             from cosim.faults import WorldFaults
-            from cosim.scenario import parse_fault_list
 
-            self.faults = WorldFaults(parse_fault_list(spec.faults), self.world,
+            self.faults = WorldFaults(self.fault_list, self.world,
                                       np.random.default_rng(np.random.SeedSequence([spec.seed, 0xFA17])))
         self.t0 = io.now
         desc = {**asdict(spec), "start_pose": list(self.start_pose), "dock_pose": list(self.world.build.dock_pose),
@@ -328,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     specs = [EpisodeSpec.from_scenario(scenario, i)
              for i in range(args.first_episode, scenario.episodes)]
-    node = WorldNode(specs)
+    node = WorldNode(specs, faults=scenario.faults)
     stop = StopFlag()
     stop.install_signal_handlers()
     transport = ZenohTransport.open(args.connect, prefix=args.prefix)

@@ -100,9 +100,9 @@ class MarkerConfig:
 
 def _make_detector() -> cv2.aruco.ArucoDetector:
     params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    params.cornerRefinementWinSize = 3
-    params.cornerRefinementMinAccuracy = 0.01
+    # AprilTag's own edge refinement: on rendered 40-px tags at 1.5 m, SUBPIX corners sit ~0.5 px
+    # inside the square (range +2 cm), APRILTAG's are within 0.1 px (range error ~1 mm).
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
     return cv2.aruco.ArucoDetector(dictionary, params)
 
@@ -141,15 +141,26 @@ class TagDetector:
         if sides.min() < cfg.min_side_px:
             return None, MarkerFailure.TOO_FAR
         obj = _object_points(cfg.tag_size_m)
-        ok, rvec, tvec = cv2.solvePnP(obj, c, K, D, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-        if not ok:
+        # IPPE gives both solutions of the planar ambiguity (normal mirrored about the line of sight;
+        # the wrong one is off by ~2x the view angle in yaw). Pick by the depth plane's normal when
+        # depth is available, else by the lowest reprojection error.
+        n_sol, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, c, K, D, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if n_sol == 0:
             return None, MarkerFailure.BAD_REPROJECTION
-        proj, _ = cv2.projectPoints(obj, rvec, tvec, K, D)
-        reproj = float(np.sqrt(np.mean(np.sum((proj.reshape(4, 2) - c) ** 2, axis=1))))
+        cands = []
+        for rv, tv in zip(rvecs, tvecs, strict=True):
+            Rk, _ = cv2.Rodrigues(rv)
+            proj, _ = cv2.projectPoints(obj, rv, tv, K, D)
+            cands.append(
+                (Rk, tv.reshape(3), float(np.sqrt(np.mean(np.sum((proj.reshape(4, 2) - c) ** 2, axis=1)))))
+            )
+        cands.sort(key=lambda k: k[2])
+        n_depth = self._depth_normal(c, K, depth_m) if (cfg.use_depth and depth_m is not None) else None
+        if n_depth is not None and len(cands) > 1:
+            cands.sort(key=lambda k: -float(k[0][:, 2] @ n_depth))
+        R, t, reproj = cands[0]
         if reproj > cfg.max_reprojection_px:
             return None, MarkerFailure.BAD_REPROJECTION
-        R, _ = cv2.Rodrigues(rvec)
-        t = tvec.reshape(3)
         normal = R[:, 2]  # tag z, out of the face, toward the camera
         view = math.acos(min(1.0, max(-1.0, float(-normal @ t) / float(np.linalg.norm(t)))))
         if view > math.radians(cfg.max_view_angle_deg):
@@ -161,6 +172,23 @@ class TagDetector:
         T[:3, :3] = R
         T[:3, 3] = t
         return TagDetection(T, c, view, float(sides.min()), reproj, refined), None
+
+    def _depth_normal(self, corners: np.ndarray, K: np.ndarray, depth_m: np.ndarray) -> np.ndarray | None:
+        """Unit normal (toward the camera) of a plane fitted to the depth inside the tag, or None."""
+        centre = corners.mean(axis=0)
+        inner = (centre + 0.8 * (corners - centre)).astype(np.int32)
+        mask = np.zeros(depth_m.shape[:2], dtype=np.uint8)
+        cv2.fillConvexPoly(mask, inner, 1)
+        v, u = np.nonzero(mask)
+        z = depth_m[v, u]
+        ok = np.isfinite(z) & (z > 0.1)
+        if ok.sum() < max(20, self.config.depth_min_valid_frac * len(z)):
+            return None
+        u, v, z = u[ok], v[ok], z[ok]
+        X = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+        X -= X.mean(axis=0)
+        n = np.linalg.svd(X, full_matrices=False)[2][-1]
+        return -n if n[2] > 0 else n  # camera looks along +z: a face toward it has n_z < 0
 
     def _refine_depth(
         self, t: np.ndarray, corners: np.ndarray, depth_m: np.ndarray

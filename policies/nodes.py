@@ -258,14 +258,29 @@ class ControllerNode(Node):
         self.request_id: int | None = None
         self.plan_id = 0
         self.last_wheel: tuple | None = None
+        self._queue: list = []
+        self._imu_t = -math.inf
 
     def _fuse(self, io: NodeIO) -> tuple[float, float, float] | None:
-        """Feed odometry and gyro to the EKF in time order; return the newest fused pose."""
+        """Feed odometry and gyro to the EKF in time order; return the newest fused pose.
+
+        The IMU stream may lag the wheel odometry (another process, another path), so
+        odometry newer than the newest gyro sample is held back until the gyro catches up:
+        an EKF fed out of order would let the slipping wheels win every time.
+        """
         odoms = io.take("odom")
-        imus = io.take("livox/imu")
-        events = [(msgs.stamp_s(m.header), 0, m) for m in odoms] + [(msgs.stamp_s(m.header), 1, m) for m in imus]
-        events.sort(key=lambda e: (e[0], e[1]))
-        for t, kind, m in events:
+        imus = io.take("livox/imu") if self.use_ekf else []
+        self._queue += [(msgs.stamp_s(m.header), 0, m) for m in odoms]
+        self._queue += [(msgs.stamp_s(m.header), 1, m) for m in imus]
+        self._queue.sort(key=lambda e: (e[0], e[1]))
+        if imus:
+            self._imu_t = max(self._imu_t, msgs.stamp_s(imus[-1].header))
+        newest = self._queue[-1][0] if self._queue else -math.inf
+        # Without gyro for 0.1 s (IMU dead or disabled) odometry alone goes through.
+        cutoff = self._imu_t if self.use_ekf and newest - self._imu_t < 0.1 else math.inf
+        ready = [e for e in self._queue if e[0] <= cutoff + 1e-9]
+        self._queue = [e for e in self._queue if e[0] > cutoff + 1e-9]
+        for t, kind, m in ready:
             if not self.ekf_initialised:
                 if kind != 0:
                     continue
@@ -277,15 +292,15 @@ class ControllerNode(Node):
                 _, _, _, v, w = msgs.odometry_to_tuple(m)
                 self.last_wheel = msgs.odometry_to_tuple(m)
                 self.ekf.update_odom(v, w)
-            elif self.use_ekf:
+            else:
                 self.ekf.update_gyro(m.angular_velocity.z)
             self.history.append((t, self.pose()))
         return self.pose() if self.ekf_initialised else None
 
     def pose(self) -> tuple[float, float, float]:
         if self.use_ekf or self.last_wheel is None:
-            return self.ekf.pose()
-        return self.last_wheel[:3]
+            return self.ekf.pose
+        return tuple(self.last_wheel[:3])
 
     def step(self, io: NodeIO) -> None:
         from policies.control.docking import DockingInputs, Plan
@@ -301,7 +316,7 @@ class ControllerNode(Node):
         self._fuse(io)
         fresh = io.latest("odom") is not None and self.ekf_initialised
         pose = self.pose() if fresh else None
-        velocity = self.ekf.velocity() if fresh else None
+        velocity = self.ekf.velocity if fresh else None
         if pose is not None:
             io.publish("odometry/filtered", msgs.odometry(io.now, *pose, *velocity))
         cloud = io.latest("livox/lidar")

@@ -54,6 +54,15 @@ def render_tag(dock_base: tuple[float, float, float], rng: np.random.Generator, 
     return np.repeat(img[:, :, None], 3, axis=2)
 
 
+def render_depth(dock_base: tuple[float, float, float]) -> np.ndarray:
+    """Ideal aligned depth (metres, optical z) of the tag's plane, everywhere in the image."""
+    T = np.linalg.inv(T_BASE_CAM) @ _pose3(*dock_base) @ T_dock_tag()
+    n, p0 = T[:3, 2], T[:3, 3]
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones((H, W))], -1)
+    return (n @ p0) / (rays @ n)
+
+
 def _dock_from_detection(det) -> tuple[float, float, float]:
     from policies.marker import dock_pose_in_base
 
@@ -89,7 +98,8 @@ def test_depth_refinement_fixes_range() -> None:
     [
         ((1.7, 0.0, 0.0), "not_visible"),  # dock faces away: tag on the far side
         ((1.7, 3.0, math.pi), "not_visible"),  # out of the field of view
-        ((1.2, 0.0, math.pi - math.radians(72)), "too_foreshortened"),
+        ((1.2, 0.0, math.pi - math.radians(64)), "too_foreshortened"),
+        ((1.2, 0.0, math.pi - math.radians(75)), "not_visible"),
     ],
 )
 def test_fails_honestly(dock, reason) -> None:
@@ -102,20 +112,32 @@ def test_fails_honestly(dock, reason) -> None:
 def test_policy_plans_from_estimate_and_freezes_near_dock() -> None:
     rng = np.random.default_rng(6)
     truth = (1.9, 0.15, math.pi - 0.1)
-    pol = MarkerPolicy(MarkerConfig(use_depth=False, contact_offset_m=0.35))
-    step = pol.step(0.0, render_tag(truth, rng), K, None, T_BASE_CAM, (0.0, 0.0, 0.0))
+    pol = MarkerPolicy(MarkerConfig(use_depth=True, contact_offset_m=0.35))
+    depth = render_depth(truth)
+    step = pol.step(0.0, render_tag(truth, rng), K, None, T_BASE_CAM, (0.0, 0.0, 0.0), depth)
     assert step.visible and step.plan_xy is not None
     # Plan ends at the docked pose of the estimate: 0.35 m in front of the mouth, facing it.
     gx = truth[0] + 0.35 * math.cos(truth[2])
     gy = truth[1] + 0.35 * math.sin(truth[2])
     assert math.hypot(step.plan_xy[-1, 0] - gx, step.plan_xy[-1, 1] - gy) < 0.03
     # Same view again: estimate unchanged -> no re-plan.
-    step2 = pol.step(0.1, render_tag(truth, rng), K, None, T_BASE_CAM, (0.0, 0.0, 0.0))
+    step2 = pol.step(0.1, render_tag(truth, rng), K, None, T_BASE_CAM, (0.0, 0.0, 0.0), depth)
     assert step2.plan_xy is None
     # Lost from view: the filtered estimate in odom survives, and the failure reason is given.
     blank = np.full((H, W, 3), 150, np.uint8)
     step3 = pol.step(0.2, blank, K, None, T_BASE_CAM, (0.0, 0.0, 0.0))
     assert not step3.visible and step3.failure == "not_visible" and step3.dock_pose_odom is not None
+
+
+def test_depth_plane_resolves_ippe_ambiguity() -> None:
+    """Seen 11 deg off-normal, the two IPPE solutions differ by ~22 deg in yaw; RGB alone picks the
+    wrong one on this frame with OpenCV 5.1 (~22 deg off); the depth plane picks the right one."""
+    rng = np.random.default_rng(3)
+    truth = (1.9, 0.15, math.pi - 0.1)
+    rgb = render_tag(truth, rng)
+    det, _ = TagDetector(MarkerConfig(use_depth=True)).detect(rgb, K, None, render_depth(truth))
+    _, _, yaw = _dock_from_detection(det)
+    assert abs(math.remainder(yaw - truth[2], 2 * math.pi)) < math.radians(2.0)
 
 
 def test_pose_filter_exponential_and_slerp() -> None:

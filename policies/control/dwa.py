@@ -67,13 +67,14 @@ class DwaParams:
     w_obstacle: float = 3.0
     probe_length_m: float = 2.0
     probe_max_s: float = 6.0
-    probe_steps: int = 20
+    probe_steps: int = 12
     footprint_length_m: float = 0.612
     footprint_width_m: float = 0.580
     footprint_offset_x_m: float = 0.0
     clearance_margin_m: float = 0.03
     clearance_soft_m: float = 0.35
     voxel_m: float = 0.02
+    voxel_far_m: float = 0.08
     rotation_eps_m: float = 0.005
     yaw_tol_rad: float = 0.015
     pos_tol_m: float = 0.01
@@ -115,7 +116,7 @@ class BoxRegion:
 
 
 def footprint_distance(
-    points: np.ndarray, poses: np.ndarray, params: DwaParams, chunk: int = 512
+    points: np.ndarray, poses: np.ndarray, params: DwaParams, chunk: int = 256
 ) -> np.ndarray:
     """Min distance from ``points`` (N,2) to the footprint at each of ``poses`` (..., 3); 0 inside.
 
@@ -125,15 +126,18 @@ def footprint_distance(
     flat = poses.reshape(-1, 3)
     if len(points) == 0:
         return np.full(shape, np.inf)
-    c = np.cos(flat[:, 2])[:, None]
-    s = np.sin(flat[:, 2])[:, None]
+    # float32: half the memory traffic of this hot loop; centimetre distances lose nothing.
+    c = np.cos(flat[:, 2]).astype(np.float32)[:, None]
+    s = np.sin(flat[:, 2]).astype(np.float32)[:, None]
     hl = params.footprint_length_m / 2
     hw = params.footprint_width_m / 2
     # Rotate the pose translation instead of every point: local = R^T p - R^T t.
     tx = c[:, 0] * flat[:, 0] + s[:, 0] * flat[:, 1] + params.footprint_offset_x_m
     ty = -s[:, 0] * flat[:, 0] + c[:, 0] * flat[:, 1]
-    tx, ty = tx[:, None], ty[:, None]
-    best = np.full(flat.shape[0], np.inf)
+    tx, ty = tx.astype(np.float32)[:, None], ty.astype(np.float32)[:, None]
+    points = np.asarray(points, dtype=np.float32)
+    hl, hw = np.float32(hl), np.float32(hw)
+    best = np.full(flat.shape[0], np.inf, dtype=np.float32)
     for i in range(0, len(points), chunk):
         px = points[None, i : i + chunk, 0]
         py = points[None, i : i + chunk, 1]
@@ -147,7 +151,7 @@ def footprint_distance(
         ey *= ey
         ex += ey
         np.minimum(best, ex.min(axis=1), out=best)
-    return np.sqrt(best).reshape(shape)
+    return np.sqrt(best).astype(np.float64).reshape(shape)
 
 
 @dataclass
@@ -299,9 +303,22 @@ class DwaController:
         if ignore_region is not None and len(pts):
             pts = pts[~ignore_region.contains(pts)]
         if p.voxel_m > 0 and len(pts):
-            cells = np.floor(pts / p.voxel_m).astype(np.int64)
-            _, first = np.unique(cells, axis=0, return_index=True)
-            pts = pts[np.sort(first)]
+            # Fine cells where the horizon's footprints can reach (admissibility), coarse cells
+            # beyond (only the probe's obstacle cost sees those; the brake check needs < 0.1 m).
+            near_r = (
+                max(abs(p.v_max), abs(p.v_min)) * p.horizon_s
+                + math.hypot(p.footprint_length_m / 2 + abs(p.footprint_offset_x_m), p.footprint_width_m / 2)
+                + p.clearance_soft_m
+            )
+            near = np.einsum("ij,ij->i", pts, pts) <= near_r * near_r
+            out = []
+            for sel, cell in ((near, p.voxel_m), (~near, max(p.voxel_far_m, p.voxel_m))):
+                q = pts[sel]
+                if len(q):
+                    keys = np.floor(q / cell).astype(np.int64)
+                    _, first = np.unique(keys, axis=0, return_index=True)
+                    out.append(q[np.sort(first)])
+            pts = np.concatenate(out) if out else pts[:0]
         return pts
 
     # ----------------------------------------------------------------- main entry

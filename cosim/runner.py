@@ -1,0 +1,119 @@
+"""Closed-loop runs: the process graph of a scenario, in-process or as real processes.
+
+The same node classes make up both: ``world`` (master), ``camera``, ``lidar``, ``policy``,
+``controller`` (+ ``recorder`` when running as processes). In-process runs use the
+in-memory bus and the same lockstep runtimes (dataset generation, fast tests); ``cosim run``
+launches every box as its own OS process over Zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bridge.node import NodeRuntime
+from bridge.transport import LocalBus
+from cosim.clock import LocalBarrier, LockstepMaster
+from cosim.scenario import Scenario
+from cosim.world_process import TICK_DT_S, EpisodeSpec, WorldNode
+
+log = logging.getLogger(__name__)
+
+PARTICIPANTS = ("camera", "lidar", "policy", "controller")
+
+
+def contact_offset_m(scenario: Scenario) -> float:
+    """base_link -> dock mouth distance when docked (robot and dock geometry; same in every scene)."""
+    from cosim.scenes import DOCK_PLATE_FRONT_X
+    from robots.scout_mini import load_params
+
+    return float(DOCK_PLATE_FRONT_X + load_params().contact_front_x_m)
+
+
+def camera_extrinsic() -> list[list[float]]:
+    """T_base_camera of the simulated mount, for the policy node's parameters."""
+    from cosim.scenes import build_scene
+    from cosim.sensors.d455 import D455
+    from cosim.world import World
+
+    w = World(build_scene("empty", 0, {"textures": False, "lighting": False, "clutter": 0}))
+    w.reset((0.0, 0.0, 0.0))
+    cam = D455(w.model, w.data)
+    try:
+        return cam.T_base_camera().round(6).tolist()
+    finally:
+        cam.close()
+
+
+@dataclass
+class GraphSpec:
+    """Parameters of each node of a run (identical in-process and as processes)."""
+
+    scenario: Scenario
+    policy: str
+    scenario_path: str | None = None
+    camera: dict[str, Any] = field(default_factory=dict)
+    with_camera: bool = True
+
+    def node_params(self) -> dict[str, dict[str, Any]]:
+        off = contact_offset_m(self.scenario)
+        return {
+            "camera": {"scenario": self.scenario_path, "d455": self.camera},
+            "lidar": {"scenario": self.scenario_path},
+            "policy": {"policy": self.policy, "contact_offset_m": off, "T_base_camera": camera_extrinsic(),
+                       "policy_args": dict(self.scenario.policy_args)},
+            "controller": {"contact_offset_m": off},
+        }
+
+
+def run_in_process(scenario: Scenario, policy: str | None = None, episodes: list[int] | None = None,
+                   camera: dict[str, Any] | None = None, with_camera: bool = True,
+                   bus: LocalBus | None = None, on_tick=None) -> list[dict[str, Any]]:
+    """Run episodes of ``scenario`` with every node in this process on the in-memory bus."""
+    from cosim.sensor_nodes import CameraNode, LidarNode
+    from policies.nodes import ControllerNode, PolicyNode
+
+    policy = policy or scenario.policy
+    graph = GraphSpec(scenario, policy, None, camera or {}, with_camera)
+    params = graph.node_params()
+    # In-process nodes get fault objects straight from the scenario (no file to reload).
+    idx = episodes if episodes is not None else list(range(scenario.episodes))
+    world = WorldNode([EpisodeSpec.from_scenario(scenario, i) for i in idx], faults=scenario.faults)
+    bus = bus or LocalBus()
+    seed = scenario.seed
+    ns = scenario.robot.namespace
+    parts = []
+    if with_camera:
+        cam = CameraNode(None, params["camera"]["d455"])
+        cam._fault_list = scenario.faults
+        parts.append(cam)
+    lid = LidarNode(None)
+    lid._fault_list = scenario.faults
+    parts.append(lid)
+    parts.append(PolicyNode(**params["policy"]))
+    parts.append(ControllerNode(**params["controller"]))
+    master_rt = NodeRuntime(world, bus.transport(), namespace=ns, seed=seed)
+    part_rts = [NodeRuntime(n, bus.transport(), namespace=ns, seed=seed) for n in parts]
+    master = LockstepMaster(master_rt, LocalBarrier(part_rts), TICK_DT_S)
+    wall0 = time.perf_counter()
+    done = 0
+    try:
+        while not world.finished:
+            master.step()
+            if on_tick is not None:
+                on_tick(master, world)
+            while done < len(world.results):
+                world.results[done]["wall_time_s"] = time.perf_counter() - wall0
+                wall0 = time.perf_counter()
+                done += 1
+    finally:
+        for rt in [master_rt, *part_rts]:
+            rt.shutdown()
+    return world.results
