@@ -8,7 +8,9 @@ faults live in ``bridge/link.py`` and ``node`` kills in the launcher; both are i
 
 Rules every injector keeps, and why:
 
-* **Start and end.** A fault acts while ``at_s <= t < at_s + duration_s`` (``Fault.active``).
+* **Start and end.** A fault acts while ``at_s <= t < at_s + duration_s`` (``Fault.active``),
+  compared with a tolerance of ``TIME_EPS_S`` so that tick times summed in floating point
+  (``0.1 + 0.2``) do not shift a fault by a whole tick.
   A fault that starts and ends between two ticks gives both events in one call and never acts.
 * **Exact restore.** When the first fault on a target (a light array, a corruptor, the odometry
   error) starts, the target's current values are snapshotted; while faults are active the target
@@ -96,6 +98,8 @@ MAX_SLIP_FRACTION = 0.95
 NIGHT_LAMP_FACTOR = 0.35
 NIGHT_AMBIENT_FACTOR = 0.15
 NIGHT_HEADLIGHT_DIFFUSE_FACTOR = 0.3
+#: Sim times this close count as equal: ``0.1 + 0.2`` must end a fault set for 0.3 s.
+TIME_EPS_S = 1e-9
 #: Occluder thickness along the line of sight (m).
 OCCLUDER_THICKNESS_M = 0.04
 
@@ -179,6 +183,7 @@ class _Schedule:
                 "(or call finish()) per episode"
             )
         self.t = t
+        t = t + TIME_EPS_S
         ended = [i for i in self.active if t >= self.items[i][1].end_s]
         for i in ended:
             self.active.remove(i)
@@ -351,7 +356,6 @@ class WorldFaults:
         # odometry: slip processes, random-walk error transform E (out = O * E * W)
         self._slip: dict[int, _Slip] = {}
         self._err = (0.0, 0.0, 0.0)
-        self._drifting = False
         # pose drift: fixed offsets plus their random extra, drawn now (determinism)
         self._offsets: dict[int, tuple[float, float, float]] = {}
         # lighting flicker phases
@@ -410,8 +414,9 @@ class WorldFaults:
             idx, f = self._items[k]
             extra = self._on_end(k, t)
             events.append(_event(t, idx, f, "end", extra))
-        events += self._update_slip(t)
-        if "odometry" in changed or events:
+        slips = self._update_slip(t)
+        events += slips
+        if "odometry" in changed or slips:
             self._compose_odometry()
         if "lighting" in changed or self._flickering():
             self._compose_lighting(t)
@@ -511,12 +516,12 @@ class WorldFaults:
             p = f.params
             while True:
                 if s.burst is not None:
-                    if t < s.burst[1]:
+                    if t + TIME_EPS_S < s.burst[1]:
                         break
                     events.append(_event(t, idx, f, "end", {"slip_burst": s.count, "side": s.burst[2]}))
                     s.next_t = s.burst[1] + float(s.rng.exponential(1.0 / p.slip_rate_hz))
                     s.burst = None
-                if s.next_t > t or s.next_t >= f.end_s:
+                if s.next_t > t + TIME_EPS_S or s.next_t >= f.end_s:
                     break
                 side = ("both", "left", "right")[int(s.rng.integers(3))]
                 s.burst = (s.next_t, s.next_t + p.slip_duration_s, side)
@@ -601,7 +606,6 @@ class WorldFaults:
             c, s = math.cos(dth), math.sin(dth)
             n = (px - c * px + s * py + float(dxy[0]), py - s * px - c * py + float(dxy[1]), float(dth))
             self._err = _se2_mul(n, self._err)
-            self._drifting = True
 
     # ------------------------------------------------------------------ lighting
     def _flickering(self) -> bool:
@@ -644,6 +648,7 @@ class WorldFaults:
             head *= NIGHT_HEADLIGHT_DIFFUSE_FACTOR
         gain = np.ones(3)
         direction = b["dir"][0].copy() if m.nlight else None
+        explicit_ambient: float | None = None
         for k in active:  # start order: later overrides win
             p = self._items[k][1].params
             gain *= p.intensity * np.asarray(p.color, dtype=np.float64)
@@ -651,9 +656,19 @@ class WorldFaults:
                 ph = 2 * math.pi * p.flicker_hz * (t - self._items[k][1].at_s) + self._phase[k]
                 gain *= 1.0 - p.flicker_depth * 0.5 * (1.0 + math.sin(ph))
             if p.ambient is not None:
-                ambient = np.full(3, p.ambient)
+                explicit_ambient = p.ambient
             if direction is not None and (p.azimuth_deg is not None or p.elevation_deg is not None):
                 direction = self._light_direction(b["dir"][0], p.azimuth_deg, p.elevation_deg)
+        # MuJoCo's headlight stands for the light scattered around the room by the scene's lights, so
+        # it follows their intensity and colour; an explicit ambient level replaces the level only.
+        colour = np.ones(3)
+        for k in active:
+            colour *= np.asarray(self._items[k][1].params.color, dtype=np.float64)
+        if explicit_ambient is not None:
+            ambient = np.full(3, explicit_ambient) * colour
+        else:
+            ambient = ambient * gain
+        head = head * gain
         m.light_diffuse[:] = diffuse * gain
         m.light_active[:] = act
         if direction is not None:

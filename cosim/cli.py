@@ -1,0 +1,220 @@
+"""``cosim``: the one entry point (subcommands fixed by ARCHITECTURE.md).
+
+Exit status: 0 when a scenario's pass criteria hold (or a command succeeded), 1 when they
+do not, 2 on bad input, with a message that names the file, the field and what was expected.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+log = logging.getLogger("cosim")
+
+
+def _setup_logging(verbose: bool) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from cosim.run_cmd import run_scenario
+    from cosim.scenario import ScenarioError, load_scenario
+
+    try:
+        sc = load_scenario(args.scenario).with_overrides(policy=args.policy, episodes=args.episodes, seed=args.seed)
+        if args.policy:
+            from policies.registry import list_policies
+
+            if args.policy not in list_policies():
+                raise ScenarioError("--policy", None, "policy",
+                                    f"expected one of {', '.join(list_policies())}, got {args.policy!r}")
+    except ScenarioError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out or f"runs/{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    report = run_scenario(sc, policy=args.policy, out_dir=out, in_process=args.in_process,
+                          record=not args.no_record, echo_logs=args.verbose)
+    d = report.to_dict()
+    print(f"{sc.name}: {'PASS' if d['passed'] else 'FAIL'}  success {d['success_rate']:.0%} "
+          f"({sum(e['success'] for e in d['episodes'])}/{len(d['episodes'])})  wall {d['wall_time_s']:.1f} s  "
+          f"RTF {d['realtime_factor'] or 0:.2f}  -> {out}/report.md")
+    if args.json:
+        print(report.to_json())
+    return 0 if d["passed"] else 1
+
+
+def cmd_suite(args: argparse.Namespace) -> int:
+    from cosim.report import SuiteCase, write_junit
+    from cosim.run_cmd import run_scenario
+    from cosim.scenario import ScenarioError, load_scenario
+
+    files = sorted(Path(args.dir).glob("*.yaml"))
+    if not files:
+        print(f"error: {args.dir}: no *.yaml scenario files", file=sys.stderr)
+        return 2
+    cases = []
+    out_root = Path(args.out or "runs/suite")
+    for f in files:
+        t0 = time.perf_counter()
+        try:
+            sc = load_scenario(f).with_overrides(episodes=args.episodes)
+        except ScenarioError as err:
+            cases.append(SuiteCase(name=f.stem, passed=False, error=str(err), file=str(f)))
+            print(f"{f.stem}: ERROR {err}", file=sys.stderr)
+            continue
+        report = run_scenario(sc, policy=None, out_dir=out_root / sc.name, in_process=args.in_process,
+                              record=not args.no_record)
+        case = SuiteCase.from_report(report)
+        case.time_s = time.perf_counter() - t0
+        case.file = str(f)
+        cases.append(case)
+        print(f"{sc.name}: {'PASS' if case.passed else 'FAIL'} ({case.time_s:.0f} s) {'; '.join(case.reasons)}")
+    if args.junit:
+        write_junit(args.junit, cases)
+    bad_input = any(c.error for c in cases)
+    return 2 if bad_input else (0 if all(c.passed for c in cases) else 1)
+
+
+def cmd_scenario_validate(args: argparse.Namespace) -> int:
+    from cosim.scenario import ScenarioError, load_scenario
+
+    try:
+        sc = load_scenario(args.file)
+    except ScenarioError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"{args.file}: ok ({sc.name}, {sc.episodes} episodes, {len(sc.faults)} faults)")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from cosim.bench import run_bench
+
+    result = run_bench(args.what, quick=args.quick)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(json.dumps(result, indent=2))
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from cosim.replay import replay
+
+    try:
+        n = replay(args.file, keys=args.keys, connect=args.connect, speed=args.speed, prefix=args.prefix)
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"replayed {n} messages from {args.file}")
+    return 0
+
+
+def cmd_dataset(args: argparse.Namespace) -> int:
+    from cosim.dataset import generate
+
+    try:
+        summary = generate(out=Path(args.out), samples=args.samples, workers=args.workers, seed=args.seed,
+                           scenes=args.scenes, split=args.split, progress=not args.no_progress)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_train(argv: list[str]) -> int:
+    from policies.train import main
+
+    return main(argv)
+
+
+def cmd_eval(argv: list[str]) -> int:
+    from policies.evaluate import main
+
+    return main(argv)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cosim", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging and node logs on stderr")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="run a scenario's closed-loop episodes; writes report.json/md, plots, MCAP")
+    r.add_argument("scenario")
+    r.add_argument("--policy", help="override the scenario's policy (expert | marker | dvdp)")
+    r.add_argument("--episodes", type=int)
+    r.add_argument("--seed", type=int)
+    r.add_argument("--out", help="run folder (default runs/NAME-TIME)")
+    r.add_argument("--json", action="store_true", help="print report.json as the last line")
+    r.add_argument("--in-process", action="store_true", help="all nodes in this process (no Zenoh), faster")
+    r.add_argument("--no-record", action="store_true", help="no MCAP recording")
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("suite", help="run every scenario in DIR; pass/fail per scenario")
+    s.add_argument("dir")
+    s.add_argument("--junit", help="write JUnit XML here")
+    s.add_argument("--episodes", type=int, help="override every scenario's episode count")
+    s.add_argument("--out")
+    s.add_argument("--in-process", action="store_true")
+    s.add_argument("--no-record", action="store_true")
+    s.set_defaults(func=cmd_suite)
+
+    b = sub.add_parser("bench", help="performance figures, each with its baseline from the same run")
+    b.add_argument("what", nargs="?", default="all",
+                   choices=["all", "transport", "world", "sensors", "policy", "controller", "dataset", "run"])
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--quick", action="store_true", help="fewer repetitions")
+    b.set_defaults(func=cmd_bench)
+
+    sc = sub.add_parser("scenario", help="scenario file tools")
+    scs = sc.add_subparsers(dest="scenario_command", required=True)
+    v = scs.add_parser("validate", help="check a scenario file; exit 0, or 2 with the reason")
+    v.add_argument("file")
+    v.set_defaults(func=cmd_scenario_validate)
+
+    rp = sub.add_parser("replay", help="publish an MCAP recording back onto Zenoh at its recorded timing")
+    rp.add_argument("file")
+    rp.add_argument("--keys", nargs="*", help="only these topics")
+    rp.add_argument("--connect", action="append", default=[], help="Zenoh router endpoint (default: own router)")
+    rp.add_argument("--prefix", default="")
+    rp.add_argument("--speed", type=float, default=1.0)
+    rp.set_defaults(func=cmd_replay)
+
+    d = sub.add_parser("dataset", help="expert rollouts -> docking dataset")
+    ds = d.add_subparsers(dest="dataset_command", required=True)
+    g = ds.add_parser("generate", help="generate (or resume) a dataset")
+    g.add_argument("--out", required=True)
+    g.add_argument("--samples", type=int, required=True)
+    g.add_argument("--workers", type=int, default=1)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--scenes", nargs="*")
+    g.add_argument("--split", type=float, default=0.8)
+    g.add_argument("--no-progress", action="store_true")
+    g.set_defaults(func=cmd_dataset)
+
+    sub.add_parser("train", help="train a registered policy (see `cosim train --help`)", add_help=False)
+    sub.add_parser("eval", help="the paper's offline metrics table (see `cosim eval --help`)", add_help=False)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    if argv and argv[0] in ("train", "eval"):
+        _setup_logging(False)
+        return cmd_train(argv[1:]) if argv[0] == "train" else cmd_eval(argv[1:])
+    args = build_parser().parse_args(argv)
+    _setup_logging(args.verbose)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
