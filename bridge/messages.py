@@ -34,6 +34,7 @@ POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 PATH = "nav_msgs/msg/Path"
 CLOCK = "rosgraph_msgs/msg/Clock"
 STRING = "std_msgs/msg/String"
+BATTERY_STATE = "sensor_msgs/msg/BatteryState"
 TICK = "cosim_msgs/msg/Tick"
 TICK_ACK = "cosim_msgs/msg/TickAck"
 HEARTBEAT = "cosim_msgs/msg/Heartbeat"
@@ -92,9 +93,14 @@ def serialize(msg: Any, msgtype: str | None = None) -> bytes:
 
 
 def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
-    """Decode CDR bytes; any decoding failure becomes a :class:`MessageError`."""
+    """Decode CDR bytes; any decoding failure becomes a :class:`MessageError`.
+
+    The payload goes in as a memoryview: rosbags slices off the 4-byte encapsulation header,
+    which copies a ``bytes`` object but not a view, so array fields (Image/PointCloud2 data)
+    come out as read-only numpy views onto the received payload instead of copies.
+    """
     try:
-        return typestore().deserialize_cdr(bytes(data) if not isinstance(data, bytes) else data, msgtype)
+        return typestore().deserialize_cdr(memoryview(data), msgtype)
     except Exception as exc:  # rosbags raises assorted errors on garbage
         raise MessageError(msgtype, f"undecodable CDR ({type(exc).__name__})") from None
 
@@ -335,6 +341,24 @@ def imu(t_s: float, gyro: np.ndarray, accel: np.ndarray, frame_id: str = "livox_
     )
 
 
+POWER_SUPPLY_STATUS_CHARGING = 1
+POWER_SUPPLY_STATUS_DISCHARGING = 2
+
+
+def battery_state(t_s: float, charging: bool, voltage: float = 25.2, percentage: float = 0.8,
+                  frame_id: str = "base_link"):
+    """sensor_msgs/BatteryState; ``power_supply_status`` CHARGING while the dock's contacts conduct."""
+    return msg_class(BATTERY_STATE)(
+        header=header(t_s, frame_id), voltage=float(voltage), temperature=float("nan"),
+        current=float("nan"), charge=float("nan"), capacity=float("nan"), design_capacity=float("nan"),
+        percentage=float(percentage),
+        power_supply_status=POWER_SUPPLY_STATUS_CHARGING if charging else POWER_SUPPLY_STATUS_DISCHARGING,
+        power_supply_health=1, power_supply_technology=3, present=True,
+        cell_voltage=np.zeros(0, np.float32), cell_temperature=np.zeros(0, np.float32), location="base",
+        serial_number="",
+    )
+
+
 def make(msgtype: str, **fields: Any):
     """Build any registered message; ``header`` may be given as a float stamp."""
     cls = msg_class(msgtype)
@@ -386,7 +410,7 @@ def _validate_pointcloud(msg: Any) -> None:
 def _validate_camera_info(msg: Any) -> None:
     if len(msg.k) != 9 or len(msg.p) != 12 or len(msg.r) != 9:
         raise MessageError(CAMERA_INFO, "K/R/P have the wrong length")
-    _finite(CAMERA_INFO, "K/D/P", *msg.k, *msg.d, *msg.p)
+    _finite(CAMERA_INFO, "K/D/R/P", *msg.k, *msg.d, *msg.r, *msg.p)
     if msg.k[0] <= 0 or msg.k[4] <= 0 or msg.width <= 0 or msg.height <= 0:
         raise MessageError(CAMERA_INFO, "non-positive focal length or size")
 
@@ -406,26 +430,34 @@ def _validate_twist(msg: Any) -> None:
 def _validate_imu(msg: Any) -> None:
     a, g = msg.linear_acceleration, msg.angular_velocity
     _finite(IMU, "acceleration/angular velocity", a.x, a.y, a.z, g.x, g.y, g.z)
+    if msg.orientation_covariance[0] != -1.0:  # REP-145: -1 means "no orientation estimate"
+        q = msg.orientation
+        _finite(IMU, "orientation", q.x, q.y, q.z, q.w)
 
 
 def _validate_path(msg: Any) -> None:
     for i, ps in enumerate(msg.poses):
         p = ps.pose
-        if not all(math.isfinite(v) for v in (p.position.x, p.position.y, p.orientation.z, p.orientation.w)):
+        values = (p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
+                  p.orientation.w)
+        if not all(math.isfinite(v) for v in values):
             raise MessageError(PATH, f"non-finite pose {i}")
 
 
 def _validate_pose_stamped(msg: Any) -> None:
     p = msg.pose
-    _finite(POSE_STAMPED, "pose", p.position.x, p.position.y, p.position.z, p.orientation.z, p.orientation.w)
+    _finite(POSE_STAMPED, "pose", p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
+            p.orientation.z, p.orientation.w)
 
 
 def _validate_sim_state(msg: Any) -> None:
-    for name in ("qpos", "mocap_pos", "mocap_quat", "light", "imu_samples"):
+    for name in ("qpos", "mocap_pos", "mocap_quat", "look_values", "imu_samples"):
         if not np.isfinite(np.asarray(getattr(msg, name))).all():
             raise MessageError(SIM_STATE, f"non-finite {name}")
     if len(msg.imu_samples) % 7:
         raise MessageError(SIM_STATE, "imu_samples length not a multiple of 7")
+    if len(msg.look_keys) != len(msg.look_sizes) or int(np.sum(msg.look_sizes)) != len(msg.look_values):
+        raise MessageError(SIM_STATE, "look_keys/look_sizes/look_values disagree")
 
 
 _VALIDATORS = {

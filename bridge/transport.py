@@ -3,7 +3,7 @@
 Topology (chosen and tested with three processes): the launcher holds one Zenoh session
 in **router** mode listening on ``tcp/127.0.0.1:<port>``; every node process opens one
 session in **client** mode connected to it, multicast scouting off. Across hosts, run
-``zenohd`` (or a launcher) on one machine and point ``--connect`` at it; see the README.
+``zenohd`` (or a launcher) on one machine and point ``--connect`` at it; see docs/transport.md.
 (With zenoh 1.10, peers connected to one hub with gossip off receive nothing from each
 other, which is why we do not use peer mode with a hub.)
 
@@ -59,7 +59,7 @@ def resolve_key(name: str, namespace: str = "scout", prefix: str = "") -> str:
 
     ``odom`` -> ``scout/odom``; ``/sim/clock`` -> ``sim/clock``; a run prefix ``run7``
     gives ``run7/scout/odom``. (rmw_zenoh would instead use
-    ``<domain>/<namespace>/<topic>/<type>/<hash>``; see the README's robot section.)
+    ``<domain>/<namespace>/<topic>/<type>/<hash>``; see docs/transport.md.)
     """
     key = name[1:] if name.startswith("/") else (f"{namespace}/{name}" if namespace else name)
     key = key.strip("/")
@@ -120,6 +120,7 @@ class ZenohTransport(Transport):
         self.session = session
         self.prefix = prefix
         self._entities: list = []
+        self.publishers: dict[str, object] = {}  # key -> zenoh.Publisher, to inspect QoS
 
     @classmethod
     def open(cls, connect: list[str] | tuple[str, ...], prefix: str = "", mode: str = "client"):
@@ -138,6 +139,7 @@ class ZenohTransport(Transport):
             express=qos.express or lockstep,
         )
         self._entities.append(pub)
+        self.publishers[key] = pub
         pack = TAG.pack
 
         def put(payload: bytes, tag: int) -> None:

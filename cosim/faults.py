@@ -37,9 +37,11 @@ Where each effect is applied:
   odometry, see :meth:`WorldFaults.odometry` (the world has no hook for it).
 * ``pose_drift``: an offset of the odometry origin, also in :meth:`WorldFaults.odometry`.
 * ``lighting``: intensity, colour, night, flicker on ``model.light_diffuse`` / ``light_active``
-  (carried by ``World.render_state``); direction on ``model.light_dir`` and ambient on
-  ``model.vis.headlight``, which ``World.render_state`` does not carry yet: the sensor process
-  must also apply :func:`render_state_extra` (see there). The infrared tint is a property of the
+  (carried by ``World.render_state``) and on the headlight (``model.vis.headlight``, MuJoCo's
+  stand-in for light scattered around the room, so dimming the lights dims it too); direction on
+  ``model.light_dir``. ``World.render_state`` does not carry the headlight or light direction yet:
+  the world node merges :func:`render_state_extra` into the render state and the sensor process
+  applies it with :func:`apply_render_state_extra` (see there). The infrared tint is a property of the
   colour imager (near-IR leaking through its red and blue filters), so it is applied in the
   camera process by :class:`SensorFaults` as the ``ColorCast`` corruptor's ``purple`` strength,
   not as a light colour (a purple light would tint every surface evenly, which is not what the

@@ -4,8 +4,10 @@ The launcher holds the Zenoh router of a local run (a session in router mode lis
 a free loopback port), starts every process of the launch description in its own process
 group with ``--connect`` pointing at that router, streams their logs with a ``[name]``
 prefix, and detects death (exit code or signal, within 0.1 s) and hangs (no heartbeat
-for 1.5 s, e.g. SIGSTOP). On Ctrl-C / SIGTERM / exit it sends a shutdown message, then
-SIGTERM, then SIGKILL to each process group: no orphans.
+for 1.5 s after the first one, e.g. SIGSTOP; a process that never sends a first heartbeat
+is reported after ``startup_timeout_s``). On Ctrl-C / SIGTERM / exit it sends a shutdown
+message, then SIGTERM, then SIGKILL to each process group: no orphans. ``router=`` joins an
+existing router (``zenohd`` on another host, or another launcher) instead of hosting one.
 
 Launch description (YAML or dict)::
 
@@ -21,6 +23,7 @@ Launch description (YAML or dict)::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -45,6 +48,7 @@ log = logging.getLogger(__name__)
 
 HANG_TIMEOUT_S = 1.5
 POLL_S = 0.05
+STARTUP_TIMEOUT_S = 30.0
 
 
 class LaunchError(ValueError):
@@ -66,7 +70,9 @@ class NodeSpec:
         if (self.node is None) == (self.module is None):
             raise LaunchError(f"node {self.name!r}: give exactly one of 'node' (module:Class) or 'module'")
         if self.restart not in ("never", "on_failure", "always"):
-            raise LaunchError(f"node {self.name!r}: restart must be never|on_failure|always, got {self.restart!r}")
+            raise LaunchError(
+                f"node {self.name!r}: restart must be never|on_failure|always, got {self.restart!r}"
+            )
 
 
 def load_launch(source: str | Path | dict) -> list[NodeSpec]:
@@ -109,7 +115,9 @@ class _Proc:
     started: float
     restarts: int = 0
     last_heartbeat: float = 0.0
+    heartbeat_seen: bool = False  # the hang rule starts with the first heartbeat
     reported: bool = False
+    restart_pending: bool = False
     stopped_on_purpose: bool = False
 
 
@@ -126,7 +134,14 @@ class Launcher:
         echo_logs: bool = True,
         on_failure: Callable[[NodeFailure], None] | None = None,
         env: dict[str, str] | None = None,
+        router: str | None = None,
+        startup_timeout_s: float = STARTUP_TIMEOUT_S,
+        handle_signals: bool = True,
     ):
+        """``router``: endpoint of an existing Zenoh router to join (the launcher then holds a
+        client session instead of a router). ``handle_signals``: when started from the main
+        thread, SIGINT/SIGTERM raise there (KeyboardInterrupt / SystemExit) so a ``with``
+        block shuts every child down; repeated signals during shutdown are ignored."""
         self.specs = specs
         self.prefix = prefix
         self.namespace = namespace
@@ -136,8 +151,12 @@ class Launcher:
         self.echo_logs = echo_logs
         self.on_failure = on_failure
         self.env = env or {}
-        self.port = free_tcp_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.router = router
+        self.startup_timeout_s = startup_timeout_s
+        self.handle_signals = handle_signals
+        self._old_handlers: dict[int, Any] = {}
+        self.port = None if router else free_tcp_port()
+        self.endpoint = router or f"tcp/127.0.0.1:{self.port}"
         self.session = None
         self.procs: dict[str, _Proc] = {}
         self.failures: list[NodeFailure] = []
@@ -159,27 +178,62 @@ class Launcher:
     def start(self) -> None:
         import zenoh
 
-        self.session = zenoh.open(zenoh_config(mode="router", listen=[self.endpoint]))
-        self._subs.append(
-            self.session.liveliness().declare_subscriber(
-                control_key("/_cosim/alive/*", self.prefix), self._on_alive, history=True
+        if self.handle_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        try:
+            if self.router:
+                self.session = zenoh.open(zenoh_config(mode="client", connect=[self.router]))
+            else:
+                self.session = zenoh.open(zenoh_config(mode="router", listen=[self.endpoint]))
+            self._subs.append(
+                self.session.liveliness().declare_subscriber(
+                    control_key("/_cosim/alive/*", self.prefix), self._on_alive, history=True
+                )
             )
-        )
-        self._subs.append(
-            self.session.declare_subscriber(control_key("/_cosim/heartbeat/*", self.prefix), self._on_heartbeat)
-        )
-        for spec in self.specs:
-            self._spawn(spec)
+            self._subs.append(
+                self.session.declare_subscriber(
+                    control_key("/_cosim/heartbeat/*", self.prefix), self._on_heartbeat
+                )
+            )
+            for spec in self.specs:
+                self._spawn(spec)
+        except BaseException:
+            self.shutdown()  # children already started, signal handlers, session: undo all
+            raise
         self._monitor = threading.Thread(target=self._watch, name="launcher-monitor", daemon=True)
         self._monitor.start()
+
+    def _on_signal(self, signum: int, _frame) -> None:
+        if self._stop.is_set():
+            log.warning(
+                "%s during shutdown ignored; still stopping the children", signal.Signals(signum).name
+            )
+            return
+        log.warning("%s: shutting down", signal.Signals(signum).name)
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise SystemExit(128 + signum)
 
     def command_for(self, spec: NodeSpec) -> list[str]:
         common = ["--connect", self.endpoint, "--prefix", self.prefix, "--seed", str(self.seed)]
         if spec.node is not None:
             return [
-                sys.executable, "-m", "bridge.process", "--node", spec.node, "--params", json.dumps(spec.params),
-                "--namespace", self.namespace, "--mode", self.mode, "--link-faults", json.dumps(spec.link_faults),
-                *common, *spec.args,
+                sys.executable,
+                "-m",
+                "bridge.process",
+                "--node",
+                spec.node,
+                "--params",
+                json.dumps(spec.params),
+                "--namespace",
+                self.namespace,
+                "--mode",
+                self.mode,
+                "--link-faults",
+                json.dumps(spec.link_faults),
+                *common,
+                *spec.args,
             ]
         return [sys.executable, "-m", str(spec.module), *common, *spec.args]
 
@@ -235,17 +289,23 @@ class Launcher:
             proc = self.procs.get(hb.node)
             if proc is not None and proc.popen.pid == hb.pid:
                 proc.last_heartbeat = time.monotonic()
+                proc.heartbeat_seen = True
 
     def wait_alive(self, timeout_s: float = 30.0, names: list[str] | None = None) -> None:
+        """Until every named node holds its liveliness token and its current process has sent a
+        heartbeat. Raises :class:`LaunchError` naming the node if one failed for good meanwhile
+        (a node being restarted is waited for)."""
         names = names or [s.name for s in self.specs]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._lock:
-                missing = [n for n in names if n not in self.alive]
+                missing = [n for n in names if n not in self.alive or not self.procs[n].heartbeat_seen]
+                dead = [n for n in names if self.procs[n].reported and not self.procs[n].restart_pending]
+                details = [f.detail for f in self.failures if f.name in dead]
+            if dead:
+                raise LaunchError(f"node failed during start-up: {details[-1] if details else dead[0]}")
             if not missing:
                 return
-            if self.failures:
-                raise LaunchError(f"node failed during start-up: {self.failures[0].detail}")
             time.sleep(0.02)
         raise LaunchError(f"nodes not alive after {timeout_s:.0f} s: {missing}")
 
@@ -268,6 +328,8 @@ class Launcher:
                     continue
                 rc = proc.popen.poll()
                 if rc is not None:
+                    # restart_pending before reported: wait_alive reads both without the lock.
+                    proc.restart_pending = self._wants_restart(proc, rc)
                     proc.reported = True
                     if rc < 0:
                         detail = f"killed by signal {signal.Signals(-rc).name}"
@@ -276,23 +338,47 @@ class Launcher:
                         detail = f"exited with code {rc}"
                         kind = "exited"
                     if rc != 0 or proc.spec.restart == "always":
-                        self._record(NodeFailure(proc.spec.name, kind, f"{proc.spec.name} {detail}", time.time()))
-                        self._maybe_restart(proc, rc)
-                elif now - proc.last_heartbeat > HANG_TIMEOUT_S and now - proc.started > 5.0:
+                        self._record(
+                            NodeFailure(proc.spec.name, kind, f"{proc.spec.name} {detail}", time.time())
+                        )
+                    if proc.restart_pending:
+                        log.warning(
+                            "restarting %s (%d/%d)", proc.spec.name, proc.restarts + 1, proc.spec.max_restarts
+                        )
+                        self._spawn(proc.spec, restarts=proc.restarts + 1)
+                elif proc.heartbeat_seen and now - proc.last_heartbeat > HANG_TIMEOUT_S:
                     proc.reported = True
-                    self._record(NodeFailure(
-                        proc.spec.name, "hung",
-                        f"{proc.spec.name} missed heartbeats for {now - proc.last_heartbeat:.1f} s (hung or stopped)",
-                        time.time(),
-                    ))
+                    self._record(
+                        NodeFailure(
+                            proc.spec.name,
+                            "hung",
+                            f"{proc.spec.name} missed heartbeats for {now - proc.last_heartbeat:.1f} s"
+                            " (hung or stopped)",
+                            time.time(),
+                        )
+                    )
+                elif not proc.heartbeat_seen and now - proc.started > self.startup_timeout_s:
+                    proc.reported = True
+                    self._record(
+                        NodeFailure(
+                            proc.spec.name,
+                            "hung",
+                            f"{proc.spec.name} sent no heartbeat within {self.startup_timeout_s:.0f} s"
+                            " of its start",
+                            time.time(),
+                        )
+                    )
             self._stop.wait(POLL_S)
 
-    def _maybe_restart(self, proc: _Proc, rc: int) -> None:
+    def _wants_restart(self, proc: _Proc, rc: int) -> bool:
         spec = proc.spec
         wanted = spec.restart == "always" or (spec.restart == "on_failure" and rc != 0)
-        if wanted and proc.restarts < spec.max_restarts and not self._stop.is_set():
-            log.warning("restarting %s (%d/%d)", spec.name, proc.restarts + 1, spec.max_restarts)
-            self._spawn(spec, restarts=proc.restarts + 1)
+        return wanted and proc.restarts < spec.max_restarts and not self._stop.is_set()
+
+    def restarts(self, name: str) -> int:
+        """How many times ``name`` has been restarted so far."""
+        with self._lock:
+            return self.procs[name].restarts
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
         """Fault injection: signal one node's process group."""
@@ -308,15 +394,16 @@ class Launcher:
         if self._stop.is_set():
             return
         self._stop.set()
+        if self._monitor is not None and self._monitor is not threading.current_thread():
+            # The monitor may be spawning a restart right now; let it finish so no child is missed.
+            self._monitor.join(timeout=5.0)
         with self._lock:
             procs = list(self.procs.values())
             for p in procs:
                 p.stopped_on_purpose = True
         if self.session is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self.session.put(control_key(SHUTDOWN_KEY, self.prefix), b"")
-            except Exception:
-                pass
         for p in procs:
             if p.popen.poll() is None:
                 try:
@@ -327,23 +414,21 @@ class Launcher:
         deadline = time.monotonic() + grace_s
         for p in procs:
             left = max(0.0, deadline - time.monotonic())
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 p.popen.wait(timeout=left)
-            except subprocess.TimeoutExpired:
-                pass
-            try:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(p.popen.pid, signal.SIGKILL)  # the group, even if the leader already exited
-            except (ProcessLookupError, PermissionError):
-                pass
             try:
                 p.popen.wait(timeout=2.0)
             except subprocess.TimeoutExpired:
                 log.error("process %s (pid %d) did not die", p.spec.name, p.popen.pid)
         for s in self._subs:
-            try:
+            with contextlib.suppress(Exception):
                 s.undeclare()
-            except Exception:
-                pass
         if self.session is not None:
             self.session.close()
             self.session = None
+        if threading.current_thread() is threading.main_thread():
+            for sig, old in self._old_handlers.items():
+                signal.signal(sig, old)
+            self._old_handlers.clear()

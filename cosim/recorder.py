@@ -38,6 +38,7 @@ ROBOT_TOPICS = {
     "dock/status": msgs.DOCK_STATUS,
     "dock/policy_event": msgs.STRING,
     "oracle/dock_pose": msgs.POSE_STAMPED,
+    "battery_state": msgs.BATTERY_STATE,
 }
 SIM_TOPICS = {
     "sim/clock": msgs.CLOCK,

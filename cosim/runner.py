@@ -29,12 +29,17 @@ log = logging.getLogger(__name__)
 PARTICIPANTS = ("camera", "lidar", "policy", "controller")
 
 
+# The robot side aims this far past first plate contact: the charging contacts are spring-loaded
+# (5 mm travel); the controller stops when the charger reports contact (battery_state).
+CONTACT_OVERDRIVE_M = 0.012
+
+
 def contact_offset_m(scenario: Scenario) -> float:
-    """base_link -> dock mouth distance when docked (robot and dock geometry; same in every scene)."""
+    """base_link -> dock mouth distance the robot side aims for (robot + dock geometry, overdrive)."""
     from cosim.scenes import DOCK_PLATE_FRONT_X
     from robots.scout_mini import load_params
 
-    return float(DOCK_PLATE_FRONT_X + load_params().contact_front_x_m)
+    return float(DOCK_PLATE_FRONT_X + load_params().contact_front_x_m - CONTACT_OVERDRIVE_M)
 
 
 def camera_extrinsic() -> list[list[float]]:

@@ -16,7 +16,7 @@ import numpy as np
 
 from bridge import messages as msgs
 from bridge.node import Input, Node, NodeIO, Output
-from cosim.world_process import build_world, unpack_render_state
+from cosim.world_process import build_world, full_render_state, unpack_render_state
 
 log = logging.getLogger(__name__)
 
@@ -52,14 +52,17 @@ class _SceneFollower(Node):
             desc = json.loads(ep.config_json)
             self.episode = desc
             self.world = build_world(desc["scene"], int(desc["seed"]), desc["randomize"])
-            self._template = self.world.render_state()
+            self._template = full_render_state(self.world)
             self.make_sensor(self.world, int(desc["seed"]))
         states = io.take("/sim/state")
         if self.world is None or not states:
             return None
         state = states[-1]
-        self.world.apply_render_state(self.world.model, self.world.data,
-                                      unpack_render_state(state, self._template))
+        from cosim.faults import apply_render_state_extra
+
+        look = unpack_render_state(state, self._template)
+        self.world.apply_render_state(self.world.model, self.world.data, look)
+        apply_render_state_extra(self.world.model, self.world.data, look)
         return states
 
 
@@ -176,5 +179,7 @@ class LidarNode(_SceneFollower):
                 io.publish("livox/imu", msgs.imu(float(t), g, a, LIVOX_FRAME))
         # Episode-relative lidar time keeps the scan pattern phase identical per episode.
         cloud = self.lidar.step(now - self._t0)
+        if cloud is not None and self.faults is not None and self.faults.drop_lidar_frame():
+            cloud = None
         if cloud is not None:
             io.publish("livox/lidar", msgs.pointcloud_from_array(cloud, now, LIVOX_FRAME))

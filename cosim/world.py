@@ -512,7 +512,9 @@ class World:
             x = ox + dist * math.cos(oyaw + bearing)
             y = oy + dist * math.sin(oyaw + bearing)
             yaw = _wrap(math.atan2(oy - y, ox - x) + heading)
-            if not self.pose_free((x, y, yaw)):
+            # The VPG expert turns in place at the start: the whole turning circle must be free,
+            # not only the start footprint (else it starts wedged against a wall).
+            if not all(self.pose_free((x, y, yaw + k * math.pi / 6), clearance=0.08) for k in range(12)):
                 continue
             if require_reachable and not self.build.reachable((x, y)):
                 continue

@@ -64,33 +64,44 @@ class EpisodeSpec:
         )
 
 
-def pack_render_state(state: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    light = np.concatenate([
-        state["light_diffuse"].reshape(-1), state["light_active"].reshape(-1).astype(np.float64),
-        state["fault_geom_size"].reshape(-1),
-    ]).astype(np.float32)
+_CORE_STATE = ("time", "qpos", "mocap_pos", "mocap_quat")
+
+
+def full_render_state(world) -> dict[str, np.ndarray]:
+    """The world's render state plus what lighting/obstacle faults change (cosim.faults)."""
+    from cosim.faults import render_state_extra
+
+    return {**world.render_state(), **render_state_extra(world.model)}
+
+
+def pack_render_state(state: dict[str, np.ndarray]) -> dict[str, Any]:
+    keys = [k for k in state if k not in _CORE_STATE]
+    flat = [np.asarray(state[k], dtype=np.float64).reshape(-1) for k in keys]
     return {"qpos": state["qpos"], "mocap_pos": state["mocap_pos"].reshape(-1),
-            "mocap_quat": state["mocap_quat"].reshape(-1), "light": light}
+            "mocap_quat": state["mocap_quat"].reshape(-1), "look_keys": keys,
+            "look_sizes": np.array([f.size for f in flat], dtype=np.uint32),
+            "look_values": np.concatenate(flat) if flat else np.zeros(0)}
 
 
 def unpack_render_state(msg: Any, template: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Inverse of :func:`pack_render_state`, shaped like the receiver's own render state."""
-    nl = template["light_diffuse"].shape[0]
-    nf = template["fault_geom_size"].shape[0]
-    light = np.asarray(msg.light, dtype=np.float64)
-    if light.shape[0] != nl * 4 + nf * 3:
-        raise ValueError(f"sim/state light block has {light.shape[0]} values, scene needs {nl * 4 + nf * 3}"
-                         " (sensor and world built different scenes?)")
-    return {
+    """Inverse of :func:`pack_render_state`, shaped and typed like the receiver's own render state."""
+    out = {
         "time": np.array([msgs.stamp_s(msg.header)]),
         "qpos": np.asarray(msg.qpos, dtype=np.float64),
         "mocap_pos": np.asarray(msg.mocap_pos, dtype=np.float64).reshape(-1, 3),
         "mocap_quat": np.asarray(msg.mocap_quat, dtype=np.float64).reshape(-1, 4),
-        "light_diffuse": light[: nl * 3].reshape(nl, 3),
-        "light_active": light[nl * 3 : nl * 4].astype(np.uint8),
-        "fault_geom_ids": template["fault_geom_ids"],
-        "fault_geom_size": light[nl * 4 :].reshape(nf, 3),
     }
+    values = np.asarray(msg.look_values)
+    pos = 0
+    for key, size in zip(msg.look_keys, msg.look_sizes, strict=True):
+        size = int(size)
+        ref = template.get(key)
+        if ref is None or ref.size != size:
+            raise ValueError(f"sim/state field {key!r} has {size} values, this scene needs "
+                             f"{None if ref is None else ref.size} (sensor and world built different scenes?)")
+        out[key] = values[pos : pos + size].reshape(ref.shape).astype(ref.dtype)
+        pos += size
+    return out
 
 
 def build_world(spec_scene: str, seed: int, randomize: dict[str, Any]):
@@ -124,6 +135,7 @@ class WorldNode(Node):
         Output("odom", msgs.ODOMETRY, qos="sensor"),
         Output("dock/start", msgs.DOCK_COMMAND, qos="command"),
         Output("oracle/dock_pose", msgs.POSE_STAMPED),
+        Output("battery_state", msgs.BATTERY_STATE, qos="sensor"),
     ]
 
     def __init__(self, episodes: list[EpisodeSpec] | list[dict] | None = None, tick_dt_s: float = TICK_DT_S,
@@ -178,6 +190,9 @@ class WorldNode(Node):
 
     def _finish(self, io: NodeIO) -> None:
         w, spec = self.world, self.episode
+        if self.faults is not None:
+            for ev in self.faults.finish(io.now - self.t0):
+                self.events.append(ev.to_dict())
         ds = w.docking_state()
         collisions = [c.geom for c in w.collisions()]
         status = self.last_status
@@ -259,11 +274,11 @@ class WorldNode(Node):
     def _publish_state(self, io: NodeIO, t_ep: float) -> None:
         w = self.world
         now = io.now + self.tick_dt_s  # state after this tick's physics
-        odom = w.odometry()
+        odom = self.faults.odometry() if self.faults is not None else w.odometry()
         io.publish("odom", msgs.odometry(now, odom.x, odom.y, odom.yaw, odom.v, odom.w,
                                          pose_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 5e-3),
                                          twist_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 4e-3)))
-        packed = pack_render_state(w.render_state())
+        packed = pack_render_state(full_render_state(w))
         t_imu, gyro, acc = w.imu_samples()
         imu = np.concatenate([np.asarray(t_imu).reshape(-1, 1) + (io.now - w.time + self.tick_dt_s)
                               if len(t_imu) else np.zeros((0, 1)), np.asarray(gyro).reshape(-1, 3),
@@ -288,9 +303,18 @@ class WorldNode(Node):
                 position_error_m=float(ds.position_error_m),
                 heading_error_deg=float(math.degrees(abs(ds.heading_error_rad))),
                 collisions=[c.geom for c in w.collisions()]))
+        # The base's BMS reports charging once both charging plates conduct (as the real dock does).
+        io.publish("battery_state", msgs.battery_state(now, all(ds.plates_touching.values())))
         if t_ep + 1e-9 >= self._next_oracle:
             self._next_oracle += ORACLE_PERIOD_S
             rel = to_robot_frame(w.build.dock_pose, (gt.x, gt.y, gt.yaw))
+            if self.faults is not None:
+                # The oracle stands for "dock pose from the map + the robot's localization": with a
+                # pose_drift fault the robot believes it stands at offset o in its true start frame,
+                # so the dock appears at o^-1 * rel (the paper's motivating failure).
+                ox, oy, oyaw = self.faults.believed_start_offset()
+                if (ox, oy, oyaw) != (0.0, 0.0, 0.0):
+                    rel = to_robot_frame(rel, (ox, oy, oyaw))
             io.publish("oracle/dock_pose", msgs.pose_stamped(now, *rel, frame_id="base_link"))
 
     def stop(self, io: NodeIO) -> None:

@@ -57,9 +57,12 @@ class PolicyNode(Node):
         contact_offset_m: float = DEFAULT_CONTACT_OFFSET_M,
         T_base_camera: list[list[float]] | None = None,
         policy_args: dict[str, Any] | None = None,
+        replan_period_s: float = 1.0,
     ):
         from policies.registry import get_policy_config, list_policies
 
+        self.replan_period_s = float(replan_period_s)
+        self._last_replan = -math.inf
         if policy not in list_policies():
             raise ValueError(f"unknown policy {policy!r}; registered: {list_policies()}")
         self.policy = policy
@@ -129,12 +132,19 @@ class PolicyNode(Node):
             planned = self._plan_expert(io) if self.policy == "expert" else self._plan_learned(io)
             if planned:
                 self.planned_for_request = wanted
+                self._last_replan = io.now
+        elif (self.policy == "expert" and status is not None and status.phase in ("approach", "final_alignment")
+              and io.now - self._last_replan >= self.replan_period_s - 1e-9):
+            # The privileged expert closes the loop on the true pose: it re-plans from where the
+            # robot really is, so wheel/EKF drift does not decide whether it docks.
+            self._last_replan = io.now
+            self._plan_expert(io, replan=True)
 
     def _publish_plan(self, io: NodeIO, stamp: float, xy: np.ndarray, yaw: np.ndarray) -> None:
         self.plan_count += 1
         io.publish("dock/plan", msgs.path_from_arrays(stamp, xy, yaw, "base_link"))
 
-    def _plan_expert(self, io: NodeIO) -> bool:
+    def _plan_expert(self, io: NodeIO, replan: bool = False) -> bool:
         from policies.expert.vpg import plan_vpg
 
         item = io.latest_with_time(ORACLE_TOPIC)
@@ -142,7 +152,14 @@ class PolicyNode(Node):
             return False
         msg, stamp = item
         dock = (msg.pose.position.x, msg.pose.position.y, msgs.yaw_from_quat(msg.pose.orientation))
-        xy, yaw = plan_vpg((0.0, 0.0, 0.0), dock, self.config.contact_offset_m, self.config.vpg_params())
+        params = self.config.vpg_params()
+        if replan:
+            plan = replan_from(dock, self.config.contact_offset_m, params)
+            if plan is None:
+                return False
+            xy, yaw = plan
+        else:
+            xy, yaw = plan_vpg((0.0, 0.0, 0.0), dock, self.config.contact_offset_m, params)
         self._publish_plan(io, stamp, xy, yaw)
         return True
 
@@ -211,6 +228,37 @@ class PolicyNode(Node):
         return True
 
 
+def replan_from(dock_rel: tuple[float, float, float], contact_offset_m: float, params,
+                near_vdp_m: float = 0.3, corridor_m: float = 0.06, corridor_yaw: float = math.radians(10.0)):
+    """A corrective re-plan from the robot's current pose, or None where re-planning would hurt.
+
+    Far from the virtual docking point: the full VPG plan again. In the docking corridor, facing
+    the dock: straight in to the real docking point (a VPG re-plan there would turn the robot
+    around to reach a virtual point behind it). Near the virtual point (turning onto the axis):
+    none, the running plan finishes the rotation.
+    """
+    from policies.expert.vpg import plan_vpg
+
+    robot_in_dock = _relative(dock_rel, (0.0, 0.0, 0.0))  # robot pose in the dock frame
+    xd, yd, yawd = robot_in_dock
+    vdp_x = contact_offset_m + params.standoff_m
+    facing = abs(math.remainder(yawd - math.pi, 2 * math.pi)) < corridor_yaw
+    if math.hypot(xd - vdp_x, yd) > near_vdp_m and xd > vdp_x:
+        return plan_vpg((0.0, 0.0, 0.0), dock_rel, contact_offset_m, params)
+    if facing and abs(yd) < corridor_m and contact_offset_m + 0.02 < xd <= vdp_x + 0.05:
+        # Straight in: rotate (slightly) to face the real docking point, drive, square up.
+        dx, dy, dth = dock_rel
+        rdp = np.array([dx + contact_offset_m * math.cos(dth), dy + contact_offset_m * math.sin(dth)])
+        docked_yaw = math.remainder(dth + math.pi, 2 * math.pi)
+        face = math.atan2(rdp[1], rdp[0])
+        n = max(2, int(math.ceil(float(np.hypot(*rdp)) / params.step_m)) + 1)
+        line = np.linspace([0.0, 0.0], rdp, n)
+        xy = np.concatenate([[[0.0, 0.0]], line, [rdp]])
+        yaw = np.concatenate([[0.0], np.full(n, face), [docked_yaw]])
+        return xy, yaw
+    return None
+
+
 def _relative(ref: tuple[float, float, float], pose: tuple[float, float, float]) -> tuple[float, float, float]:
     dx, dy = pose[0] - ref[0], pose[1] - ref[1]
     c, s = math.cos(ref[2]), math.sin(ref[2])
@@ -229,6 +277,7 @@ class ControllerNode(Node):
         Input("dock/plan", msgs.PATH, queue_size=4),
         Input("dock/start", msgs.DOCK_COMMAND, queue_size=4),
         Input("dock/policy_event", msgs.STRING, staleness_s=1.0, queue_size=4),
+        Input("battery_state", msgs.BATTERY_STATE, staleness_s=0.5, queue_size=1),
     ]
     outputs: ClassVar[list[Output]] = [
         Output("cmd_vel", msgs.TWIST, qos="command"),
@@ -340,8 +389,10 @@ class ControllerNode(Node):
                 visible = bool(json.loads(ev.data).get("visible"))
             except (ValueError, AttributeError):
                 pass
+        battery = io.latest("battery_state")
+        contact = None if battery is None else battery.power_supply_status == msgs.POWER_SUPPLY_STATUS_CHARGING
         inputs = DockingInputs(pose=pose, velocity=velocity, obstacles_xy=obstacles, plan=plan, start=start,
-                               cancel=cancel, dock_visible=visible)
+                               cancel=cancel, dock_visible=visible, contact=contact)
         (v, w), status = self.sm.update(io.now, inputs)
         io.publish("cmd_vel", msgs.twist(v, w))
         io.publish("dock/status", msgs.make(

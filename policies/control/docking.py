@@ -275,8 +275,8 @@ class DockingStateMachine:
             return self._back_off(now, pose, vel, inp.obstacles_xy, elapsed)
 
         # APPROACH / FINAL_ALIGNMENT
-        if inp.plan is not None and self.phase == Phase.APPROACH:
-            err = self._accept_plan(inp.plan)  # re-detection while approaching
+        if inp.plan is not None and self.phase in (Phase.APPROACH, Phase.FINAL_ALIGNMENT):
+            err = self._accept_plan(inp.plan)  # re-detection / re-planning while approaching
             if err is not None:
                 log.warning("docking: ignoring re-plan: %s", err)
         timeout = p.timeout_approach_s if self.phase == Phase.APPROACH else p.timeout_final_s
@@ -292,6 +292,10 @@ class DockingStateMachine:
         else:
             self._lost_since = None
 
+        if inp.contact and self.phase == Phase.FINAL_ALIGNMENT:
+            # The charger reports contact (both plates): that is what docked means; stop pushing.
+            self._enter(now, Phase.DOCKED, "docked (charging contact)")
+            return 0.0, 0.0
         assert self._plan_xy is not None and self._plan_yaw is not None
         remaining_before = self.controller.remaining_translation_m()
         ignore = self._dock_region(pose) if remaining_before <= p.dock_ignore_dist_m else None
@@ -323,7 +327,9 @@ class DockingStateMachine:
         p = self.params
         gx, gy, gth = float(self._plan_xy[-1, 0]), float(self._plan_xy[-1, 1]), float(self._plan_yaw[-1])
         front = p.dwa.footprint_length_m / 2 + p.dwa.footprint_offset_x_m
-        near, far = front - 0.02, p.contact_offset_m + p.dock_depth_m
+        # 12 cm in front of the expected dock face: plan and odometry errors of a few cm must not
+        # turn the dock into an obstacle the robot slows down for in its last centimetres.
+        near, far = front - 0.12, p.contact_offset_m + p.dock_depth_m
         mid = 0.5 * (near + far)
         cx, cy = gx + mid * math.cos(gth), gy + mid * math.sin(gth)
         c, s = math.cos(pose[2]), math.sin(pose[2])

@@ -425,7 +425,12 @@ class DwaController:
         # makes arcs heading into an obstacle costly before they become inadmissible; otherwise
         # slow straight arcs stay admissible until the robot is wedged: classic DWA's "dist").
         K = len(self._t)
-        t_probe = np.clip(p.probe_length_m / np.maximum(np.abs(V), 0.05), p.horizon_s, p.probe_max_s)
+        # On the last segment the probe stops just past the goal: what lies beyond the docked
+        # pose (the dock, the wall behind it) is where the robot is meant to stop, not an obstacle
+        # to slow down for (otherwise the slowest arcs look safest and the robot crawls).
+        probe_len = min(p.probe_length_m, remaining_seg + 0.05) if last else p.probe_length_m
+        t_probe = np.clip(probe_len / np.maximum(np.abs(V), 0.05), p.horizon_s, p.probe_max_s)
+        t_probe = np.minimum(t_probe, np.maximum(p.horizon_s, probe_len / np.maximum(np.abs(V), 1e-3)))
         ext = np.linspace(1.0 / p.probe_steps, 1.0, p.probe_steps)[None, :]
         tk = np.concatenate(
             [np.broadcast_to(self._t, (len(V), K)), p.horizon_s + (t_probe[:, None] - p.horizon_s) * ext], 1
@@ -463,7 +468,7 @@ class DwaController:
         # Admissible: collision-free over the horizon and able to brake before the first contact.
         brake_ok = V * V - 2.0 * p.acc_lin * np.maximum(d_coll - 0.02, 0.0) <= 1e-12
         admissible = (clear > threshold) & brake_ok
-        obstacle_cost = 1.0 - np.minimum(d_coll, p.probe_length_m) / p.probe_length_m
+        obstacle_cost = 1.0 - np.minimum(d_coll, probe_len) / max(probe_len, 1e-6)
         span = max(p.v_max * p.horizon_s, 1e-6)
         cost = (
             p.w_path * cross.mean(axis=1) / span

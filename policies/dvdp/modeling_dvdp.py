@@ -290,6 +290,60 @@ def upsample_bilinear(f: Tensor, size: tuple[int, int]) -> Tensor:
     return Uh @ f @ Uw.T
 
 
+def _linear_taps(n_out: int, n_in: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Source rows i0, i1 and weight of i1 of torch's bilinear rule (align_corners=False, no antialias)."""
+    src = np.clip((np.arange(n_out) + 0.5) * (n_in / n_out) - 0.5, 0, None)
+    i0 = np.minimum(np.floor(src).astype(np.int64), n_in - 1)
+    i1 = np.minimum(i0 + 1, n_in - 1)
+    return i0, i1, (src - i0).astype(np.float32)
+
+
+class ImagePreprocessor(nn.Module):
+    """uint8 (B,H,W,3) -> normalised (B,3,S,S) float: bilinear resize then ImageNet normalisation.
+
+    Equal (to ~1e-6) to ``F.interpolate(rgb / 255, (S,S), 'bilinear', align_corners=False)`` followed
+    by ``(x - mean) / std``, but ~10x cheaper at 480x640: bilinear resizing without antialiasing
+    reads only two source rows and two source columns per output row / column, so those rows and
+    columns are gathered from the uint8 image first and only the (2S, W) and (2S, 2S) slabs are
+    converted to float; the two 1-D lerps run on them, and normalisation (affine per channel, so it
+    commutes with the convex interpolation weights) is one multiply-add on the S x S result.  Taps
+    are cached per (H, W, device).  Not a learned stage: gradients do not flow into the image.
+    """
+
+    def __init__(self, size: int):
+        super().__init__()
+        self.size = size
+        self._taps: dict[tuple, tuple[Tensor, ...]] = {}
+        mean, std = torch.tensor(IMAGENET_MEAN), torch.tensor(IMAGENET_STD)
+        self.register_buffer("gain", (1.0 / (255.0 * std)).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("offset", (-mean / std).view(1, 3, 1, 1), persistent=False)
+
+    def taps(self, h: int, w: int, device: torch.device) -> tuple[Tensor, ...]:
+        key = (h, w, str(device))
+        if key not in self._taps:
+            r0, r1, lr = _linear_taps(self.size, h)
+            c0, c1, lc = _linear_taps(self.size, w)
+            self._taps[key] = (
+                torch.from_numpy(np.concatenate([r0, r1])).to(device),
+                torch.from_numpy(np.concatenate([c0, c1])).to(device),
+                torch.from_numpy(lr).to(device).view(1, -1, 1, 1),
+                torch.from_numpy(lc).to(device).view(1, 1, -1, 1),
+            )
+        return self._taps[key]
+
+    def forward(self, rgb: Tensor, channels_last: bool = False) -> Tensor:
+        H, W = int(rgb.shape[1]), int(rgb.shape[2])  # ints also while tracing (export bakes shapes in)
+        S = self.size
+        rows, cols, lr, lc = self.taps(H, W, rgb.device)
+        x = rgb.index_select(1, rows).float()  # (B, 2S, W, 3) rows i0 then rows i1
+        x = torch.lerp(x[:, :S], x[:, S:], lr)  # (B, S, W, 3)
+        x = x.index_select(2, cols)  # (B, S, 2S, 3)
+        x = torch.lerp(x[:, :, :S], x[:, :, S:], lc)  # (B, S, S, 3), 0..255
+        x = x.permute(0, 3, 1, 2)  # channels_last view of (B, 3, S, S)
+        x = x * self.gain + self.offset
+        return x.contiguous(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
+
+
 class PPMCells(nn.Module):
     """Pyramid pooling: per bin b, adaptive average pool to b x b and 1x1 conv to fap_dim/len(bins)."""
 
@@ -472,12 +526,23 @@ def gather_points(x: Tensor, idx: Tensor) -> Tensor:
 
 
 def farthest_point_sample(xyz: Tensor, n: int, valid: Tensor) -> Tensor:
-    """Vectorised FPS over the batch: xyz (B,N,3), valid (B,N) -> idx (B,n) of valid points.
+    """Exact farthest-point sampling over the batch: xyz (B,N,3), valid (B,N) -> idx (B,n) of valid points.
 
-    Only the n selection steps are sequential; each is one (B,N) distance update.  Invalid points
-    keep distance -1 and are never chosen while a valid one remains (with fewer valid points than n,
-    already chosen valid points repeat).
+    Invalid points keep distance -1 and are never chosen while a valid one remains (with fewer valid
+    points than n, already chosen valid points repeat).  The n selection steps are inherently
+    sequential and each is a handful of O(N) element-wise ops, so the loop is bound by per-op
+    dispatch cost (torch: ~6 ops x 5-10 us per step; 1,344 steps per ``dvdp`` predict).  On CPU,
+    outside export, the same arithmetic runs in NumPy (~1 us per op, ~10x faster overall) and gives
+    bit-identical indices: float32 (x - c)^2 summed x, y, z in that order, min, first argmax.
+    While tracing (ONNX) or on an accelerator the torch loop is used.
     """
+    if _exporting() or xyz.device.type != "cpu":
+        return _fps_torch(xyz, n, valid)
+    return _fps_numpy(xyz, n, valid)
+
+
+def _fps_torch(xyz: Tensor, n: int, valid: Tensor) -> Tensor:
+    """Traceable FPS: one (B,N) distance update per selected point."""
     B, N, _ = xyz.shape
     dist = torch.where(valid, torch.full_like(xyz[..., 0], 1e10), torch.full_like(xyz[..., 0], -1.0))
     far = valid.to(torch.float32).argmax(1)  # first valid point (B,)
@@ -488,6 +553,27 @@ def farthest_point_sample(xyz: Tensor, n: int, valid: Tensor) -> Tensor:
         dist = torch.minimum(dist, ((xyz - c) ** 2).sum(-1))
         far = dist.argmax(1)
     return torch.stack(idx, 1)
+
+
+def _fps_numpy(xyz: Tensor, n: int, valid: Tensor) -> Tensor:
+    """The loop of :func:`_fps_torch` in NumPy with preallocated buffers (CPU eager fast path)."""
+    B, N, _ = xyz.shape
+    x = np.ascontiguousarray(xyz.detach().to(torch.float32).numpy().transpose(2, 0, 1))  # (3,B,N)
+    ok = valid.detach().numpy()
+    dist = np.where(ok, np.float32(1e10), np.float32(-1.0)).astype(np.float32)  # (B,N)
+    far = ok.argmax(1)  # first valid point (B,); 0 when none is valid, as torch's argmax
+    out = np.empty((B, n), np.int64)
+    tmp, d = np.empty_like(x), np.empty_like(dist)
+    rows = np.arange(B)
+    for i in range(n):
+        out[:, i] = far
+        np.subtract(x, x[:, rows, far][:, :, None], out=tmp)
+        np.multiply(tmp, tmp, out=tmp)
+        np.add(tmp[0], tmp[1], out=d)
+        np.add(d, tmp[2], out=d)
+        np.minimum(dist, d, out=dist)
+        far = dist.argmax(1)
+    return torch.from_numpy(out).to(xyz.device)
 
 
 def ball_query(xyz: Tensor, centres: Tensor, radius: float, k: int, valid: Tensor) -> Tensor:
@@ -667,6 +753,26 @@ class MHA(nn.Module):
         att = self.drop(torch.softmax(att, -1))
         return self.o((att @ v).transpose(1, 2).reshape(B, T, d))
 
+    # ---- incremental decoding ----------------------------------------------------------------
+    def heads(self, y: Tensor) -> Tensor:
+        """(B,T,d) -> (B,h,T,hd)."""
+        B, T, d = y.shape
+        return y.view(B, T, self.h, d // self.h).transpose(1, 2)
+
+    def memory_kv(self, mem: Tensor) -> tuple[Tensor, Tensor]:
+        """Keys and values of a fixed memory, computed once per decoded sequence: 2 x (B,h,M,hd)."""
+        return self.heads(self.k(mem)), self.heads(self.v(mem))
+
+    def attend(self, x: Tensor, k: Tensor, v: Tensor) -> Tensor:
+        """Queries from x (B,T,d) over cached keys / values (B,h,S,hd), no mask -> (B,T,d).
+
+        SDPA's math equals the matmul + softmax of ``forward`` to ~1e-7 in 2-3 ops instead of 6.
+        """
+        B, T, d = x.shape
+        p = self.drop.p if self.training else 0.0
+        o = F.scaled_dot_product_attention(self.heads(self.q(x)), k, v, dropout_p=p)
+        return self.o(o.transpose(1, 2).reshape(B, T, d))
+
 
 class DecoderLayer(nn.Module):
     def __init__(self, d: int, heads: int, ff: int, dropout: float):
@@ -680,6 +786,24 @@ class DecoderLayer(nn.Module):
         x = x + self.self_att(h, h, mask)
         x = x + self.cross_att(self.ln2(x), mem)
         return x + self.ff(self.ln3(x))
+
+    def step(
+        self, x: Tensor, cache: tuple[Tensor, Tensor] | None, mem_kv: tuple[Tensor, Tensor]
+    ) -> tuple[Tensor, tuple[Tensor, Tensor]]:
+        """One new token x (B,1,d) given the self-attention keys / values of the earlier tokens.
+
+        Pre-LN layers transform each position from its own input and the earlier positions only,
+        so caching k_j, v_j of steps j < t and attending with the new query over [cache, k_t] is
+        the causal ``forward`` restricted to its last row (``mem_kv``: cross-attention keys /
+        values of the memory, from ``MHA.memory_kv``).  Returns the new token and the grown cache.
+        """
+        h = self.ln1(x)
+        k, v = self.self_att.heads(self.self_att.k(h)), self.self_att.heads(self.self_att.v(h))
+        if cache is not None:
+            k, v = torch.cat([cache[0], k], 2), torch.cat([cache[1], v], 2)
+        x = x + self.self_att.attend(h, k, v)
+        x = x + self.cross_att.attend(self.ln2(x), *mem_kv)
+        return x + self.ff(self.ln3(x)), (k, v)
 
 
 def causal_mask(t: int, device: torch.device | None = None) -> Tensor:
@@ -734,15 +858,133 @@ class PathDecoder(nn.Module):
         q = (self.queries + self.pos).expand(mem.shape[0], -1, -1)
         return self._out(self._run(q, mem, causal=False))
 
-    def generate(self, mem: Tensor) -> Tensor:
-        """Greedy step-by-step decoding (prefix recomputed each step; T is small) -> (B,T,2)."""
+    def generate(self, mem: Tensor, use_cache: bool = True) -> Tensor:
+        """Greedy step-by-step decoding -> (B,T,2).
+
+        ``use_cache=True``: each step embeds only the newest output and runs the layers on that one
+        token (:meth:`DecoderLayer.step`) with the self-attention keys / values of the earlier steps
+        cached and the memory's cross-attention keys / values computed once per sequence: O(T) token
+        passes instead of O(T^2).  ``use_cache=False`` recomputes the whole prefix each step (the
+        reference; both agree to ~1e-6).
+        """
         if not self.autoregressive:
             return self.parallel(mem)
-        ys = mem.new_zeros(mem.shape[0], 0, 2)
-        for _ in range(self.T):
-            y = self._out(self._run(self._tokens(ys), mem, causal=True)[:, -1:])
-            ys = torch.cat([ys, y], 1)
-        return ys
+        if not use_cache:
+            ys = mem.new_zeros(mem.shape[0], 0, 2)
+            for _ in range(self.T):
+                y = self._out(self._run(self._tokens(ys), mem, causal=True)[:, -1:])
+                ys = torch.cat([ys, y], 1)
+            return ys
+        B = mem.shape[0]
+        mem_kv = [layer.cross_att.memory_kv(mem) for layer in self.layers]
+        caches: list[tuple[Tensor, Tensor] | None] = [None] * len(self.layers)
+        tok = self.start.expand(B, 1, -1)
+        ys = []
+        for t in range(self.T):
+            x = tok + self.pos[t]
+            for i, layer in enumerate(self.layers):
+                x, caches[i] = layer.step(x, caches[i], mem_kv[i])
+            y = self._out(x)  # (B,1,2)
+            ys.append(y)
+            if t + 1 < self.T:
+                tok = self.inp(y)
+        return torch.cat(ys, 1)
+
+
+def _stack(a: Tensor, b: Tensor, bias: bool = False) -> Tensor:
+    """Stack one parameter of two decoders on a leading axis: weights transposed for bmm, (2,1,n) biases."""
+    return torch.stack([a, b])[:, None] if bias else torch.stack([a.t(), b.t()])
+
+
+class _StackedLinear:
+    """nn.Linear of the two decoders as one baddbmm over (2, rows, in)."""
+
+    def __init__(self, a: nn.Linear, b: nn.Linear):
+        self.w, self.b = _stack(a.weight, b.weight), _stack(a.bias, b.bias, bias=True)
+
+    def __call__(self, x: Tensor) -> Tensor:
+        return torch.baddbmm(self.b, x, self.w)
+
+
+class _StackedLayerNorm:
+    def __init__(self, a: nn.LayerNorm, b: nn.LayerNorm):
+        self.w, self.b, self.eps, self.shape = (
+            _stack(a.weight, b.weight, True),
+            _stack(a.bias, b.bias, True),
+            a.eps,
+            a.normalized_shape,
+        )
+
+    def __call__(self, x: Tensor) -> Tensor:
+        return torch.addcmul(self.b, F.layer_norm(x, self.shape, eps=self.eps), self.w)
+
+
+def generate_pair(pos: PathDecoder, ori: PathDecoder, mem: Tensor) -> tuple[Tensor, Tensor]:
+    """Greedy KV-cached decoding of both AR decoders in one pass -> (xy, cs), each (B,T,2).
+
+    The two decoders are independent (each conditions on its own outputs) and have the same shapes,
+    so their weights are stacked on a leading axis once per call and every linear layer of both
+    runs as one ``baddbmm``: half the ~25 small ops per layer and step, which dominate decoding at
+    batch 1 (per-op dispatch, not FLOPs).  Equals ``pos.generate(mem)``, ``ori.generate(mem)`` to
+    float rounding (~1e-7 per step).  Inference only: no dropout.
+    """
+    if not (pos.autoregressive and ori.autoregressive) or pos.unit_norm or not ori.unit_norm:
+        raise ValueError("generate_pair needs the AR position decoder first and the unit-norm one second")
+    B, M, d = mem.shape
+    h = pos.layers[0].self_att.h
+    hd = d // h
+    T = pos.T
+    layers = []
+    for la, lb in zip(pos.layers, ori.layers, strict=True):
+        sa, sb, ca, cb = la.self_att, lb.self_att, la.cross_att, lb.cross_att
+        qkv = _StackedLinear(sa.q, sb.q)
+        qkv.w = torch.cat([qkv.w, _stack(sa.k.weight, sb.k.weight), _stack(sa.v.weight, sb.v.weight)], 2)
+        qkv.b = torch.cat([qkv.b, _stack(sa.k.bias, sb.k.bias, True), _stack(sa.v.bias, sb.v.bias, True)], 2)
+        m2 = mem.reshape(1, B * M, d).expand(2, -1, -1)
+        mk = _StackedLinear(ca.k, cb.k)(m2).view(2 * B, M, h, hd).transpose(1, 2)  # (2B,h,M,hd)
+        mv = _StackedLinear(ca.v, cb.v)(m2).view(2 * B, M, h, hd).transpose(1, 2)
+        layers.append(
+            (
+                _StackedLayerNorm(la.ln1, lb.ln1),
+                qkv,
+                _StackedLinear(sa.o, sb.o),
+                _StackedLayerNorm(la.ln2, lb.ln2),
+                _StackedLinear(ca.q, cb.q),
+                (mk, mv),
+                _StackedLinear(ca.o, cb.o),
+                _StackedLayerNorm(la.ln3, lb.ln3),
+                _StackedLinear(la.ff[0], lb.ff[0]),
+                _StackedLinear(la.ff[2], lb.ff[2]),
+            )
+        )
+    ln_f, head, inp = (
+        _StackedLayerNorm(pos.ln_f, ori.ln_f),
+        _StackedLinear(pos.head, ori.head),
+        _StackedLinear(pos.inp, ori.inp),
+    )
+    posemb = torch.stack([pos.pos, ori.pos], 1)[:, :, None]  # (T,2,1,d)
+    tok = torch.stack([pos.start, ori.start])[:, None].expand(2, B, d)  # (2,B,d)
+    caches: list[tuple[Tensor, Tensor] | None] = [None] * len(layers)
+    ys = []
+    for t in range(T):
+        x = tok + posemb[t]
+        for i, (ln1, qkv, so, ln2, cq, (mk, mv), co, ln3, ff1, ff2) in enumerate(layers):
+            q, k, v = qkv(ln1(x)).view(2 * B, 3, h, 1, hd).unbind(1)  # each (2B,h,1,hd)
+            c = caches[i]
+            if c is not None:
+                k, v = torch.cat([c[0], k], 2), torch.cat([c[1], v], 2)
+            caches[i] = (k, v)
+            x = x + so(F.scaled_dot_product_attention(q, k, v).view(2, B, d))
+            q = cq(ln2(x)).view(2 * B, h, 1, hd)
+            x = x + co(F.scaled_dot_product_attention(q, mk, mv).view(2, B, d))
+            x = x + ff2(F.gelu(ff1(ln3(x))))
+        y = head(ln_f(x))  # (2,B,2)
+        y = torch.cat([y[:1], y[1:] / y[1:].norm(dim=-1, keepdim=True).clamp_min(1e-6)])
+        ys.append(y)
+        if t + 1 < T:
+            tok = inp(y)
+    out = torch.stack(ys, 2)  # (2,B,T,2)
+    return out[0], out[1]
 
 
 # ============================================================================================
@@ -765,8 +1007,7 @@ class DockingPathModel(nn.Module):
         self.encoder = make_encoder(cfg)
         self.pos_decoder = PathDecoder(cfg, unit_norm=False)
         self.ori_decoder = PathDecoder(cfg, unit_norm=True)
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.preprocess = ImagePreprocessor(cfg.input_size)
         self.channels_last_input = False
 
     # ---- inputs ------------------------------------------------------------------------------
@@ -795,13 +1036,7 @@ class DockingPathModel(nn.Module):
     def prepare(self, batch: dict[str, Tensor]) -> StreamInputs:
         img = pc = None
         if self.encoder.uses_rgb:
-            x = batch["rgb"].permute(0, 3, 1, 2).float() / 255.0  # (B,3,H,W)
-            S = self.cfg.input_size
-            if x.shape[-2:] != (S, S):
-                x = F.interpolate(x, size=(S, S), mode="bilinear", align_corners=False)
-            img = (x - self.mean) / self.std
-            if self.channels_last_input:
-                img = img.contiguous(memory_format=torch.channels_last)
+            img = self.preprocess(batch["rgb"], self.channels_last_input)  # (B,3,S,S)
         if self.encoder.uses_depth:
             pc = self.backproject(
                 batch["depth"],
@@ -820,7 +1055,22 @@ class DockingPathModel(nn.Module):
     def predict(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         self._check(batch, targets=False)
         mem = self.encode(batch)
-        return {"xy": self.pos_decoder.generate(mem), "cs": self.ori_decoder.generate(mem)}
+        return self.decode(mem)
+
+    def decode(self, mem: Tensor, use_cache: bool = True) -> dict[str, Tensor]:
+        """Greedy AR decoding of both decoders from the memory F_Fused (B, M, d_model).
+
+        With ``use_cache`` (default) both decoders run KV-cached and stacked (:func:`generate_pair`;
+        per decoder with :meth:`PathDecoder.generate` while training with dropout, where the
+        stacked pass would skip dropout); ``use_cache=False`` is the reference prefix-recomputing
+        loop.  All agree to float rounding.
+        """
+        dp, do = self.pos_decoder, self.ori_decoder
+        stacked = use_cache and dp.autoregressive and not (self.training and self.cfg.dropout > 0)
+        if stacked and not _exporting():
+            xy, cs = generate_pair(dp, do, mem)
+            return {"xy": xy, "cs": cs}
+        return {"xy": dp.generate(mem, use_cache), "cs": do.generate(mem, use_cache)}
 
     def forward(self, batch: dict[str, Tensor], targets: bool = False) -> dict[str, Tensor]:
         """targets=False: autoregressive prediction; True: teacher-forced outputs on the batch's path."""
@@ -851,6 +1101,62 @@ class DockingPathModel(nn.Module):
             "pos_l1": float(pos.detach()),
             "ori_l1": float(ori.detach()),
         }
+
+
+def fold_batchnorm(module: nn.Module) -> int:
+    """Fold eval-mode BatchNorm2d into the Conv2d before it, in place; returns how many were folded.
+
+    Only pairs whose data flow is known are folded: consecutive children of an ``nn.Sequential``
+    (conv -> bn by definition) and the conv/bn pairs of :class:`BasicBlock` and :class:`Root`.
+    The folded conv gets W' = W gamma / sqrt(var + eps), b' = beta + (b - mean) gamma / sqrt(var + eps),
+    the BN becomes ``nn.Identity``: outputs agree to float rounding (~1e-6 relative) and the trunk
+    skips one full pass over every feature map.  Changes the parameter names (``bn*`` gone, conv
+    biases added), so use it on an inference copy (:func:`inference_copy`), never before saving.
+    """
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    pairs: list[tuple[nn.Module, str, str]] = []
+    for m in module.modules():
+        if isinstance(m, nn.Sequential):
+            names = [n for n, _ in m.named_children()]
+            pairs += [(m, a, b) for a, b in zip(names, names[1:], strict=False)]
+        elif isinstance(m, BasicBlock):
+            pairs += [(m, "conv1", "bn1"), (m, "conv2", "bn2")]
+        elif isinstance(m, Root):
+            pairs.append((m, "conv", "bn"))
+    n = 0
+    for parent, a, b in pairs:
+        conv, bn = getattr(parent, a), getattr(parent, b)
+        if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d) and not bn.training:
+            setattr(parent, a, fuse_conv_bn_eval(conv, bn))
+            setattr(parent, b, nn.Identity())
+            n += 1
+    return n
+
+
+def inference_copy(
+    model: DockingPathModel, channels_last: bool = True, fold_bn: bool = True
+) -> DockingPathModel:
+    """An eval-mode copy of ``model`` prepared for fast CPU inference; ``model`` is left untouched.
+
+    ``fold_bn``: BatchNorm folded into the convolutions (:func:`fold_batchnorm`).  ``channels_last``:
+    4-D weights and the normalised image in NHWC, which oneDNN's convolutions prefer (no layout
+    reorders between layers; ~1.3-1.5x on the DLA trunk here).  ``predict`` of the copy equals the
+    original's to float rounding.  The copy's state_dict has other keys when ``fold_bn``: it is for
+    inference only (save the original).
+    """
+    import copy
+
+    m = copy.deepcopy(model).eval()
+    for p in m.parameters():
+        p.requires_grad_(False)
+    if fold_bn:
+        n = fold_batchnorm(m)
+        log.debug("inference_copy(%s): folded %d BatchNorm layers", m.cfg.model, n)
+    if channels_last:
+        m.to(memory_format=torch.channels_last)
+        m.channels_last_input = True
+    return m
 
 
 def build_model(cfg: DVDPConfig) -> DockingPathModel:

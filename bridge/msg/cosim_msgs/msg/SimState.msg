@@ -6,5 +6,9 @@ uint32 episode
 float64[] qpos
 float64[] mocap_pos
 float64[] mocap_quat
-float32[] light
+# Everything else that changes the look (lights, headlight, fault bodies' shapes), as named
+# flat arrays: look_values holds the arrays of look_keys back to back, look_sizes their lengths.
+string[] look_keys
+uint32[] look_sizes
+float64[] look_values
 float64[] imu_samples

@@ -1,0 +1,681 @@
+"""AgileX SCOUT Mini over CAN: protocol v2 frames and the base adapter node.
+
+The base adapter is the one box that differs between simulation and the real robot: in
+simulation the world process publishes ``odom`` and obeys ``cmd_vel``; on hardware
+:class:`ScoutBaseNode` does, by talking AgileX CAN protocol v2 to the base through
+python-can. The policy and controller processes cannot tell the difference.
+
+Frame layouts follow westonrobot/ugv_sdk ``agilex_protocol_v2.h`` / ``agilex_msg_parser_v2.c``
+(standard 11-bit ids, 8 data bytes, big-endian integers). Which layouts were checked against
+that source is recorded in ``robots/scout_mini/hardware.yaml`` (``verified`` flags); the one
+unit that was not (odometer millimetres) is marked where it is decoded.
+
+Safety, in this order (docs/hardware.md): the base's own 0.5 s command watchdog; this node
+sends zero and then goes silent when its ``cmd_vel`` input goes stale (0.25 s by default, so it
+acts before the base's watchdog); zero on every exit path (``stop()``); zero while the base
+reports e-stop/exception or its feedback is lost, and for a hold time after an e-stop clears.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import struct
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import can
+
+from bridge import messages as msgs
+from bridge.node import Input, Node, NodeIO, Output
+
+log = logging.getLogger(__name__)
+
+# --- protocol v2 constants ([HDR] = ugv_sdk agilex_protocol_v2.h, [TYP] = agilex_types.h) ---
+MOTION_COMMAND_ID = 0x111  # [HDR] CAN_MSG_MOTION_COMMAND_ID
+LIGHT_COMMAND_ID = 0x121  # [HDR] CAN_MSG_LIGHT_COMMAND_ID
+SYSTEM_STATE_ID = 0x211  # [HDR] CAN_MSG_SYSTEM_STATE_ID
+MOTION_STATE_ID = 0x221  # [HDR] CAN_MSG_MOTION_STATE_ID
+ODOMETRY_ID = 0x311  # [HDR] CAN_MSG_ODOMETRY_ID
+CTRL_MODE_CONFIG_ID = 0x421  # [HDR] CAN_MSG_CTRL_MODE_CONFIG_ID
+ERROR_CLEAR_ID = 0x441  # [HDR] CAN_MSG_STATE_RESET_CONFIG_ID
+
+CONTROL_MODE_RC = 0x00  # [TYP] ControlMode (RC / standby)
+CONTROL_MODE_CAN = 0x01
+CONTROL_MODE_UART = 0x02
+VEHICLE_NORMAL = 0x00  # [TYP] VehicleState
+VEHICLE_ESTOP = 0x01
+VEHICLE_EXCEPTION = 0x02
+LIGHT_CONST_OFF, LIGHT_CONST_ON, LIGHT_BREATH, LIGHT_CUSTOM = 0, 1, 2, 3  # [TYP] LightMode
+
+INT16 = struct.Struct(">hhhh")  # four big-endian int16 (motion command / motion state)
+ODOM = struct.Struct(">ii")  # two big-endian int32 (left, right wheel odometer)
+SYSTEM = struct.Struct(">BBHHBB")  # state, mode, battery 0.1 V, error code, reserved, count
+ODOMETER_UNIT_M = 0.001  # UNVERIFIED: manual says mm; ugv_sdk passes the raw int32 through
+
+
+class ProtocolError(ValueError):
+    """A frame that cannot be what its id says (wrong length, value out of range)."""
+
+
+@dataclass(frozen=True)
+class MotionCommand:
+    linear_mps: float
+    angular_radps: float
+    lateral_mps: float = 0.0
+    steering_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class MotionState:
+    linear_mps: float
+    angular_radps: float
+    lateral_mps: float = 0.0
+    steering_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class SystemState:
+    vehicle_state: int  # VEHICLE_*
+    control_mode: int  # CONTROL_MODE_*
+    battery_voltage_v: float
+    error_code: int
+    count: int = 0
+
+
+@dataclass(frozen=True)
+class WheelOdometry:
+    left_raw: int  # int32 odometer counts as sent (mm if the manual is right)
+    right_raw: int
+
+
+@dataclass(frozen=True)
+class ControlModeConfig:
+    mode: int
+
+
+@dataclass(frozen=True)
+class LightCommand:
+    enabled: bool
+    front_mode: int
+    front_custom: int
+    rear_mode: int
+    rear_custom: int
+    count: int = 0
+
+
+@dataclass(frozen=True)
+class ErrorClear:
+    code: int
+
+
+Decoded = (
+    MotionCommand | MotionState | SystemState | WheelOdometry | ControlModeConfig | LightCommand | ErrorClear
+)
+
+
+def _scaled_int16(value: float, scale: float, what: str) -> int:
+    """Round ``value * scale`` to int16; out-of-range or non-finite values are errors, not wraps.
+
+    ugv_sdk truncates (``(int16_t)(v * 1000)``), which turns 0.3 m/s into 299 mm/s; rounding is
+    used here so that the frame says what was meant. Callers clamp to the limits first.
+    """
+    if not math.isfinite(value):
+        raise ProtocolError(f"{what}: non-finite value {value!r}")
+    raw = round(value * scale)
+    if not -32768 <= raw <= 32767:
+        raise ProtocolError(f"{what}: {value!r} does not fit int16 at scale {scale}")
+    return raw
+
+
+def _byte(value: int, what: str) -> int:
+    if not 0 <= int(value) <= 255:
+        raise ProtocolError(f"{what}: {value!r} is not a byte (0..255)")
+    return int(value)
+
+
+class ScoutCanProtocol:
+    """Encode and decode AgileX protocol v2 frames as python-can ``can.Message`` objects.
+
+    Ids default to the protocol's; a hardware profile (``robots/scout_mini/hardware.yaml``,
+    ``can.ids``) may override them, so a firmware with shifted ids needs no code change.
+    """
+
+    def __init__(self, ids: dict[str, Any] | None = None):
+        ids = ids or {}
+
+        def pick(name: str, default: int) -> int:
+            entry = ids.get(name)
+            if entry is None:
+                return default
+            value = entry["id"] if isinstance(entry, dict) else entry
+            if not isinstance(value, int) or not 0 <= value <= 0x7FF:
+                raise ProtocolError(f"hardware profile can.ids.{name}: {value!r} is not an 11-bit CAN id")
+            return value
+
+        self.motion_command_id = pick("motion_command", MOTION_COMMAND_ID)
+        self.light_command_id = pick("light_command", LIGHT_COMMAND_ID)
+        self.system_state_id = pick("system_state", SYSTEM_STATE_ID)
+        self.motion_state_id = pick("motion_state", MOTION_STATE_ID)
+        self.odometry_id = pick("odometry", ODOMETRY_ID)
+        self.ctrl_mode_id = pick("control_mode_select", CTRL_MODE_CONFIG_ID)
+        self.error_clear_id = pick("error_clear", ERROR_CLEAR_ID)
+
+    @staticmethod
+    def _msg(arbitration_id: int, data: bytes) -> can.Message:
+        return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False, dlc=len(data))
+
+    # --- commands (host -> base) ---
+
+    def enable_can_control(self) -> can.Message:
+        """0x421 with mode 0x01: what ugv_sdk's ``EnableCommandedMode()`` sends once after connecting."""
+        return self._msg(self.ctrl_mode_id, bytes([CONTROL_MODE_CAN, 0, 0, 0, 0, 0, 0, 0]))
+
+    def control_mode(self, mode: int) -> can.Message:
+        return self._msg(self.ctrl_mode_id, bytes([_byte(mode, "control mode"), 0, 0, 0, 0, 0, 0, 0]))
+
+    def motion_command(self, linear_mps: float, angular_radps: float) -> can.Message:
+        """0x111: linear mm/s, angular 0.001 rad/s, lateral 0, steering 0 (big-endian int16)."""
+        lin = _scaled_int16(linear_mps, 1000.0, "motion command linear velocity")
+        ang = _scaled_int16(angular_radps, 1000.0, "motion command angular velocity")
+        return self._msg(self.motion_command_id, INT16.pack(lin, ang, 0, 0))
+
+    def light_command(
+        self,
+        front_mode: int,
+        front_custom: int = 0,
+        rear_mode: int | None = None,
+        rear_custom: int = 0,
+        count: int = 0,
+    ) -> can.Message:
+        """0x121 with command control of the lights enabled."""
+        rear_mode = front_mode if rear_mode is None else rear_mode
+        data = bytes(
+            [
+                1,
+                _byte(front_mode, "front light mode"),
+                _byte(front_custom, "front light custom"),
+                _byte(rear_mode, "rear light mode"),
+                _byte(rear_custom, "rear light custom"),
+                0,
+                0,
+                count & 0xFF,
+            ]
+        )
+        return self._msg(self.light_command_id, data)
+
+    def light_release(self, count: int = 0) -> can.Message:
+        """0x121 with command control disabled: the base drives its lights itself again."""
+        return self._msg(self.light_command_id, bytes([0, 0, 0, 0, 0, 0, 0, count & 0xFF]))
+
+    def error_clear(self, code: int = 0) -> can.Message:
+        """0x441; the meaning of codes is from the manual and not verified (hardware.yaml)."""
+        return self._msg(self.error_clear_id, bytes([_byte(code, "error clear code"), 0, 0, 0, 0, 0, 0, 0]))
+
+    # --- feedback (base -> host); encoders exist for the simulated firmware and for tests ---
+
+    def system_state(
+        self,
+        vehicle_state: int,
+        control_mode: int,
+        battery_voltage_v: float,
+        error_code: int = 0,
+        count: int = 0,
+    ) -> can.Message:
+        battery = round(battery_voltage_v * 10.0)
+        if not 0 <= battery <= 0xFFFF:
+            raise ProtocolError(f"system state battery voltage {battery_voltage_v!r} out of range")
+        data = SYSTEM.pack(
+            _byte(vehicle_state, "vehicle state"),
+            _byte(control_mode, "control mode"),
+            battery,
+            int(error_code) & 0xFFFF,
+            0,
+            count & 0xFF,
+        )
+        return self._msg(self.system_state_id, data)
+
+    def motion_state(self, linear_mps: float, angular_radps: float) -> can.Message:
+        lin = _scaled_int16(linear_mps, 1000.0, "motion state linear velocity")
+        ang = _scaled_int16(angular_radps, 1000.0, "motion state angular velocity")
+        return self._msg(self.motion_state_id, INT16.pack(lin, ang, 0, 0))
+
+    def odometry(self, left_raw: int, right_raw: int) -> can.Message:
+        """0x311 from raw int32 odometer values; wraps modulo 2**32 as a 32-bit counter does."""
+
+        def wrap(v: int) -> int:
+            return (int(v) + 2**31) % 2**32 - 2**31
+
+        return self._msg(self.odometry_id, ODOM.pack(wrap(left_raw), wrap(right_raw)))
+
+    # --- decoding ---
+
+    def decode(self, msg: can.Message) -> Decoded | None:
+        """The typed content of a frame, or None for ids this driver does not use.
+
+        Extended-id, remote and error frames are never protocol v2 frames and give None. A known
+        id with the wrong length raises :class:`ProtocolError` naming the id and the length.
+        """
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            return None
+        fid = msg.arbitration_id
+        data = bytes(msg.data)
+
+        def need(n: int, name: str) -> None:
+            if len(data) < n:
+                raise ProtocolError(f"CAN frame 0x{fid:03X} ({name}): {len(data)} data bytes, expected {n}")
+
+        if fid == self.motion_state_id or fid == self.motion_command_id:
+            need(8, "motion state" if fid == self.motion_state_id else "motion command")
+            lin, ang, lat, steer = INT16.unpack(data[:8])
+            cls = MotionState if fid == self.motion_state_id else MotionCommand
+            return cls(lin / 1000.0, ang / 1000.0, lat / 1000.0, steer / 1000.0)
+        if fid == self.odometry_id:
+            need(8, "odometry")
+            left, right = ODOM.unpack(data[:8])
+            return WheelOdometry(left, right)
+        if fid == self.system_state_id:
+            need(8, "system state")
+            state, mode, battery, error, _, count = SYSTEM.unpack(data[:8])
+            return SystemState(state, mode, battery / 10.0, error, count)
+        if fid == self.ctrl_mode_id:
+            need(1, "control mode config")
+            return ControlModeConfig(data[0])
+        if fid == self.light_command_id:
+            need(8, "light command")
+            return LightCommand(bool(data[0]), data[1], data[2], data[3], data[4], data[7])
+        if fid == self.error_clear_id:
+            need(1, "error clear")
+            return ErrorClear(data[0])
+        return None
+
+
+def odometer_delta(new: int, old: int) -> int:
+    """Signed difference of two int32 odometer readings, correct across the 2**31 wrap."""
+    return (new - old + 2**31) % 2**32 - 2**31
+
+
+def open_bus(interface: str, channel: str, bitrate: int | None) -> can.BusABC:
+    """A python-can bus; ``virtual`` for tests and bench checks, ``socketcan`` on the robot.
+
+    The error names the interface and channel, because the usual cause on the robot is a
+    CAN link that was not brought up (``ip link set can0 up type can bitrate 500000``).
+    """
+    kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
+    if bitrate and interface not in ("virtual", "socketcan"):
+        kwargs["bitrate"] = int(bitrate)  # socketcan takes the bitrate from `ip link`
+    try:
+        return can.Bus(**kwargs)
+    except (can.CanError, OSError, ValueError) as err:
+        raise RuntimeError(
+            f"cannot open CAN bus interface={interface!r} channel={channel!r}: {err}. "
+            f"On the robot: sudo ip link set {channel} up type can bitrate {bitrate or 500000}"
+        ) from err
+
+
+# --- the base adapter node -----------------------------------------------------------------
+
+
+def _hardware_profile(path: str | None) -> dict[str, Any]:
+    from robots.scout_mini import HARDWARE_PATH, load_hardware
+
+    return load_hardware(path or HARDWARE_PATH)
+
+
+def _default_odom_track_m() -> float:
+    """Geometric track times the odometry track factor: what the simulated base's odometry uses.
+
+    Using the same effective track on hardware keeps the controller's EKF tuning valid; the
+    right value for a real floor is calibrated with an in-place turn (docs/hardware.md).
+    """
+    from robots.scout_mini import load_params
+
+    p = load_params()
+    return p.wheels_track_m * p.skid_odom_track_factor
+
+
+class ScoutBaseNode(Node):
+    """Real-robot base adapter: ``cmd_vel`` -> 0x111 frames, CAN feedback -> ``odom``.
+
+    Runs in realtime mode; ``io.now`` is robot time and stamps the published odometry.
+    Commands go out on the step grid (``period_s``, 50 Hz as ugv_sdk); a command frame is sent
+    only while ``cmd_vel`` is fresh, then ``zero_hold_s`` of zero frames, then nothing, so an
+    operator's remote control is not fought by a stale zero stream.
+    """
+
+    name = "base"
+    period_s = 0.02
+    outputs: ClassVar[list[Output]] = [
+        Output("odom", msgs.ODOMETRY),
+        Output("base/state", msgs.STRING),
+    ]
+
+    def __init__(
+        self,
+        interface: str | None = None,
+        channel: str | None = None,
+        bitrate: int | None = None,
+        hardware: str | None = None,
+        cmd_timeout_s: float = 0.25,
+        zero_hold_s: float = 0.2,
+        feedback_timeout_s: float = 0.25,
+        estop_release_hold_s: float = 1.0,
+        max_linear_mps: float | None = None,
+        max_angular_radps: float | None = None,
+        odom_track_m: float | None = None,
+        state_period_s: float = 0.5,
+        enable_can_control: bool = True,
+    ):
+        hw = _hardware_profile(hardware)
+        can_cfg, limits = hw.get("can", {}), hw.get("limits", {})
+        self.interface = interface or "socketcan"
+        self.channel = channel or str(can_cfg.get("interface", "can0"))
+        self.bitrate = int(bitrate or can_cfg.get("bitrate", 500000))
+        self.protocol = ScoutCanProtocol(can_cfg.get("ids"))
+        self.watchdog_s = float(limits.get("watchdog_s", 0.5))
+        hw_v, hw_w = float(limits["max_linear_speed_mps"]), float(limits["max_angular_speed_radps"])
+        for what, user, hard in (
+            ("max_linear_mps", max_linear_mps, hw_v),
+            ("max_angular_radps", max_angular_radps, hw_w),
+        ):
+            if user is not None and not 0 < float(user) <= hard:
+                raise ValueError(f"ScoutBaseNode: {what}={user!r} must be in (0, {hard}] (hardware limit)")
+        self.max_v = hw_v if max_linear_mps is None else float(max_linear_mps)
+        self.max_w = hw_w if max_angular_radps is None else float(max_angular_radps)
+        for what, value in (("cmd_timeout_s", cmd_timeout_s), ("feedback_timeout_s", feedback_timeout_s)):
+            if not 0 < float(value) <= self.watchdog_s:
+                raise ValueError(
+                    f"ScoutBaseNode: {what}={value!r} must be in (0, {self.watchdog_s}] (watchdog)"
+                )
+        for what, value in (("zero_hold_s", zero_hold_s), ("estop_release_hold_s", estop_release_hold_s)):
+            if not float(value) >= 0:
+                raise ValueError(f"ScoutBaseNode: {what}={value!r} must be >= 0")
+        self.cmd_timeout_s = float(cmd_timeout_s)
+        self.zero_hold_s = float(zero_hold_s)
+        self.feedback_timeout_s = float(feedback_timeout_s)
+        self.estop_release_hold_s = float(estop_release_hold_s)
+        self.state_period_s = float(state_period_s)
+        self.enable_can_control = bool(enable_can_control)
+        self.track_m = float(odom_track_m) if odom_track_m is not None else _default_odom_track_m()
+        if not self.track_m > 0:
+            raise ValueError(f"ScoutBaseNode: odom_track_m={odom_track_m!r} must be positive")
+        # Twist has no header: its time is when the runtime revealed it, i.e. our own clock.
+        self.inputs = [Input("cmd_vel", msgs.TWIST, staleness_s=self.cmd_timeout_s, queue_size=4)]  # type: ignore[misc]
+        self.bus: can.BusABC | None = None
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self.mode = "silent"  # active | stopping | silent
+        self.stop_until = -math.inf
+        self.last_sent: tuple[float, float] | None = None
+        self.frames_sent = 0
+        self.send_errors = 0
+        self.decode_errors = 0
+        self.system: SystemState | None = None
+        self.motion: MotionState | None = None
+        self.motion_t = -math.inf
+        self.last_feedback_t: float | None = None
+        self.unsafe_until = -math.inf
+        self.odom_ref: tuple[int, int] | None = None
+        self.odom_prev: tuple[int, int] | None = None
+        self.odom_prev_t = -math.inf
+        self.pose = [0.0, 0.0, 0.0]
+        self._odom_rate = (0.0, 0.0)
+        self.next_state_t = -math.inf
+        self._warned: dict[str, float] = {}
+
+    # --- helpers ---
+
+    def _warn(self, io: NodeIO, key: str, text: str, *args: Any, level: int = logging.WARNING) -> None:
+        """Log a condition at most every 2 s (a 50 Hz loop must not flood the journal)."""
+        last = self._warned.get(key, -math.inf)
+        if io.now - last >= 2.0:
+            self._warned[key] = io.now
+            io.log.log(level, text, *args)
+
+    def _send(self, io: NodeIO, msg: can.Message) -> bool:
+        if self.bus is None:
+            return False
+        try:
+            self.bus.send(msg, timeout=0.005)
+        except can.CanError as err:  # no ACK (base off), TX buffer full, link down
+            self.send_errors += 1
+            self._warn(
+                io,
+                "send",
+                "CAN send on %s failed (%d so far): %s",
+                self.channel,
+                self.send_errors,
+                err,
+                level=logging.ERROR,
+            )
+            return False
+        self.frames_sent += 1
+        return True
+
+    def clamp(self, v: float, w: float) -> tuple[float, float]:
+        return (min(max(v, -self.max_v), self.max_v), min(max(w, -self.max_w), self.max_w))
+
+    # --- lifecycle ---
+
+    def start(self, io: NodeIO) -> None:
+        self._reset_state()
+        self.bus = open_bus(self.interface, self.channel, self.bitrate)
+        io.log.info(
+            "SCOUT base on %s:%s, limits %.2f m/s %.2f rad/s, odom track %.4f m",
+            self.interface,
+            self.channel,
+            self.max_v,
+            self.max_w,
+            self.track_m,
+        )
+        if self.enable_can_control:
+            self._send(io, self.protocol.enable_can_control())
+
+    def stop(self, io: NodeIO) -> None:
+        """Zero velocity on every exit path, then release the bus."""
+        if self.bus is None:
+            return
+        try:
+            self._send(io, self.protocol.motion_command(0.0, 0.0))
+            self.last_sent = (0.0, 0.0)
+            self.mode = "silent"
+        finally:
+            try:
+                self.bus.shutdown()
+            except Exception:  # already gone
+                io.log.exception("CAN bus shutdown failed")
+            self.bus = None
+
+    # --- feedback ---
+
+    def _drain(self, io: NodeIO) -> bool:
+        """Read every queued frame; True if a new odometer reading arrived."""
+        assert self.bus is not None
+        new_odom = False
+        for _ in range(2000):  # bounded: a flooded bus must not stall the command loop
+            try:
+                frame = self.bus.recv(timeout=0.0)
+            except can.CanError as err:
+                self._warn(io, "recv", "CAN receive on %s failed: %s", self.channel, err, level=logging.ERROR)
+                break
+            if frame is None:
+                break
+            try:
+                item = self.protocol.decode(frame)
+            except ProtocolError as err:
+                self.decode_errors += 1
+                self._warn(io, "decode", "%s (%d bad frames so far)", err, self.decode_errors)
+                continue
+            if item is None or isinstance(item, (MotionCommand, ControlModeConfig, LightCommand, ErrorClear)):
+                continue  # our own frames (other host tools) and frames we do not use
+            self.last_feedback_t = io.now
+            if isinstance(item, SystemState):
+                self._on_system_state(io, item)
+            elif isinstance(item, MotionState):
+                self.motion, self.motion_t = item, io.now
+            elif isinstance(item, WheelOdometry):
+                new_odom |= self._on_odometry(io, item)
+        return new_odom
+
+    def _on_system_state(self, io: NodeIO, st: SystemState) -> None:
+        prev = self.system
+        self.system = st
+        if st.vehicle_state != VEHICLE_NORMAL:
+            self.unsafe_until = io.now + self.estop_release_hold_s
+            if prev is None or prev.vehicle_state != st.vehicle_state:
+                names = {VEHICLE_ESTOP: "E-STOP", VEHICLE_EXCEPTION: "EXCEPTION"}
+                what = names.get(st.vehicle_state, "unknown")
+                io.log.error(
+                    "base reports vehicle state %s (0x%02X), error code 0x%04X: sending zero",
+                    what,
+                    st.vehicle_state,
+                    st.error_code,
+                )
+        elif prev is not None and prev.vehicle_state != VEHICLE_NORMAL:
+            io.log.warning("base back to normal; holding zero for %.1f s", self.estop_release_hold_s)
+        if st.control_mode != CONTROL_MODE_CAN and self.mode == "active":
+            self._warn(
+                io,
+                "mode",
+                "base is in control mode %d, not CAN (1): commands are ignored by the base "
+                "(remote control on? SWB switch?)",
+                st.control_mode,
+            )
+
+    def _on_odometry(self, io: NodeIO, od: WheelOdometry) -> bool:
+        raw = (od.left_raw, od.right_raw)
+        if self.odom_prev is None:
+            self.odom_ref = self.odom_prev = raw
+            self.odom_prev_t = io.now
+            return True
+        dl = odometer_delta(raw[0], self.odom_prev[0]) * ODOMETER_UNIT_M
+        dr = odometer_delta(raw[1], self.odom_prev[1]) * ODOMETER_UNIT_M
+        dt = max(io.now - self.odom_prev_t, self.period_s)
+        # A wheel cannot move faster than ~2x top speed; a bigger jump is a firmware reset/glitch.
+        limit = 2.0 * self.max_v * dt + 0.05
+        if abs(dl) > limit or abs(dr) > limit:
+            self._warn(io, "odom_jump", "odometer jump (%.3f, %.3f) m in %.3f s: re-anchoring", dl, dr, dt)
+            self.odom_prev, self.odom_prev_t = raw, io.now
+            return False
+        ds, dyaw = (dl + dr) / 2.0, (dr - dl) / self.track_m
+        x, y, yaw = self.pose
+        mid = yaw + dyaw / 2.0  # midpoint integration: exact for constant-curvature segments up to O(dyaw^3)
+        self.pose = [x + ds * math.cos(mid), y + ds * math.sin(mid), math.remainder(yaw + dyaw, 2 * math.pi)]
+        self.odom_prev, self.odom_prev_t = raw, io.now
+        self._odom_rate = (ds / dt, dyaw / dt)
+        return True
+
+    def _publish_odom(self, io: NodeIO) -> None:
+        fresh_motion = self.motion is not None and io.now - self.motion_t <= 2 * self.period_s + 1e-9
+        if fresh_motion:
+            v, w = self.motion.linear_mps, self.motion.angular_radps  # type: ignore[union-attr]
+        else:
+            v, w = self._odom_rate
+        io.publish(
+            "odom",
+            msgs.odometry(
+                io.now,
+                *self.pose,
+                v,
+                w,
+                pose_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 5e-3),
+                twist_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 4e-3),
+            ),
+        )
+
+    def _publish_state(self, io: NodeIO, reason: str) -> None:
+        st = self.system
+        info = {
+            "t": round(io.now, 3),
+            "mode": self.mode,
+            "reason": reason,
+            "frames_sent": self.frames_sent,
+            "send_errors": self.send_errors,
+            "decode_errors": self.decode_errors,
+            "last_cmd": self.last_sent,
+            "vehicle_state": None if st is None else st.vehicle_state,
+            "control_mode": None if st is None else st.control_mode,
+            "battery_v": None if st is None else st.battery_voltage_v,
+            "error_code": None if st is None else st.error_code,
+        }
+        io.publish("base/state", msgs.string(json.dumps(info)))
+
+    # --- the step ---
+
+    def safety_reason(self, now: float) -> str | None:
+        """Why commands must be zero now, or None when motion is allowed."""
+        if self.last_feedback_t is None:
+            return "no feedback from the base yet"
+        if now - self.last_feedback_t > self.feedback_timeout_s:
+            return f"no feedback for {now - self.last_feedback_t:.2f} s"
+        if self.system is not None and self.system.vehicle_state != VEHICLE_NORMAL:
+            return f"vehicle state {self.system.vehicle_state}"
+        if now < self.unsafe_until:
+            return "holding zero after e-stop/exception"
+        return None
+
+    def step(self, io: NodeIO) -> None:
+        if self.bus is None:
+            return
+        if self._drain(io):
+            self._publish_odom(io)
+        if self.last_feedback_t is not None and io.now - self.last_feedback_t > self.feedback_timeout_s:
+            self._warn(
+                io,
+                "feedback",
+                "no CAN feedback from the base on %s for %.2f s",
+                self.channel,
+                io.now - self.last_feedback_t,
+                level=logging.ERROR,
+            )
+        cmd = io.latest("cmd_vel")
+        reason = None
+        if cmd is not None:
+            if self.mode != "active":
+                io.log.info("cmd_vel live: commanding the base")
+            self.mode = "active"
+            v, w = self.clamp(cmd.linear.x, cmd.angular.z)
+            reason = self.safety_reason(io.now)
+            if reason is not None:
+                v, w = 0.0, 0.0
+                self._warn(io, "unsafe", "sending zero: %s", reason)
+        else:
+            v, w = 0.0, 0.0
+            if self.mode == "active":
+                io.log.warning(
+                    "cmd_vel stale (> %.2f s): sending zero for %.2f s, then silence",
+                    self.cmd_timeout_s,
+                    self.zero_hold_s,
+                )
+                self.mode, self.stop_until = "stopping", io.now + self.zero_hold_s
+            if self.mode == "stopping" and io.now + 1e-9 >= self.stop_until:
+                self.mode = "silent"
+        if self.mode != "silent" and self._send(io, self.protocol.motion_command(v, w)):
+            self.last_sent = (v, w)
+        if io.now >= self.next_state_t:
+            self.next_state_t = io.now + self.state_period_s
+            self._publish_state(io, reason or "")
+
+
+__all__ = [
+    "ScoutCanProtocol",
+    "ScoutBaseNode",
+    "ProtocolError",
+    "MotionCommand",
+    "MotionState",
+    "SystemState",
+    "WheelOdometry",
+    "ControlModeConfig",
+    "LightCommand",
+    "ErrorClear",
+    "odometer_delta",
+    "open_bus",
+    "ODOMETER_UNIT_M",
+    "CONTROL_MODE_CAN",
+    "CONTROL_MODE_RC",
+    "VEHICLE_NORMAL",
+    "VEHICLE_ESTOP",
+    "VEHICLE_EXCEPTION",
+]

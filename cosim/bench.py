@@ -1,0 +1,716 @@
+"""``cosim bench``: performance figures, each beside a baseline measured in the same run.
+
+Absolute numbers depend on the machine and on what else runs on it (the development box has
+2 shared cores), so every figure comes with a baseline measured in the same call and the
+ratio between them; where an issue sets a goal, the goal and whether it was met are given.
+Each section returns ``{"figures": [...], "detail": {...}}``; a figure is::
+
+    {"name", "value", "unit", "baseline", "baseline_name", "ratio", "goal", "met"}
+
+New benchmarks here (the others call the modules that own them):
+
+* ``transport``: (a) a 640x480 rgb8 + aligned 16UC1 depth pair and (b) a Twist, sent
+  through the node runtime (``NodeRuntime.publish`` -> Zenoh -> decode + validate in a
+  receiving ``NodeRuntime`` in another process) vs raw zenoh-python ``put``/subscriber of
+  the same CDR bytes between the same two processes, with the same congestion settings
+  (BLOCK, express: what lockstep runs use). Latency is one way, stop-and-wait, measured
+  on the system-wide ``CLOCK_MONOTONIC`` (both processes read the same clock); throughput
+  is back-to-back sending until the last pair is decoded. Layer and raw are interleaved in
+  blocks so load from other processes hits both alike. (c) the lockstep tick rate with 5
+  no-op participant processes (launched by :class:`~cosim.launcher.Launcher`) and a no-op
+  master process, vs a raw zenoh ping-pong: one master process publishes 8 bytes, 5
+  responder processes answer from their callbacks, the master waits for all 5.
+* ``run``: one nominal episode with every process (``cosim.run_cmd.run_scenario``), with
+  and without the recorder, same call: wall time, realtime factor, recorder overhead.
+
+Worker processes are this module: ``python -m cosim.bench _worker ROLE ...`` (internal).
+All traffic is on a loopback router on a free port, multicast scouting off.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import statistics
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from bridge import messages as msgs
+from bridge.node import Input, Node, NodeIO, NodeRuntime, Output
+from bridge.transport import ZenohTransport, resolve_key, zenoh_config
+
+log = logging.getLogger(__name__)
+
+WHATS = ("transport", "world", "sensors", "policy", "controller", "dataset", "run")
+
+RGB = "camera/color/image_raw"
+DEPTH = "camera/aligned_depth_to_color/image_raw"
+CMD = "cmd_vel"
+LAYER_PREFIX = "bench_layer"  # our layer's keys: bench_layer/scout/...
+RAW_PREFIX = "bench_raw"  # raw zenoh keys: bench_raw/scout/...
+ACK_KEY = "bench_ctl/ack"
+READY_KEY = "bench_ctl/ready"
+PING_KEY = "bench_ping/ping"
+PONG_KEY = "bench_ping/pong"
+# ack record: kind (0 layer pair, 1 raw pair, 2 layer twist, 3 raw twist), count, CLOCK_MONOTONIC ns
+ACK = struct.Struct("<BIQ")
+KINDS = {"layer_pair": 0, "raw_pair": 1, "layer_twist": 2, "raw_twist": 3}
+
+GOALS = {
+    "pair_latency_ratio": 1.3,
+    "twist_latency_ratio": 1.5,
+    "lockstep_ticks_per_s": 1000.0,
+    "run_rtf": 0.5,
+    "sensor_ratio": 1.5,
+}
+
+
+def figure(
+    name: str,
+    value: float,
+    unit: str,
+    baseline: float | None,
+    baseline_name: str,
+    *,
+    goal: str | None = None,
+    met: bool | None = None,
+    ratio: float | None = None,
+) -> dict[str, Any]:
+    """One reported figure: value beside its same-run baseline, the ratio, the goal and verdict."""
+    if ratio is None and baseline:
+        ratio = value / baseline
+    return {
+        "name": name,
+        "value": value,
+        "unit": unit,
+        "baseline": baseline,
+        "baseline_name": baseline_name,
+        "ratio": ratio,
+        "goal": goal,
+        "met": met,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# transport: nodes used by the sender (this process) and the receiver worker
+# ---------------------------------------------------------------------------------------------
+
+
+class _BenchSource(Node):
+    """Outputs of a D455 node and of the controller, published directly (no stepping)."""
+
+    name = "bench_source"
+    outputs: ClassVar[list[Output]] = [
+        Output(RGB, msgs.IMAGE, "sensor"),
+        Output(DEPTH, msgs.IMAGE, "sensor"),
+        Output(CMD, msgs.TWIST, "command"),
+    ]
+
+    def step(self, io: NodeIO) -> None:
+        pass
+
+
+class _BenchSink(Node):
+    name = "bench_sink"
+    inputs: ClassVar[list[Input]] = [
+        Input(RGB, msgs.IMAGE, queue_size=2),
+        Input(DEPTH, msgs.IMAGE, queue_size=2),
+        Input(CMD, msgs.TWIST, queue_size=2),
+    ]
+
+    def step(self, io: NodeIO) -> None:
+        pass
+
+
+class _TimedRuntime(NodeRuntime):
+    """A receiving runtime that acknowledges each decoded depth image / Twist with its time.
+
+    The ack is sent after the runtime's own receive path (decode, validate, queue) and the
+    reveal a node's poll would do, so the measured latency covers the whole receive side.
+    """
+
+    def __init__(self, *args, ack, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._ack = ack
+        self._depth_key = self.input_keys[DEPTH]
+        self._cmd_key = self.input_keys[CMD]
+        self._count = {KINDS["layer_pair"]: 0, KINDS["layer_twist"]: 0}
+
+    def _on_raw(self, key: str, payload: bytes, tag: int) -> None:
+        super()._on_raw(key, payload, tag)
+        self._reveal(None)
+        kind = (
+            KINDS["layer_pair"] if key == self._depth_key else KINDS["layer_twist"] if key == self._cmd_key else None
+        )
+        if kind is None:
+            return
+        if self.stats[key].rejected:
+            log.error("benchmark message rejected on %s: %s", key, dict(self.stats[key].rejected))
+            return
+        self._count[kind] += 1
+        self._ack(kind, self._count[kind])
+
+
+def _worker_receiver(connect: str) -> int:
+    """Receiver: our runtime on LAYER_PREFIX keys, raw subscribers on RAW_PREFIX keys."""
+    import zenoh
+
+    session = zenoh.open(zenoh_config(mode="client", connect=[connect]))
+    ack_pub = session.declare_publisher(ACK_KEY, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+    pack = ACK.pack
+
+    def ack(kind: int, count: int) -> None:
+        ack_pub.put(pack(kind, count, time.monotonic_ns()))
+
+    transport = ZenohTransport(session, prefix=LAYER_PREFIX)
+    runtime = _TimedRuntime(_BenchSink(), transport, lockstep=True, ack=ack)
+    counts = {KINDS["raw_pair"]: 0, KINDS["raw_twist"]: 0}
+    keep: list[bytes] = []
+
+    def on_raw(kind: int):
+        def cb(sample) -> None:
+            data = sample.payload.to_bytes()  # the copy any Python user needs
+            keep[:] = [data]
+            if kind >= 0:
+                counts[kind] += 1
+                ack(kind, counts[kind])
+
+        return cb
+
+    raw = lambda name: resolve_key(name, "scout", RAW_PREFIX)  # noqa: E731
+    subs = [
+        session.declare_subscriber(raw(RGB), on_raw(-1)),
+        session.declare_subscriber(raw(DEPTH), on_raw(KINDS["raw_pair"])),
+        session.declare_subscriber(raw(CMD), on_raw(KINDS["raw_twist"])),
+    ]
+    stop = threading.Event()
+    subs.append(session.declare_subscriber("bench_ctl/stop", lambda s: stop.set()))
+    token = session.liveliness().declare_token(READY_KEY)
+    stop.wait(300.0)
+    token.undeclare()
+    for s in subs:
+        s.undeclare()
+    transport.close()
+    return 0
+
+
+def _spawn_worker(role: str, *args: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "cosim.bench", "_worker", role, *args]
+    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, start_new_session=True)
+
+
+def _stop_procs(procs: list[subprocess.Popen], grace_s: float = 3.0) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=2.0)
+
+
+def _wait_liveliness(session, key: str, n: int, timeout_s: float) -> None:
+    """Block until ``n`` liveliness tokens match ``key`` (workers declare them when ready)."""
+    import zenoh
+
+    seen: set[str] = set()
+    cond = threading.Condition()
+
+    def on_token(sample) -> None:
+        with cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                seen.add(str(sample.key_expr))
+            cond.notify_all()
+
+    sub = session.liveliness().declare_subscriber(key, on_token, history=True)
+    deadline = time.monotonic() + timeout_s
+    with cond:
+        while len(seen) < n:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                sub.undeclare()
+                raise TimeoutError(f"bench: only {len(seen)}/{n} workers ready on {key} after {timeout_s:.0f} s")
+            cond.wait(left)
+    sub.undeclare()
+
+
+def _frame_pair(rng: np.random.Generator, t_s: float) -> tuple[Any, Any]:
+    """A 640x480 rgb8 image and an aligned 16UC1 depth image (mm), as the D455 node sends."""
+    rgb = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    depth = rng.integers(300, 6000, (480, 640), dtype=np.uint16)
+    return (
+        msgs.image_from_array(rgb, t_s, "camera_color_optical_frame", "rgb8"),
+        msgs.image_from_array(depth, t_s, "camera_color_optical_frame", "16UC1"),
+    )
+
+
+class _TransportSender:
+    """The sending side in this process: our runtime and raw publishers on one session."""
+
+    def __init__(self, session):
+        import zenoh
+
+        self.session = session
+        self.runtime = NodeRuntime(_BenchSource(), ZenohTransport(session, prefix=LAYER_PREFIX), lockstep=True)
+        raw_pub = lambda name: session.declare_publisher(  # noqa: E731
+            resolve_key(name, "scout", RAW_PREFIX), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        self.raw = {RGB: raw_pub(RGB), DEPTH: raw_pub(DEPTH), CMD: raw_pub(CMD)}
+        self.acks: queue.Queue = queue.Queue()
+        self._sub = session.declare_subscriber(ACK_KEY, lambda s: self.acks.put(ACK.unpack(s.payload.to_bytes())))
+        self.expected = dict.fromkeys(KINDS.values(), 0)
+
+    def _wait_ack(self, kind: int, timeout_s: float = 10.0) -> int:
+        self.expected[kind] += 1
+        while True:
+            k, count, t_ns = self.acks.get(timeout=timeout_s)
+            if k == kind and count == self.expected[kind]:
+                return t_ns
+            if k != kind or count > self.expected[kind]:
+                raise RuntimeError(f"bench: unexpected ack kind={k} count={count}, waiting for {kind}")
+
+    def latency_pair(self, layer: bool, pair: tuple[Any, Any], raw_bytes: tuple[bytes, bytes]) -> float:
+        """Seconds from the start of publishing the RGB image to the decoded depth image."""
+        t0 = time.monotonic_ns()
+        if layer:
+            self.runtime.publish(RGB, pair[0])
+            self.runtime.publish(DEPTH, pair[1])
+        else:
+            self.raw[RGB].put(raw_bytes[0])
+            self.raw[DEPTH].put(raw_bytes[1])
+        t1 = self._wait_ack(KINDS["layer_pair" if layer else "raw_pair"])
+        return (t1 - t0) * 1e-9
+
+    def latency_twist(self, layer: bool, msg: Any, raw_bytes: bytes) -> float:
+        t0 = time.monotonic_ns()
+        if layer:
+            self.runtime.publish(CMD, msg)
+        else:
+            self.raw[CMD].put(raw_bytes)
+        t1 = self._wait_ack(KINDS["layer_twist" if layer else "raw_twist"])
+        return (t1 - t0) * 1e-9
+
+    def throughput_pairs(self, layer: bool, pairs: list[tuple[Any, Any]], raw: list[tuple[bytes, bytes]]) -> float:
+        """Pairs per second, sent back to back, until the last one is decoded at the receiver."""
+        kind = KINDS["layer_pair" if layer else "raw_pair"]
+        t0 = time.monotonic_ns()
+        for i in range(len(pairs)):
+            if layer:
+                self.runtime.publish(RGB, pairs[i][0])
+                self.runtime.publish(DEPTH, pairs[i][1])
+            else:
+                self.raw[RGB].put(raw[i][0])
+                self.raw[DEPTH].put(raw[i][1])
+        last = 0
+        for _ in pairs:
+            last = self._wait_ack(kind)
+        return len(pairs) / ((last - t0) * 1e-9)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def _stats_ms(xs: list[float]) -> dict[str, float]:
+    a = np.asarray(xs) * 1e3
+    return {"median_ms": float(np.median(a)), "p90_ms": float(np.percentile(a, 90)), "n": len(xs)}
+
+
+def bench_transport_messages(quick: bool = False, seed: int = 0) -> dict[str, Any]:
+    """(a) RGB-D pair latency and throughput, (b) Twist latency: our layer vs raw zenoh."""
+    import zenoh
+
+    from cosim.launcher import free_tcp_port
+
+    n_pair, n_twist, n_tput, block = (30, 100, 20, 5) if quick else (100, 400, 60, 10)
+    rng = np.random.default_rng(seed)
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = zenoh.open(zenoh_config(mode="router", listen=[endpoint]))
+    procs = [_spawn_worker("receiver", "--connect", endpoint)]
+    sender = None
+    sender_session = zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
+    try:
+        _wait_liveliness(sender_session, READY_KEY, 1, 60.0)
+        sender = _TransportSender(sender_session)
+        # Distinct random frames (no compression or caching can help), serialized once for raw.
+        frames = [_frame_pair(rng, float(i)) for i in range(max(n_pair, n_tput) // 2 + 1)]
+        raw_frames = [(msgs.serialize(a, msgs.IMAGE), msgs.serialize(b, msgs.IMAGE)) for a, b in frames]
+        twist = msgs.twist(0.3, -0.2)
+        raw_twist = msgs.serialize(twist, msgs.TWIST)
+        for layer in (True, False):  # warm-up: connections, routes, first-call costs
+            for i in range(3):
+                sender.latency_pair(layer, frames[i], raw_frames[i])
+                sender.latency_twist(layer, twist, raw_twist)
+        lat: dict[str, list[float]] = {"layer_pair": [], "raw_pair": [], "layer_twist": [], "raw_twist": []}
+        for start in range(0, n_pair, block):
+            for layer in (True, False):
+                for i in range(start, min(n_pair, start + block)):
+                    j = i % len(frames)
+                    lat["layer_pair" if layer else "raw_pair"].append(
+                        sender.latency_pair(layer, frames[j], raw_frames[j])
+                    )
+        for start in range(0, n_twist, block * 4):
+            for layer in (True, False):
+                for _ in range(start, min(n_twist, start + block * 4)):
+                    lat["layer_twist" if layer else "raw_twist"].append(
+                        sender.latency_twist(layer, twist, raw_twist)
+                    )
+        tput: dict[str, list[float]] = {"layer": [], "raw": []}
+        per = max(5, n_tput // 4)
+        for _ in range(max(1, n_tput // per)):
+            for layer in (True, False):
+                idx = [i % len(frames) for i in range(per)]
+                tput["layer" if layer else "raw"].append(
+                    sender.throughput_pairs(layer, [frames[i] for i in idx], [raw_frames[i] for i in idx])
+                )
+        sender_session.put("bench_ctl/stop", b"")
+    finally:
+        if sender is not None:
+            sender.close()
+        _stop_procs(procs)
+        sender_session.close()
+        router.close()
+    pair_bytes = len(raw_frames[0][0]) + len(raw_frames[0][1])
+    s = {k: _stats_ms(v) for k, v in lat.items()}
+    tl, tr = statistics.median(tput["layer"]), statistics.median(tput["raw"])
+    pr = s["layer_pair"]["median_ms"] / s["raw_pair"]["median_ms"]
+    tw = s["layer_twist"]["median_ms"] / s["raw_twist"]["median_ms"]
+    g_pair, g_tw = GOALS["pair_latency_ratio"], GOALS["twist_latency_ratio"]
+    figures = [
+        figure("rgbd_pair_latency_median", s["layer_pair"]["median_ms"], "ms", s["raw_pair"]["median_ms"],
+               "raw zenoh put/subscribe, same bytes", goal=f"ratio <= {g_pair}", met=pr <= g_pair),
+        figure("rgbd_pair_latency_p90", s["layer_pair"]["p90_ms"], "ms", s["raw_pair"]["p90_ms"],
+               "raw zenoh put/subscribe, same bytes"),
+        figure("rgbd_pair_throughput", tl, "pairs/s", tr, "raw zenoh put/subscribe, same bytes"),
+        figure("twist_latency_median", s["layer_twist"]["median_ms"], "ms", s["raw_twist"]["median_ms"],
+               "raw zenoh put/subscribe, same bytes", goal=f"ratio <= {g_tw}", met=tw <= g_tw),
+        figure("twist_latency_p90", s["layer_twist"]["p90_ms"], "ms", s["raw_twist"]["p90_ms"],
+               "raw zenoh put/subscribe, same bytes"),
+    ]
+    detail = {
+        "pair_bytes": pair_bytes,
+        "twist_bytes": len(raw_twist),
+        "latency": s,
+        "throughput_pairs_per_s": {"layer": tput["layer"], "raw": tput["raw"]},
+        "throughput_MB_per_s": {"layer": tl * pair_bytes / 1e6, "raw": tr * pair_bytes / 1e6},
+        "settings": "lockstep QoS (BLOCK, express) on both; router in the bench process, sender and "
+        "receiver are client sessions (sender in the bench process, receiver a worker process)",
+    }
+    return {"figures": figures, "detail": detail}
+
+
+# ---------------------------------------------------------------------------------------------
+# transport (c): lockstep tick rate vs raw ping-pong
+# ---------------------------------------------------------------------------------------------
+
+
+def _worker_pong(connect: str, ident: str) -> int:
+    """Raw responder: answers every ping from the subscriber callback with its id + round."""
+    import zenoh
+
+    session = zenoh.open(zenoh_config(mode="client", connect=[connect]))
+    pub = session.declare_publisher(PONG_KEY, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+    me = ident.encode()
+
+    def on_ping(sample) -> None:
+        pub.put(sample.payload.to_bytes() + me)
+
+    stop = threading.Event()
+    subs = [session.declare_subscriber(PING_KEY, on_ping), session.declare_subscriber("bench_ctl/stop",
+                                                                                      lambda s: stop.set())]
+    token = session.liveliness().declare_token(f"bench_ping/ready/{ident}")
+    stop.wait(300.0)
+    token.undeclare()
+    for s in subs:
+        s.undeclare()
+    session.close()
+    return 0
+
+
+def _worker_ping(connect: str, n: int, rounds: int, report: str) -> int:
+    """Raw master: publish 8 bytes, wait for all ``n`` answers, repeat; JSON summary to ``report``."""
+    import zenoh
+
+    session = zenoh.open(zenoh_config(mode="client", connect=[connect]))
+    cond = threading.Condition()
+    got: dict[int, int] = {}
+
+    def on_pong(sample) -> None:
+        r = struct.unpack_from("<Q", sample.payload.to_bytes())[0]
+        with cond:
+            got[r] = got.get(r, 0) + 1
+            if got[r] >= n:
+                cond.notify_all()
+
+    sub = session.declare_subscriber(PONG_KEY, on_pong)
+    pub = session.declare_publisher(PING_KEY, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+    _wait_liveliness(session, "bench_ping/ready/*", n, 60.0)
+    warm = max(10, rounds // 20)
+    t0 = 0.0
+    for r in range(warm + rounds):
+        if r == warm:
+            t0 = time.perf_counter()
+        pub.put(struct.pack("<Q", r))
+        with cond:
+            if not cond.wait_for(lambda r=r: got.get(r, 0) >= n, timeout=10.0):
+                raise TimeoutError(f"ping round {r}: only {got.get(r, 0)}/{n} answers")
+            got.pop(r, None)
+    wall = time.perf_counter() - t0
+    Path(report).write_text(json.dumps({"rounds": rounds, "wall_s": wall, "rounds_per_s": rounds / wall}))
+    sub.undeclare()
+    session.close()
+    return 0
+
+
+def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]:
+    """Lockstep ticks/s with ``participants`` no-op processes vs a raw ping-pong round with as many."""
+    from cosim.launcher import Launcher, NodeSpec
+
+    ticks = 600 if quick else 3000
+    names = [f"noop{i}" for i in range(participants)]
+    specs = [NodeSpec(name=n, node="bridge.demo_nodes:DemoNoop", params={"name": n}) for n in names]
+    tmp = Path(tempfile.mkdtemp(prefix="cosim_bench_"))
+    with Launcher(specs, echo_logs=False) as launcher:
+        launcher.wait_alive(60)
+        ep = launcher.endpoint
+        # Raw floor first: 5 responder processes + 1 ping process on the same router.
+        pongs = [_spawn_worker("pong", "--connect", ep, "--id", f"p{i}") for i in range(participants)]
+        ping = _spawn_worker("ping", "--connect", ep, "--n", str(participants), "--rounds", str(ticks),
+                             "--report", str(tmp / "ping.json"))
+        try:
+            if ping.wait(timeout=180) != 0:
+                raise RuntimeError("bench: raw ping-pong worker failed")
+        finally:
+            launcher.session.put("bench_ctl/stop", b"")
+            _stop_procs([*pongs, ping])
+        raw = json.loads((tmp / "ping.json").read_text())
+        master_cmd = [
+            sys.executable, "-m", "cosim.clock", "--master", "bridge.demo_nodes:DemoNoop",
+            "--params", json.dumps({"name": "master"}), "--participants", ",".join(names),
+            "--ticks", str(ticks), "--dt", "0.001", "--connect", ep, "--report", str(tmp / "lockstep.json"),
+        ]
+        master = subprocess.Popen(master_cmd, stdin=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  start_new_session=True)
+        try:
+            if master.wait(timeout=300) != 0:
+                raise RuntimeError("bench: lockstep master failed")
+        finally:
+            _stop_procs([master])
+    ours = json.loads((tmp / "lockstep.json").read_text())
+    tps, rps = ours["ticks_per_s"], raw["rounds_per_s"]
+    goal = GOALS["lockstep_ticks_per_s"]
+    figures = [
+        figure("lockstep_ticks_per_s", tps, "ticks/s", rps, f"raw zenoh ping-pong, 1 -> {participants} -> 1",
+               goal=f">= {goal:.0f}", met=tps >= goal),
+        figure("barrier_ms_per_tick", 1e3 / tps, "ms", 1e3 / rps, "raw ping-pong round",
+               goal="<= 1.0", met=1e3 / tps <= 1.0),
+    ]
+    return {"figures": figures, "detail": {"participants": participants, "ticks": ours["ticks"],
+                                           "missed": ours.get("missed", {}), "lockstep": ours, "raw": raw,
+                                           "note": "master and participants are no-ops: a tick is barrier only"}}
+
+
+def bench_transport(quick: bool = False) -> dict[str, Any]:
+    a = bench_transport_messages(quick)
+    c = bench_lockstep(quick)
+    return {"figures": a["figures"] + c["figures"], "detail": {"messages": a["detail"], "lockstep": c["detail"]}}
+
+
+# ---------------------------------------------------------------------------------------------
+# run: one nominal episode with every process
+# ---------------------------------------------------------------------------------------------
+
+
+def bench_run(quick: bool = False, scenario_path: str | Path = "scenarios/nominal.yaml") -> dict[str, Any]:
+    """Wall time and RTF of one nominal episode as processes; recorder on vs off, same call.
+
+    With ``quick`` the episode timeout is cut to 15 s of sim time (RTF is a rate, so it is
+    still comparable; the docking may not finish).
+    """
+    import yaml
+
+    from cosim.run_cmd import run_scenario
+    from cosim.scenario import load_scenario
+
+    src = Path(scenario_path)
+    data = yaml.safe_load(src.read_text())
+    data["episodes"] = 1
+    if quick:
+        data.setdefault("pass", {})["timeout_s"] = 15
+    tmp = Path(tempfile.mkdtemp(prefix="cosim_bench_run_"))
+    path = tmp / "nominal_bench.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    sc = load_scenario(path)
+    out: dict[str, dict[str, Any]] = {}
+    for record in (True, False):
+        rep = run_scenario(sc, policy=None, out_dir=tmp / ("rec" if record else "norec"), record=record).to_dict()
+        ep = rep["episodes"][0] if rep["episodes"] else {}
+        sim_s = float(ep.get("sim_time_s", 0.0))
+        ep_wall = float((ep.get("extra") or {}).get("wall_time_s") or ep.get("wall_time_s") or 0.0)
+        out["recorder" if record else "no_recorder"] = {
+            "wall_time_s": rep["wall_time_s"], "realtime_factor": rep["realtime_factor"], "sim_time_s": sim_s,
+            "episode_wall_s": ep_wall, "episode_rtf": sim_s / ep_wall if ep_wall else None,
+            "success": ep.get("success"), "failure": ep.get("failure"),
+        }
+    r, n = out["recorder"], out["no_recorder"]
+    goal = GOALS["run_rtf"]
+    rtf = r["realtime_factor"] or 0.0
+    # Wall per simulated second, so a run that ended at another tick is still comparable.
+    rec_cost = (r["wall_time_s"] / max(r["sim_time_s"], 1e-9)) / (n["wall_time_s"] / max(n["sim_time_s"], 1e-9))
+    figures = [
+        figure("run_realtime_factor", rtf, "sim s / wall s", 1.0, "realtime", goal=f">= {goal}", met=rtf >= goal),
+        figure("run_wall_time", r["wall_time_s"], "s", r["sim_time_s"], "simulated time of the episode"),
+        figure("recorder_overhead", r["wall_time_s"] / max(r["sim_time_s"], 1e-9), "wall s per sim s",
+               n["wall_time_s"] / max(n["sim_time_s"], 1e-9), "same episode without the recorder",
+               ratio=rec_cost),
+    ]
+    if r["episode_rtf"]:
+        figures.insert(1, figure("episode_realtime_factor", r["episode_rtf"], "sim s / wall s", 1.0,
+                                 "realtime (episode only, without process start-up)",
+                                 goal=f">= {goal}", met=r["episode_rtf"] >= goal))
+    return {"figures": figures, "detail": {**out, "cpu_count": os.cpu_count(), "scenario": str(src),
+                                           "quick_timeout_s": 15 if quick else None}}
+
+
+# ---------------------------------------------------------------------------------------------
+# the benchmarks owned by other modules
+# ---------------------------------------------------------------------------------------------
+
+
+def bench_world_section(quick: bool = False) -> dict[str, Any]:
+    from cosim.bench_world import bench_world
+    from cosim.scenes import SCENES
+
+    scenes = ["living_room"] if quick else list(SCENES)
+    res = bench_world(scenes, 2.0 if quick else 5.0)
+    figures = [
+        figure(f"world_step_{s}", r["world_steps_per_s"], "steps/s", r["bare_mj_step_per_s"], "bare mj_step",
+               ratio=r["overhead_ratio"])
+        for s, r in res["scenes"].items()
+    ]
+    return {"figures": figures, "detail": res}
+
+
+def bench_sensors_section(quick: bool = False) -> dict[str, Any]:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from cosim.bench_sensors import bench_camera, bench_lidar
+
+    cam = bench_camera(frames=3 if quick else 10, warmup=1 if quick else 2)
+    lid = bench_lidar(frames=3 if quick else 10)
+    g = GOALS["sensor_ratio"]
+    figures = [
+        figure("d455_rgbd_frame", cam["frame_ms"], "ms", cam["bare_render_ms"], "bare Renderer.render colour+depth",
+               goal=f"ratio <= {g}", met=cam["ratio"] <= g),
+        figure("mid360_frame", lid["frame_ms"], "ms", lid["bare_multiray_ms"], "bare mj_multiRay, same rays",
+               goal=f"ratio <= {g}", met=lid["ratio"] <= g),
+    ]
+    return {"figures": figures, "detail": {"camera": cam, "lidar": lid}}
+
+
+def bench_policy_section(quick: bool = False) -> dict[str, Any]:
+    from policies.dvdp.bench import GOALS_S, bench_policy
+
+    res = bench_policy(repeats=2 if quick else 5, warmup=1, onnx=not quick)
+    figures = []
+    for name, r in res["variants"].items():
+        trunk_ms = res["trunks"][r["trunk"]]["eager_fp32"]["median_ms"]
+        goal = GOALS_S.get(name)
+        figures.append(figure(
+            f"policy_{name}_latency", r["best_ms"], "ms", trunk_ms, f"bare DLA-34 trunk {r['trunk']}",
+            goal=None if goal is None else f"<= {1e3 * goal:.0f} ms", met=r.get("meets_goal"),
+        ))
+    return {"figures": figures, "detail": res}
+
+
+def bench_controller_section(quick: bool = False) -> dict[str, Any]:
+    from policies.bench_control import bench_controller
+
+    res = bench_controller(repeats=5 if quick else 30)
+    figures = [
+        figure("dwa_cycle", res["controller_cycle_s"] * 1e3, "ms", res["bare_numpy_pass_s"] * 1e3,
+               "bare numpy crop of the same cloud", goal=f"<= {res['control_period_s'] * 1e3:.0f} ms (period)",
+               met=res["controller_cycle_s"] <= res["control_period_s"]),
+        figure("ekf_gyro_step", res["ekf_predict_gyro_s"] * 1e6, "us", res["bare_cov_propagation_s"] * 1e6,
+               "bare F P F^T + Q"),
+    ]
+    return {"figures": figures, "detail": res}
+
+
+def bench_dataset_section(quick: bool = False) -> dict[str, Any]:
+    try:
+        from cosim.bench_dataset import bench_dataset
+    except ImportError as err:
+        return {"figures": [], "skipped": f"cosim.bench_dataset is not available ({err})"}
+    res = bench_dataset(4 if quick else 20)
+    figures = list(res.get("figures", [])) if isinstance(res, dict) else []
+    return {"figures": figures, "detail": res}
+
+
+SECTIONS = {
+    "transport": bench_transport,
+    "world": bench_world_section,
+    "sensors": bench_sensors_section,
+    "policy": bench_policy_section,
+    "controller": bench_controller_section,
+    "dataset": bench_dataset_section,
+    "run": bench_run,
+}
+
+
+def run_bench(what: str, quick: bool = False) -> dict[str, Any]:
+    """Runs one section (or ``all``); a failing section is reported with its error, not raised,
+    so ``all`` still gives every other figure."""
+    if what != "all" and what not in SECTIONS:
+        raise ValueError(f"cosim bench: WHAT must be all or one of {', '.join(SECTIONS)}, got {what!r}")
+    names = list(SECTIONS) if what == "all" else [what]
+    out: dict[str, Any] = {"quick": quick, "cpu_count": os.cpu_count(), "sections": {}}
+    for name in names:
+        t0 = time.perf_counter()
+        log.info("bench %s ...", name)
+        try:
+            res = SECTIONS[name](quick)
+        except Exception as err:  # one broken section must not hide the others
+            if what != "all":
+                raise
+            log.exception("bench %s failed", name)
+            res = {"figures": [], "error": f"{type(err).__name__}: {err}"}
+        res["bench_wall_s"] = time.perf_counter() - t0
+        out["sections"][name] = res
+    return out
+
+
+def _worker_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="python -m cosim.bench _worker")
+    p.add_argument("role", choices=["receiver", "pong", "ping"])
+    p.add_argument("--connect", required=True)
+    p.add_argument("--id", default="p0")
+    p.add_argument("--n", type=int, default=5)
+    p.add_argument("--rounds", type=int, default=1000)
+    p.add_argument("--report", default="")
+    a = p.parse_args(argv)
+    logging.basicConfig(level="WARNING", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    if a.role == "receiver":
+        return _worker_receiver(a.connect)
+    if a.role == "pong":
+        return _worker_pong(a.connect, a.id)
+    return _worker_ping(a.connect, a.n, a.rounds, a.report)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "_worker":
+        sys.exit(_worker_main(sys.argv[2:]))
+    logging.basicConfig(level="INFO", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    print(json.dumps(run_bench(sys.argv[1] if len(sys.argv) > 1 else "all", "--quick" in sys.argv), indent=2))

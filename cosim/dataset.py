@@ -1,0 +1,929 @@
+"""``cosim dataset generate``: the paper's virtual docking dataset from expert rollouts.
+
+One sample = one expert episode (VPG + DWA, ``policy: expert``) run closed-loop with the
+*same node classes* as ``cosim run`` (world, camera, LiDAR, policy, controller), in this
+process on the in-memory bus (:func:`cosim.runner.run_in_process`, lockstep, no Zenoh).
+From the episode it keeps:
+
+- the colour + aligned depth frame the camera node published at docking start (the newest
+  frame not later than the world state of the ``dock/start`` tick; the robot stands still
+  until then), its ``camera_info`` and depth scale, tapped off the bus;
+- the executed trajectory from ground truth (the world's 10 Hz trace, :data:`TRAJ_RATE_HZ`)
+  in the start ``base_link`` frame, from the docking-start tick to the end of motion, and
+  its fixed-length Q-point version (:func:`policies.data.resample_path`);
+- an obstacle map rasterised directly in the start frame from the scene's footprints
+  (clutter + dock housing) and room bounds (outside the room = occupied);
+- metadata: scene, seeds, start pose relative to the dock, success, duration, and the
+  failures of the attempts that were rejected before this one.
+
+Determinism: sample ``i`` is a pure function of ``(seed, i)``. Attempt ``a`` of sample
+``i`` draws everything (scene type, scene seed, clutter, camera imperfections, shadows,
+the start pose via the episode seed) from ``SeedSequence([seed, i, a])``; a failed expert
+episode is not a sample and attempt ``a + 1`` replaces it. So the dataset does not depend on
+the number of workers, their scheduling, or interruptions.
+
+Speed: once the start frame is captured the camera node leaves the lockstep barrier (the
+expert and the controller never read camera topics, so the rollout is unchanged; the test
+against the multi-process run over Zenoh checks that). Workers are separate processes
+(``spawn``: MuJoCo/EGL contexts are created inside each), each with its own
+:class:`policies.data.ShardWriter`; a killed run resumes with
+:func:`~policies.data.cleanup_partial` + :func:`~policies.data.missing_sample_ids`.
+The optional Ray path (``ray_address``) runs :func:`generate_ids`, the same function body
+the local workers run, as remote tasks (the output folder must be shared by the nodes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import multiprocessing as mp
+import os
+import threading
+import time
+import traceback
+from collections import Counter
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bridge import messages as msgs
+from bridge.transport import resolve_key
+from cosim.scenario import SCENES
+from cosim.world_process import START_DELAY_S, TICK_DT_S, TRACE_PERIOD_S
+from policies.data import (
+    DEFAULT_NUM_POINTS,
+    DatasetReader,
+    Sample,
+    ShardWriter,
+    build_index,
+    cleanup_partial,
+    missing_sample_ids,
+    read_dataset_info,
+    resample_path,
+    split_of,
+    write_dataset_info,
+)
+
+log = logging.getLogger(__name__)
+
+GENERATOR = "cosim.dataset"
+#: Rate of the recorded trajectory: the world's ground-truth trace (``TRACE_PERIOD_S``).
+TRAJ_RATE_HZ = 1.0 / TRACE_PERIOD_S
+MAP_RESOLUTION_M = 0.05
+#: Border of free-space context around the room in the start-frame map (all occupied).
+MAP_BORDER_M = 0.25
+SUMMARY_FILE = "summary.json"
+
+
+# --------------------------------------------------------------------------------------------
+# Settings and the per-attempt draw
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class GenSettings:
+    """Everything besides (seed, N, scenes, split) that changes the samples.
+
+    Defaults are paper-faithful: 640 x 480 D455 frames, starts 1.5-4 m from the dock mouth
+    within +-60 deg of its axis. The heading range (+-30 deg from facing the dock) keeps the
+    dock inside the colour camera's 90 deg field of view, since the first frame must show it
+    for an image-conditioned policy (the paper's "arbitrary" start means position; it gives
+    no numbers). Tests shrink the frame and the start distance.
+    """
+
+    width: int = 640
+    height: int = 480
+    distance_m: tuple[float, float] = (1.5, 4.0)
+    bearing_deg: tuple[float, float] = (-60.0, 60.0)
+    heading_deg: tuple[float, float] = (-30.0, 30.0)
+    clutter: tuple[int, int] = (0, 6)  # inclusive range of clutter objects per scene
+    timeout_s: float = 60.0  # sim time per episode before it counts as a timeout
+    p_shadows: float = 0.5
+    sensor_noise: bool = True  # randomise the D455 imperfections per sample
+    num_points: int = DEFAULT_NUM_POINTS
+    max_attempts: int = 12  # per sample, before it is given up (reported, not written)
+    chunk_size: int = 16  # samples per shard
+    rgb_codec: str = "png"
+    require_success: bool = True  # False keeps failed episodes as samples (meta.success False; debugging)
+
+    def __post_init__(self) -> None:
+        def rng_ok(name: str, lo_min: float, hi_max: float) -> None:
+            v = getattr(self, name)
+            if len(v) != 2 or not (lo_min <= v[0] <= v[1] <= hi_max):
+                raise ValueError(
+                    f"GenSettings.{name}: expected [lo, hi] within [{lo_min}, {hi_max}], got {v!r}"
+                )
+
+        rng_ok("distance_m", 0.05, 50.0)
+        rng_ok("bearing_deg", -180.0, 180.0)
+        rng_ok("heading_deg", -180.0, 180.0)
+        rng_ok("clutter", 0, 50)
+        for name, lo in (
+            ("width", 8),
+            ("height", 8),
+            ("num_points", 2),
+            ("max_attempts", 1),
+            ("chunk_size", 1),
+        ):
+            if int(getattr(self, name)) < lo:
+                raise ValueError(f"GenSettings.{name}: must be >= {lo}, got {getattr(self, name)!r}")
+        if not self.timeout_s > START_DELAY_S:
+            raise ValueError(f"GenSettings.timeout_s: must exceed {START_DELAY_S} s, got {self.timeout_s}")
+        if not 0.0 <= self.p_shadows <= 1.0:
+            raise ValueError(f"GenSettings.p_shadows: must be in [0, 1], got {self.p_shadows}")
+
+    @classmethod
+    def from_kwargs(cls, kwargs: dict[str, Any]) -> GenSettings:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise ValueError(f"generate: unknown setting(s) {unknown}; expected some of {sorted(names)}")
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
+        return cls(**kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+
+@dataclasses.dataclass(frozen=True)
+class AttemptPlan:
+    """What attempt ``attempt`` of sample ``sample_id`` runs: a pure function of (seed, id, attempt)."""
+
+    sample_id: int
+    attempt: int
+    scene: str
+    episode_seed: int  # scene build, start pose, sensor and node seeds all derive from it
+    clutter: int
+    d455: dict[str, Any]
+
+    def scenario_dict(self, s: GenSettings) -> dict[str, Any]:
+        return {
+            "name": f"dataset_{self.sample_id}_{self.attempt}",
+            "seed": self.episode_seed,
+            "episodes": 1,
+            "mode": "lockstep",
+            "world": {
+                "scene": self.scene,
+                "randomize": {"textures": True, "lighting": True, "clutter": self.clutter},
+            },
+            "robot": {
+                "start": {
+                    "distance_m": list(s.distance_m),
+                    "bearing_deg": list(s.bearing_deg),
+                    "heading_deg": list(s.heading_deg),
+                }
+            },
+            "policy": "expert",
+            "faults": [],
+            "pass": {"timeout_s": float(s.timeout_s)},
+        }
+
+    def scenario(self, s: GenSettings):
+        import yaml
+
+        from cosim.scenario import parse_scenario
+
+        return parse_scenario(yaml.safe_dump(self.scenario_dict(s)), f"<dataset sample {self.sample_id}>")
+
+
+def plan_attempt(seed: int, sample_id: int, attempt: int, scenes: list[str], s: GenSettings) -> AttemptPlan:
+    """The draw of one attempt. Scenes are taken round-robin by id (balanced counts), the rest at random."""
+    from cosim.sensors.d455 import sample_render_quality
+
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(sample_id), int(attempt)]))
+    scene = scenes[(sample_id + attempt) % len(scenes)]
+    episode_seed = int(rng.integers(0, 2**31 - 1))
+    clutter = int(rng.integers(s.clutter[0], s.clutter[1] + 1))
+    q = sample_render_quality(rng, s.p_shadows)
+    d455: dict[str, Any] = {
+        "width": int(s.width),
+        "height": int(s.height),
+        "quality": {"shadows": q.shadows, "shadow_size": q.shadow_size},
+    }
+    if s.sensor_noise:
+        # Ranges around the D455 model's defaults (cosim/sensors/d455.py): exposure and white
+        # balance of an auto-exposing colour imager, stereo matching noise and IR dropout.
+        d455["imperfections"] = {
+            "exposure_gain": round(float(rng.uniform(0.75, 1.25)), 4),
+            "color_gains": [round(float(g), 4) for g in rng.uniform(0.92, 1.08, 3)],
+            "shot_noise": round(float(rng.uniform(0.1, 0.5)), 4),
+            "read_noise": round(float(rng.uniform(0.5, 3.0)), 4),
+            "depth_sigma_px": round(float(rng.uniform(0.05, 0.15)), 4),
+            "ir_dropout_rate": round(float(rng.uniform(0.0, 0.006)), 5),
+        }
+    else:
+        d455["imperfections"] = {"enabled": False}
+    return AttemptPlan(sample_id, attempt, scene, episode_seed, clutter, d455)
+
+
+# --------------------------------------------------------------------------------------------
+# One episode -> one sample
+# --------------------------------------------------------------------------------------------
+
+
+class FrameTap:
+    """Picks the start frame out of a stream of (key, CDR payload) pairs.
+
+    Works on the in-memory bus (in publish order) and on a recording of a multi-process run
+    (arrival order): frames are chosen by stamp, the newest colour/depth pair whose stamp is
+    not later than the world state of the ``dock/start`` tick (``t_start + TICK_DT_S``).
+    """
+
+    def __init__(self, namespace: str = "scout"):
+        self.keys = {
+            "color": resolve_key("camera/color/image_raw", namespace),
+            "depth": resolve_key("camera/aligned_depth_to_color/image_raw", namespace),
+            "info": resolve_key("camera/color/camera_info", namespace),
+            "start": resolve_key("dock/start", namespace),
+        }
+        self._kind = {v: k for k, v in self.keys.items()}
+        self.t_start: float | None = None
+        self.frames: dict[str, dict[float, Any]] = {"color": {}, "depth": {}, "info": {}}
+
+    @property
+    def cutoff(self) -> float | None:
+        return None if self.t_start is None else self.t_start + TICK_DT_S + 1e-6
+
+    def feed(self, key: str, payload: bytes) -> None:
+        kind = self._kind.get(key)
+        if kind is None:
+            return
+        if kind == "start":
+            cmd = msgs.decode(payload, msgs.DOCK_COMMAND)
+            if cmd.command == "start" and self.t_start is None:
+                self.t_start = msgs.stamp_s(cmd.header)
+            return
+        if self.cutoff is not None and self.complete:
+            return
+        msg = msgs.decode(payload, msgs.CAMERA_INFO if kind == "info" else msgs.IMAGE)
+        t = msgs.stamp_s(msg.header)
+        if self.cutoff is not None and t > self.cutoff:
+            return
+        store = self.frames[kind]
+        store[t] = msg
+        if self.cutoff is None and len(store) > 8:  # before the start request: keep the newest few
+            del store[min(store)]
+
+    @property
+    def complete(self) -> bool:
+        return self.select() is not None
+
+    def select(self) -> tuple[Any, Any, Any, float] | None:
+        """(colour, depth, camera_info, stamp) of the start frame, or None if not seen yet."""
+        if self.cutoff is None:
+            return None
+        both = [t for t in self.frames["color"] if t in self.frames["depth"] and t <= self.cutoff]
+        if not both:
+            return None
+        t = max(both)
+        info = self.frames["info"].get(t)
+        if info is None:
+            return None
+        return self.frames["color"][t], self.frames["depth"][t], info, t
+
+
+def _to_frame(
+    pose: tuple[float, float, float], ref: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    dx, dy = pose[0] - ref[0], pose[1] - ref[1]
+    c, s = math.cos(ref[2]), math.sin(ref[2])
+    return (c * dx + s * dy, -s * dx + c * dy, math.remainder(pose[2] - ref[2], 2 * math.pi))
+
+
+def start_frame_map(
+    build: Any, start: tuple[float, float, float], resolution: float = MAP_RESOLUTION_M
+) -> tuple[np.ndarray, np.ndarray]:
+    """Occupancy (1 = occupied) on a grid aligned with the start ``base_link`` frame.
+
+    Rasterised from the scene's footprints (clutter and dock housing) and room rectangle at each
+    cell centre, not resampled from a world-aligned grid, so nothing is lost to interpolation.
+    Rows are y, columns x; returns ``(grid, origin_xy)`` with origin the corner of cell (0, 0).
+    """
+    xmin, ymin, xmax, ymax = build.room
+    corners = [(x, y, 0.0) for x in (xmin, xmax) for y in (ymin, ymax)]
+    loc = np.array([_to_frame(p, start)[:2] for p in corners])
+    lo = np.floor((loc.min(axis=0) - MAP_BORDER_M) / resolution) * resolution
+    hi = loc.max(axis=0) + MAP_BORDER_M
+    nx, ny = (np.ceil((hi - lo) / resolution)).astype(int)
+    px = lo[0] + (np.arange(nx) + 0.5) * resolution
+    py = lo[1] + (np.arange(ny) + 0.5) * resolution
+    gx, gy = np.meshgrid(px, py)
+    c, s = math.cos(start[2]), math.sin(start[2])
+    wx = start[0] + c * gx - s * gy
+    wy = start[1] + s * gx + c * gy
+    pts = np.stack([wx, wy], axis=-1)
+    occ = (wx < xmin) | (wx > xmax) | (wy < ymin) | (wy > ymax)
+    for fp in build.obstacles:
+        occ |= fp.contains(pts)
+    return occ.astype(np.uint8), lo.astype(np.float64)
+
+
+def trim_trajectory(poses: np.ndarray, tol_m: float = 1e-3, tol_rad: float = 2e-3) -> np.ndarray:
+    """Drop the stationary tail (the world's settle time after docked) but keep the final pose once."""
+    n = len(poses)
+    while (
+        n > 1
+        and np.hypot(*(poses[n - 1, :2] - poses[n - 2, :2])) < tol_m
+        and abs(math.remainder(poses[n - 1, 2] - poses[n - 2, 2], 2 * math.pi)) < tol_rad
+    ):
+        n -= 1
+    return poses[:n]
+
+
+def build_sample(
+    result: dict[str, Any],
+    tap: FrameTap,
+    build: Any,
+    T_base_camera: np.ndarray,
+    plan: AttemptPlan,
+    s: GenSettings,
+    seed: int,
+) -> Sample:
+    """Turn a finished episode (world result dict, tapped start frame, scene) into a validated Sample."""
+    frames = tap.select()
+    if frames is None:
+        raise ValueError(f"sample {plan.sample_id}: no colour/depth frame at docking start was seen")
+    color, depth, info, t_frame = frames
+    t_state = tap.t_start + TICK_DT_S  # stamp of the world state after the dock/start tick
+    tr = result["trace"]
+    t = np.asarray(tr["t"], dtype=np.float64)
+    gt = np.asarray(tr["gt"], dtype=np.float64).reshape(-1, 3)
+    k0 = int(np.searchsorted(t, START_DELAY_S - 1e-6))
+    if k0 >= len(gt):
+        raise ValueError(
+            f"sample {plan.sample_id}: episode trace ends before docking start ({len(gt)} points)"
+        )
+    start = tuple(gt[k0])
+    rel = trim_trajectory(np.array([_to_frame(tuple(p), start) for p in gt[k0:]]))
+    traj_xy, traj_yaw = rel[:, :2].astype(np.float32), rel[:, 2].astype(np.float32)
+    path_xy, path_yaw = resample_path(traj_xy, traj_yaw, s.num_points)
+    occ, origin = start_frame_map(build, start)
+    dx, dy, dyaw = build.dock_pose
+    vx, vy = start[0] - dx, start[1] - dy
+    bearing = math.remainder(math.atan2(vy, vx) - dyaw, 2 * math.pi)
+    heading = math.remainder(start[2] - math.atan2(-vy, -vx), 2 * math.pi)
+    docked = _to_frame(build.docked_pose(), start)
+    meta = {
+        "scene": plan.scene,
+        "seed": int(seed),
+        "sample_id": plan.sample_id,
+        "attempt": plan.attempt,
+        "episode_seed": plan.episode_seed,
+        "clutter": plan.clutter,
+        "d455": plan.d455,
+        "start": {
+            "distance_m": math.hypot(vx, vy),
+            "bearing_deg": math.degrees(bearing),
+            "heading_deg": math.degrees(heading),
+        },
+        "start_pose_world": [float(v) for v in start],
+        "dock_pose_world": [float(v) for v in build.dock_pose],
+        "dock_pose_start_frame": list(_to_frame(build.dock_pose, start)),
+        "docked_pose_start_frame": list(docked),
+        "success": bool(result["success"]),
+        "failure": result.get("failure"),
+        "duration_s": (len(traj_xy) - 1) / TRAJ_RATE_HZ,
+        "episode_sim_time_s": float(result["sim_time_s"]),
+        "final_position_error_m": float(result["final_position_error_m"]),
+        "final_heading_error_deg": float(result["final_heading_error_deg"]),
+        "frame_time_offset_s": round(float(t_frame - t_state), 6),
+        "source": GENERATOR,
+    }
+    return Sample(
+        rgb=np.array(msgs.image_to_array(color), dtype=np.uint8),
+        depth=np.array(msgs.image_to_array(depth), dtype=np.uint16),
+        K=np.asarray(info.k, dtype=np.float64).reshape(3, 3),
+        D=np.resize(np.asarray(info.d, dtype=np.float64), 5) if len(info.d) else np.zeros(5),
+        depth_scale=1000.0,  # 16UC1 millimetres, as realsense-ros publishes aligned depth
+        T_base_camera=np.asarray(T_base_camera, dtype=np.float64),
+        traj_xy=traj_xy,
+        traj_yaw=traj_yaw,
+        traj_rate_hz=TRAJ_RATE_HZ,
+        path_xy=path_xy,
+        path_yaw=path_yaw,
+        obstacle_map=occ,
+        map_resolution_m=MAP_RESOLUTION_M,
+        map_origin_xy=origin,
+        meta=meta,
+    ).validate(plan.sample_id)
+
+
+_T_BC: np.ndarray | None = None
+
+
+def _camera_extrinsic() -> np.ndarray:
+    global _T_BC  # per-process cache of a constant (the simulated mount), not random state
+    if _T_BC is None:
+        from cosim.runner import camera_extrinsic
+
+        _T_BC = np.asarray(camera_extrinsic(), dtype=np.float64)
+    return _T_BC
+
+
+def run_attempt(plan: AttemptPlan, s: GenSettings, seed: int) -> tuple[Sample | None, str | None]:
+    """Run one expert episode in-process; return (sample, None) or (None, failure reason)."""
+    from bridge.transport import LocalBus
+    from cosim.runner import run_in_process
+
+    scenario = plan.scenario(s)
+    bus = LocalBus()
+    tap = FrameTap(scenario.robot.namespace)
+    bus.tap.append(lambda key, payload, tag: tap.feed(key, payload))
+    state: dict[str, Any] = {"build": None}
+
+    def on_tick(master, world) -> None:
+        if state["build"] is None and world.world is not None:
+            state["build"] = world.world.build
+        parts = master.barrier.participants
+        if tap.complete and tap.cutoff is not None and master.now > tap.cutoff + TICK_DT_S:
+            cams = [rt for rt in parts if rt.node.name == "camera"]
+            for rt in cams:  # start frame captured: nobody else reads the camera, stop rendering
+                parts.remove(rt)
+                rt.shutdown()
+
+    try:
+        (result,) = run_in_process(scenario, camera=plan.d455, bus=bus, on_tick=on_tick)
+    except ValueError as err:
+        if "sample_start" in str(err):  # no free, reachable start pose in this scene draw
+            return None, "no_start_pose"
+        raise
+    if not result["success"] and s.require_success:
+        return None, str(result.get("failure") or "not_docked")
+    if tap.select() is None:
+        return None, "no_start_frame"
+    return build_sample(result, tap, state["build"], _camera_extrinsic(), plan, s, seed), None
+
+
+def sample_from_messages(
+    result: dict[str, Any],
+    messages: Iterable[tuple[str, bytes]],
+    plan: AttemptPlan,
+    s: GenSettings,
+    seed: int,
+    namespace: str = "scout",
+) -> Sample:
+    """The sample of an episode that ran elsewhere (e.g. as processes over Zenoh, recorded to MCAP).
+
+    ``messages`` are (key, CDR payload) pairs of the camera and ``dock/start`` topics; the scene is
+    rebuilt from the plan (scene builds are deterministic). Same code path as in-process generation.
+    """
+    from cosim.world_process import build_world
+
+    tap = FrameTap(namespace)
+    for key, payload in messages:
+        tap.feed(key, payload)
+    scd = plan.scenario_dict(s)
+    build = build_world(plan.scene, plan.episode_seed, scd["world"]["randomize"]).build
+    return build_sample(result, tap, build, _camera_extrinsic(), plan, s, seed)
+
+
+# --------------------------------------------------------------------------------------------
+# Workers
+# --------------------------------------------------------------------------------------------
+
+
+def _run_samples(
+    out: Path, ids: Iterable[int], cfg: dict[str, Any], tag: str, report: Callable[[dict[str, Any]], None]
+) -> None:
+    """Generate and write the given sample ids (the body of every worker, local or Ray)."""
+    s = GenSettings.from_kwargs(cfg["settings"])
+    seed, scenes, n, split = cfg["seed"], cfg["scenes"], cfg["samples"], cfg["split"]
+    with ShardWriter(out, tag=tag, chunk_size=s.chunk_size, rgb_codec=s.rgb_codec) as writer:
+        for i in ids:
+            rejected: list[dict[str, Any]] = []
+            t0 = time.perf_counter()
+            for a in range(s.max_attempts):
+                plan = plan_attempt(seed, i, a, scenes, s)
+                sample, failure = run_attempt(plan, s, seed)
+                if sample is not None:
+                    sample.meta["rejected_attempts"] = rejected
+                    writer.add(i, sample, split_of(i, n, split))
+                    report(
+                        {
+                            "event": "sample",
+                            "id": i,
+                            "scene": plan.scene,
+                            "attempts": a + 1,
+                            "wall_s": time.perf_counter() - t0,
+                        }
+                    )
+                    break
+                rejected.append({"attempt": a, "scene": plan.scene, "failure": failure})
+                report({"event": "rejected", "id": i, "scene": plan.scene, "failure": failure})
+            else:
+                report({"event": "gave_up", "id": i, "rejected": rejected})
+
+
+def generate_ids(out: str, ids: list[int], cfg: dict[str, Any], tag: str) -> list[dict[str, Any]]:
+    """Generate ``ids`` into ``out`` and return the events: the task a Ray remote wraps."""
+    events: list[dict[str, Any]] = []
+    _run_samples(Path(out), ids, cfg, tag, events.append)
+    return events
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A worker whose parent was killed (kill -9) stops instead of writing on as an orphan."""
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent:
+            os._exit(3)
+
+
+def _local_worker(out: str, tasks: Any, events: Any, cfg: dict[str, Any], tag: str, parent: int) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    logging.basicConfig(level=cfg.get("log_level", logging.WARNING))
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
+    try:
+        _run_samples(Path(out), iter(tasks.get, None), cfg, tag, events.put)
+    except BaseException as err:  # reported to the parent, which raises
+        events.put({"event": "error", "tag": tag, "message": f"{err!r}\n{traceback.format_exc()}"})
+        raise
+    finally:
+        events.put({"event": "worker_done", "tag": tag})
+
+
+# --------------------------------------------------------------------------------------------
+# generate()
+# --------------------------------------------------------------------------------------------
+
+
+def _check_info(out: Path, info: dict[str, Any]) -> None:
+    old = read_dataset_info(out)
+    if old is None or old.get("generator") != GENERATOR:
+        return
+    diffs = [f"{k}: {old.get(k)!r} on disk vs {info[k]!r} now" for k in info if old.get(k) != info[k]]
+    if diffs:
+        raise ValueError(
+            f"{out}: dataset was generated with other arguments; resume needs the same "
+            f"ones or a new --out ({'; '.join(diffs)})"
+        )
+
+
+def generate(
+    out: Path,
+    samples: int,
+    workers: int = 1,
+    seed: int = 0,
+    scenes: list[str] | None = None,
+    split: float = 0.8,
+    progress: bool = True,
+    ray_address: str | None = None,
+    **settings: Any,
+) -> dict:
+    """Generate (or resume) the dataset in ``out``; returns the summary (also in summary.json).
+
+    Extra keyword arguments are :class:`GenSettings` fields (camera size, start ranges,
+    timeout, chunk size ...). Rerunning the same call after an interruption produces exactly
+    the missing samples; the result equals an uninterrupted run whatever ``workers``.
+    """
+    out = Path(out)
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise ValueError(f"generate: --samples must be an integer >= 1, got {samples!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"generate: --workers must be an integer >= 1, got {workers!r}")
+    if not 0.0 <= float(split) <= 1.0:
+        raise ValueError(f"generate: --split must be in [0, 1], got {split!r}")
+    scenes = list(scenes) if scenes else list(SCENES)
+    bad = [sc for sc in scenes if sc not in SCENES]
+    if bad:
+        raise ValueError(f"generate: --scenes: unknown scene(s) {bad}; expected some of {list(SCENES)}")
+    s = GenSettings.from_kwargs(settings)
+    cfg = {
+        "seed": int(seed),
+        "samples": samples,
+        "split": float(split),
+        "scenes": scenes,
+        "settings": s.to_dict(),
+        "log_level": logging.getLogger().level or logging.WARNING,
+    }
+    info = {
+        "generator": GENERATOR,
+        "samples": samples,
+        "seed": int(seed),
+        "train_fraction": float(split),
+        "scenes": scenes,
+        "settings": cfg["settings"],
+        "traj_rate_hz": TRAJ_RATE_HZ,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    _check_info(out, info)
+    cleanup_partial(out)
+    write_dataset_info(out, info)
+    todo = missing_sample_ids(out, samples)
+    have = samples - len(todo)
+    log.info(
+        "dataset %s: %d of %d samples present, generating %d with %d worker(s)",
+        out,
+        have,
+        samples,
+        len(todo),
+        workers,
+    )
+    stats = _Stats()
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=samples, initial=have, unit="sample", desc="dataset", dynamic_ncols=True)
+
+    def on_event(ev: dict[str, Any]) -> None:
+        stats.add(ev)
+        if bar is not None and ev["event"] in ("sample", "gave_up"):
+            bar.update(1)
+            bar.set_postfix(rejected=stats.rejected_total, refresh=False)
+
+    try:
+        if todo and ray_address:
+            _run_ray(out, todo, cfg, workers, ray_address, on_event)
+        elif todo and workers == 1:
+            _run_samples(out, todo, cfg, "w000", on_event)
+        elif todo:
+            _run_local(out, todo, cfg, workers, on_event)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    summary = write_summary(
+        out,
+        samples,
+        run={
+            "generated": stats.samples,
+            "wall_s": round(wall, 3),
+            "samples_per_min": round(60 * stats.samples / wall, 3) if wall > 0 and stats.samples else None,
+            "workers": workers,
+            "ray": ray_address,
+            "rejected_this_run": dict(stats.rejected),
+            "gave_up": sorted(stats.gave_up),
+        },
+    )
+    return summary
+
+
+class _Stats:
+    def __init__(self) -> None:
+        self.samples = 0
+        self.rejected: Counter[str] = Counter()
+        self.gave_up: list[int] = []
+        self.errors: list[str] = []
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+    def add(self, ev: dict[str, Any]) -> None:
+        kind = ev["event"]
+        if kind == "sample":
+            self.samples += 1
+        elif kind == "rejected":
+            self.rejected[ev["failure"]] += 1
+        elif kind == "gave_up":
+            self.gave_up.append(int(ev["id"]))
+            log.warning("sample %d given up after %d failed expert episodes", ev["id"], len(ev["rejected"]))
+        elif kind == "error":
+            self.errors.append(ev["message"])
+
+
+def _run_local(
+    out: Path, todo: list[int], cfg: dict[str, Any], workers: int, on_event: Callable[[dict[str, Any]], None]
+) -> None:
+    """Worker processes pull ids from one queue (load balance); content does not depend on who runs what."""
+    ctx = mp.get_context("spawn")
+    tasks, events = ctx.Queue(), ctx.Queue()
+    for i in todo:
+        tasks.put(i)
+    n = min(workers, len(todo))
+    for _ in range(n):
+        tasks.put(None)
+    procs = [
+        ctx.Process(
+            target=_local_worker,
+            args=(str(out), tasks, events, cfg, f"w{k:03d}", os.getpid()),
+            name=f"dataset-w{k:03d}",
+            daemon=True,
+        )
+        for k in range(n)
+    ]
+    for p in procs:
+        p.start()
+    done, errors = 0, []
+    try:
+        while done < n:
+            try:
+                ev = events.get(timeout=1.0)
+            except Exception:  # queue.Empty: check that nobody died silently (e.g. OOM kill)
+                dead = [p for p in procs if p.exitcode not in (None, 0)]
+                if dead and events.empty():
+                    raise RuntimeError(
+                        f"dataset worker(s) died: {[(p.name, p.exitcode) for p in dead]}"
+                    ) from None
+                continue
+            if ev["event"] == "worker_done":
+                done += 1
+            elif ev["event"] == "error":
+                errors.append(ev["message"])
+            else:
+                on_event(ev)
+    finally:
+        for p in procs:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.terminate()
+    if errors:
+        raise RuntimeError("dataset worker failed:\n" + errors[0])
+
+
+def _run_ray(
+    out: Path,
+    todo: list[int],
+    cfg: dict[str, Any],
+    workers: int,
+    address: str,
+    on_event: Callable[[dict[str, Any]], None],
+) -> None:
+    """Same work on a Ray cluster: one task per chunk of ids, each writing its own shards."""
+    try:
+        import ray
+    except ImportError as err:
+        raise ValueError("generate: --ray needs the optional 'ray' package (pip install 'ray>=2.9')") from err
+    ray.init(
+        address=None if address == "local" else address,
+        ignore_reinit_error=True,
+        runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}},
+    )
+    remote = ray.remote(num_cpus=1)(generate_ids)
+    chunk = max(1, int(cfg["settings"]["chunk_size"]))
+    pending = [
+        remote.remote(str(out), todo[k : k + chunk], cfg, f"r{k:06d}") for k in range(0, len(todo), chunk)
+    ]
+    log.info("ray: %d task(s) on %s (%s)", len(pending), address, workers)
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        for ev in ray.get(ready[0]):
+            on_event(ev)
+
+
+# --------------------------------------------------------------------------------------------
+# Summary, plots, contact sheet
+# --------------------------------------------------------------------------------------------
+
+
+def write_summary(out: Path, samples: int, run: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Counts per scene and split, failures by reason, plots; from the shards (resume-proof)."""
+    out = Path(out)
+    index = build_index(out)
+    reader = DatasetReader(out, index)
+    metas, trajs = [], []
+    for sid in index.ids():
+        f = reader.fields(sid, ["meta", "traj_xy", "traj_yaw"])
+        metas.append(f["meta"])
+        trajs.append((f["traj_xy"], f["traj_yaw"]))
+    failures: Counter[str] = Counter()
+    for m in metas:
+        for r in m.get("rejected_attempts", []):
+            failures[str(r["failure"])] += 1
+    lengths = [float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1))) for xy, _ in trajs]
+    summary = {
+        "root": str(out),
+        "samples_expected": samples,
+        "samples_present": len(index),
+        "missing": [i for i in range(samples) if i not in index],
+        "per_scene": dict(sorted(Counter(m["scene"] for m in metas).items())),
+        "per_split": dict(sorted(Counter(e["split"] for e in index.entries).items())),
+        "expert_failures_by_reason": dict(sorted(failures.items())),
+        "expert_attempts": len(metas) + sum(failures.values()),
+        "expert_success_rate": (
+            sum(bool(m.get("success")) for m in metas) / (len(metas) + sum(failures.values()))
+        )
+        if metas
+        else None,
+        "trajectory_length_m": _stats(lengths),
+        "duration_s": _stats([m["duration_s"] for m in metas]),
+        "traj_rate_hz": TRAJ_RATE_HZ,
+        "plots": {},
+        "run": run or {},
+    }
+    if metas:
+        summary["plots"] = _plots(out, metas, trajs, lengths, reader, index.ids())
+    from policies.data import atomic_write_bytes
+
+    atomic_write_bytes(out / SUMMARY_FILE, json.dumps(summary, indent=2).encode())
+    reader.close()
+    return summary
+
+
+def _stats(v: list[float]) -> dict[str, float] | None:
+    if not v:
+        return None
+    a = np.asarray(v, dtype=np.float64)
+    return {
+        "min": float(a.min()),
+        "mean": float(a.mean()),
+        "median": float(np.median(a)),
+        "max": float(a.max()),
+    }
+
+
+def _plots(
+    out: Path, metas: list[dict], trajs: list, lengths: list[float], reader: DatasetReader, ids: list[int]
+) -> dict[str, str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = {}
+    # start-pose coverage: polar scatter of (bearing, distance) coloured by heading
+    fig = plt.figure(figsize=(5.5, 5))
+    ax = fig.add_subplot(projection="polar")
+    b = np.radians([m["start"]["bearing_deg"] for m in metas])
+    d = [m["start"]["distance_m"] for m in metas]
+    h = [m["start"]["heading_deg"] for m in metas]
+    sc = ax.scatter(b, d, c=h, cmap="twilight_shifted", vmin=-180, vmax=180, s=12)
+    ax.set_theta_zero_location("N")
+    ax.set_title("start poses seen from the dock (bearing, distance m)")
+    fig.colorbar(sc, ax=ax, label="heading deg (0 = facing the dock)", shrink=0.7)
+    files["coverage"] = "coverage.png"
+    fig.savefig(out / files["coverage"], dpi=100)
+    plt.close(fig)
+    # trajectory-length histogram
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.hist(lengths, bins=min(30, max(5, len(lengths) // 4)))
+    ax.set_xlabel("executed trajectory length (m)")
+    ax.set_ylabel("samples")
+    fig.tight_layout()
+    files["trajectory_lengths"] = "trajectory_lengths.png"
+    fig.savefig(out / files["trajectory_lengths"], dpi=100)
+    plt.close(fig)
+    files["contact_sheet"] = "contact_sheet.png"
+    contact_sheet(reader, ids[:24], out / files["contact_sheet"])
+    return files
+
+
+def contact_sheet(
+    reader: DatasetReader, ids: list[int], path: Path, cols: int = 6, cell_w: int = 240
+) -> Path:
+    """Grid of start RGB frames, each with its trajectory and obstacle map drawn in a top-down inset."""
+    import cv2
+
+    tiles = []
+    for sid in ids:
+        smp = reader.sample(sid)
+        h, w = smp.rgb.shape[:2]
+        tile = cv2.resize(cv2.cvtColor(smp.rgb, cv2.COLOR_RGB2BGR), (cell_w, int(round(cell_w * h / w))))
+        inset = _inset(smp, size=tile.shape[0] // 2)
+        tile[: inset.shape[0], tile.shape[1] - inset.shape[1] :] = inset
+        label = f"{sid} {smp.meta.get('scene', '')}"
+        cv2.putText(
+            tile,
+            label,
+            (3, tile.shape[0] - 5),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            (255, 255, 255),
+            1,
+            cv2.LINE_AA,
+        )
+        tiles.append(tile)
+    cols = max(1, min(cols, len(tiles)))
+    th = max(t.shape[0] for t in tiles)
+    tiles = [cv2.copyMakeBorder(t, 0, th - t.shape[0], 0, 0, cv2.BORDER_CONSTANT) for t in tiles]
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.hstack(tiles[r : r + cols]) for r in range(0, len(tiles), cols)]
+    cv2.imwrite(str(path), np.vstack(rows))
+    return path
+
+
+def _inset(smp: Sample, size: int) -> np.ndarray:
+    """Top-down view in the start frame (x up the image, y to the left), obstacle map and path."""
+    import cv2
+
+    pts = np.vstack([smp.traj_xy, [[0, 0]], [smp.meta.get("dock_pose_start_frame", [0.0, 0.0])[:2]]])
+    centre = (pts.min(axis=0) + pts.max(axis=0)) / 2
+    half = max(1.5, float(np.max(pts.max(axis=0) - pts.min(axis=0))) / 2 + 0.6)
+    scale = size / (2 * half)
+
+    def px(xy: np.ndarray) -> np.ndarray:  # start frame -> inset pixels (x forward = up)
+        u = size / 2 - (xy[..., 1] - centre[1]) * scale
+        v = size / 2 - (xy[..., 0] - centre[0]) * scale
+        return np.stack([u, v], -1)
+
+    img = np.full((size, size, 3), 40, np.uint8)
+    rows, cols = np.nonzero(smp.obstacle_map)
+    if len(rows):
+        cells = smp.map_origin_xy + (np.stack([cols, rows], 1) + 0.5) * smp.map_resolution_m
+        p = np.round(px(cells)).astype(int)
+        ok = (p[:, 0] >= 0) & (p[:, 0] < size) & (p[:, 1] >= 0) & (p[:, 1] < size)
+        img[p[ok, 1], p[ok, 0]] = (120, 120, 120)
+    line = np.round(px(smp.traj_xy.astype(np.float64))).astype(np.int32)
+    cv2.polylines(img, [line.reshape(-1, 1, 2)], False, (0, 220, 255), 1, cv2.LINE_AA)
+    for q in np.round(px(smp.path_xy.astype(np.float64))).astype(int):
+        cv2.circle(img, tuple(int(v) for v in q), 1, (0, 255, 0), -1)
+    cv2.circle(img, tuple(int(v) for v in np.round(px(np.zeros(2)))), 3, (255, 80, 80), -1)
+    cv2.rectangle(img, (0, 0), (size - 1, size - 1), (255, 255, 255), 1)
+    return img
