@@ -318,10 +318,13 @@ def pointcloud_from_array(points: np.ndarray, t_s: float, frame_id: str = "livox
 
 
 def pointcloud_to_array(msg: Any) -> np.ndarray:
-    """A validated x,y,z,intensity float32 PointCloud2 -> N x 4 float32 view (no copy)."""
+    """A validated PointCloud2 -> N x 4 float32 (x, y, z, intensity).
+
+    Our own 16-byte layout gives a view (no copy); other layouts (livox_ros_driver2's
+    26-byte points with tag, line and timestamp) are gathered into a new array.
+    """
     validate(msg, POINTCLOUD2)
-    data = np.asarray(msg.data, dtype=np.uint8)
-    return data.view(np.float32).reshape(msg.height * msg.width, 4)
+    return _xyzi_view(msg, _xyzi_offsets(msg))
 
 
 def imu(t_s: float, gyro: np.ndarray, accel: np.ndarray, frame_id: str = "livox_frame",
@@ -392,19 +395,40 @@ def _validate_image(msg: Any) -> None:
             raise MessageError(IMAGE, "non-finite pixels")
 
 
+def _xyzi_offsets(msg: Any) -> tuple[int, int, int, int]:
+    """Byte offsets of float32 x, y, z, intensity; other fields (Livox tag, line, timestamp) may follow."""
+    by_name = {f.name: f for f in msg.fields}
+    offsets = []
+    for name in XYZI_FIELDS:
+        f = by_name.get(name)
+        if f is None or f.datatype != POINTFIELD_FLOAT32 or f.count not in (0, 1):
+            raise MessageError(POINTCLOUD2, f"no float32 field {name!r} (fields: {[g.name for g in msg.fields]})")
+        if f.offset + 4 > msg.point_step:
+            raise MessageError(POINTCLOUD2, f"field {name!r} at offset {f.offset} beyond point_step {msg.point_step}")
+        offsets.append(int(f.offset))
+    return tuple(offsets)  # type: ignore[return-value]
+
+
 def _validate_pointcloud(msg: Any) -> None:
-    names = tuple(f.name for f in msg.fields[:4])
-    if names != XYZI_FIELDS or any(
-        f.datatype != POINTFIELD_FLOAT32 or f.offset != 4 * i for i, f in enumerate(msg.fields[:4])
-    ):
-        raise MessageError(POINTCLOUD2, f"fields {names} are not float32 x,y,z,intensity at offsets 0,4,8,12")
-    if msg.point_step != 16 or msg.is_bigendian:
-        raise MessageError(POINTCLOUD2, f"point_step {msg.point_step} (need 16, little-endian)")
+    offsets = _xyzi_offsets(msg)
+    if msg.is_bigendian:
+        raise MessageError(POINTCLOUD2, "big-endian point clouds are not supported")
     n = msg.height * msg.width
-    if msg.row_step != msg.width * msg.point_step or len(msg.data) != n * 16:
-        raise MessageError(POINTCLOUD2, f"data has {len(msg.data)} bytes for {n} points of 16 bytes")
-    if not np.isfinite(np.asarray(msg.data, np.uint8).view(np.float32)).all():
+    if msg.row_step != msg.width * msg.point_step or len(msg.data) != n * msg.point_step:
+        raise MessageError(POINTCLOUD2, f"data has {len(msg.data)} bytes for {n} points of point_step {msg.point_step} bytes")
+    if not np.isfinite(_xyzi_view(msg, offsets)[:, :3]).all():
         raise MessageError(POINTCLOUD2, "non-finite point coordinates")
+
+
+def _xyzi_view(msg: Any, offsets: tuple[int, int, int, int]) -> np.ndarray:
+    data = np.asarray(msg.data, dtype=np.uint8)
+    n = msg.height * msg.width
+    if msg.point_step == 16 and offsets == (0, 4, 8, 12):
+        return data.view(np.float32).reshape(n, 4)  # our own layout: a plain view
+    dt = np.dtype({"names": list(XYZI_FIELDS), "formats": ["<f4"] * 4, "offsets": list(offsets),
+                   "itemsize": msg.point_step})
+    rec = data.view(dt)
+    return np.stack([rec[name] for name in XYZI_FIELDS], axis=1)
 
 
 def _validate_camera_info(msg: Any) -> None:

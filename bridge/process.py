@@ -168,11 +168,11 @@ def run_participant(
         session_entities.append(session.declare_subscriber(control_key("/sim/clock", prefix), on_clock))
         if on_ready:
             on_ready()
-        t0 = time.monotonic()
         while not stop.event.is_set():
             now = clock_state["t"]
             if now is None:
-                now = realtime_clock() if realtime_clock else time.monotonic() - t0
+                # No simulator: robot time is the system clock (what ROS 2 drivers stamp with).
+                now = realtime_clock() if realtime_clock else time.time()
             runtime.poll_realtime(now)
             period = runtime.node.period_s or 0.01
             stop.event.wait(min(period, 0.05))

@@ -14,6 +14,7 @@ so ROS 2 tools bridged with zenoh-bridge-ros2dds read it unchanged and ignore th
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import struct
 import threading
@@ -166,15 +167,11 @@ class ZenohTransport(Transport):
 
     def close(self) -> None:
         for ent in reversed(self._entities):
-            try:
+            with contextlib.suppress(Exception):  # already gone with the session
                 ent.undeclare()
-            except Exception:  # already gone with the session
-                pass
         self._entities.clear()
-        try:
+        with contextlib.suppress(Exception):
             self.session.close()
-        except Exception:
-            pass
 
 
 @dataclass

@@ -151,7 +151,11 @@ class _TimedRuntime(NodeRuntime):
         super()._on_raw(key, payload, tag)
         self._reveal(None)
         kind = (
-            KINDS["layer_pair"] if key == self._depth_key else KINDS["layer_twist"] if key == self._cmd_key else None
+            KINDS["layer_pair"]
+            if key == self._depth_key
+            else KINDS["layer_twist"]
+            if key == self._cmd_key
+            else None
         )
         if kind is None:
             return
@@ -167,7 +171,9 @@ def _worker_receiver(connect: str) -> int:
     import zenoh
 
     session = zenoh.open(zenoh_config(mode="client", connect=[connect]))
-    ack_pub = session.declare_publisher(ACK_KEY, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+    ack_pub = session.declare_publisher(
+        ACK_KEY, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+    )
     pack = ACK.pack
 
     def ack(kind: int, count: int) -> None:
@@ -201,6 +207,7 @@ def _worker_receiver(connect: str) -> int:
     token.undeclare()
     for s in subs:
         s.undeclare()
+    runtime.shutdown()
     transport.close()
     return 0
 
@@ -243,7 +250,9 @@ def _wait_liveliness(session, key: str, n: int, timeout_s: float) -> None:
             left = deadline - time.monotonic()
             if left <= 0:
                 sub.undeclare()
-                raise TimeoutError(f"bench: only {len(seen)}/{n} workers ready on {key} after {timeout_s:.0f} s")
+                raise TimeoutError(
+                    f"bench: only {len(seen)}/{n} workers ready on {key} after {timeout_s:.0f} s"
+                )
             cond.wait(left)
     sub.undeclare()
 
@@ -265,13 +274,19 @@ class _TransportSender:
         import zenoh
 
         self.session = session
-        self.runtime = NodeRuntime(_BenchSource(), ZenohTransport(session, prefix=LAYER_PREFIX), lockstep=True)
+        self.runtime = NodeRuntime(
+            _BenchSource(), ZenohTransport(session, prefix=LAYER_PREFIX), lockstep=True
+        )
         raw_pub = lambda name: session.declare_publisher(  # noqa: E731
-            resolve_key(name, "scout", RAW_PREFIX), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            resolve_key(name, "scout", RAW_PREFIX),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            express=True,
         )
         self.raw = {RGB: raw_pub(RGB), DEPTH: raw_pub(DEPTH), CMD: raw_pub(CMD)}
         self.acks: queue.Queue = queue.Queue()
-        self._sub = session.declare_subscriber(ACK_KEY, lambda s: self.acks.put(ACK.unpack(s.payload.to_bytes())))
+        self._sub = session.declare_subscriber(
+            ACK_KEY, lambda s: self.acks.put(ACK.unpack(s.payload.to_bytes()))
+        )
         self.expected = dict.fromkeys(KINDS.values(), 0)
 
     def _wait_ack(self, kind: int, timeout_s: float = 10.0) -> int:
@@ -304,7 +319,9 @@ class _TransportSender:
         t1 = self._wait_ack(KINDS["layer_twist" if layer else "raw_twist"])
         return (t1 - t0) * 1e-9
 
-    def throughput_pairs(self, layer: bool, pairs: list[tuple[Any, Any]], raw: list[tuple[bytes, bytes]]) -> float:
+    def throughput_pairs(
+        self, layer: bool, pairs: list[tuple[Any, Any]], raw: list[tuple[bytes, bytes]]
+    ) -> float:
         """Pairs per second, sent back to back, until the last one is decoded at the receiver."""
         kind = KINDS["layer_pair" if layer else "raw_pair"]
         t0 = time.monotonic_ns()
@@ -390,15 +407,39 @@ def bench_transport_messages(quick: bool = False, seed: int = 0) -> dict[str, An
     tw = s["layer_twist"]["median_ms"] / s["raw_twist"]["median_ms"]
     g_pair, g_tw = GOALS["pair_latency_ratio"], GOALS["twist_latency_ratio"]
     figures = [
-        figure("rgbd_pair_latency_median", s["layer_pair"]["median_ms"], "ms", s["raw_pair"]["median_ms"],
-               "raw zenoh put/subscribe, same bytes", goal=f"ratio <= {g_pair}", met=pr <= g_pair),
-        figure("rgbd_pair_latency_p90", s["layer_pair"]["p90_ms"], "ms", s["raw_pair"]["p90_ms"],
-               "raw zenoh put/subscribe, same bytes"),
+        figure(
+            "rgbd_pair_latency_median",
+            s["layer_pair"]["median_ms"],
+            "ms",
+            s["raw_pair"]["median_ms"],
+            "raw zenoh put/subscribe, same bytes",
+            goal=f"ratio <= {g_pair}",
+            met=pr <= g_pair,
+        ),
+        figure(
+            "rgbd_pair_latency_p90",
+            s["layer_pair"]["p90_ms"],
+            "ms",
+            s["raw_pair"]["p90_ms"],
+            "raw zenoh put/subscribe, same bytes",
+        ),
         figure("rgbd_pair_throughput", tl, "pairs/s", tr, "raw zenoh put/subscribe, same bytes"),
-        figure("twist_latency_median", s["layer_twist"]["median_ms"], "ms", s["raw_twist"]["median_ms"],
-               "raw zenoh put/subscribe, same bytes", goal=f"ratio <= {g_tw}", met=tw <= g_tw),
-        figure("twist_latency_p90", s["layer_twist"]["p90_ms"], "ms", s["raw_twist"]["p90_ms"],
-               "raw zenoh put/subscribe, same bytes"),
+        figure(
+            "twist_latency_median",
+            s["layer_twist"]["median_ms"],
+            "ms",
+            s["raw_twist"]["median_ms"],
+            "raw zenoh put/subscribe, same bytes",
+            goal=f"ratio <= {g_tw}",
+            met=tw <= g_tw,
+        ),
+        figure(
+            "twist_latency_p90",
+            s["layer_twist"]["p90_ms"],
+            "ms",
+            s["raw_twist"]["p90_ms"],
+            "raw zenoh put/subscribe, same bytes",
+        ),
     ]
     detail = {
         "pair_bytes": pair_bytes,
@@ -417,21 +458,34 @@ def bench_transport_messages(quick: bool = False, seed: int = 0) -> dict[str, An
 # ---------------------------------------------------------------------------------------------
 
 
-def _worker_pong(connect: str, ident: str) -> int:
-    """Raw responder: answers every ping from the subscriber callback with its id + round."""
+def _worker_pong(connect: str, ident: str, hop: bool = False) -> int:
+    """Raw responder: answers every ping with its id + round, from the subscriber callback or,
+    with ``hop``, from the main thread after a queue hand-off (as ``bridge.process`` does)."""
     import zenoh
 
     session = zenoh.open(zenoh_config(mode="client", connect=[connect]))
     pub = session.declare_publisher(PONG_KEY, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
     me = ident.encode()
+    handoff: queue.SimpleQueue = queue.SimpleQueue()
 
     def on_ping(sample) -> None:
-        pub.put(sample.payload.to_bytes() + me)
+        if hop:
+            handoff.put(sample.payload.to_bytes())
+        else:
+            pub.put(sample.payload.to_bytes() + me)
 
     stop = threading.Event()
-    subs = [session.declare_subscriber(PING_KEY, on_ping), session.declare_subscriber("bench_ctl/stop",
-                                                                                      lambda s: stop.set())]
+    subs = [
+        session.declare_subscriber(PING_KEY, on_ping),
+        session.declare_subscriber("bench_ctl/stop", lambda s: stop.set()),
+    ]
     token = session.liveliness().declare_token(f"bench_ping/ready/{ident}")
+    if hop:
+        while not stop.is_set():
+            try:
+                pub.put(handoff.get(timeout=0.1) + me)
+            except queue.Empty:
+                continue
     stop.wait(300.0)
     token.undeclare()
     for s in subs:
@@ -475,6 +529,23 @@ def _worker_ping(connect: str, n: int, rounds: int, report: str) -> int:
     return 0
 
 
+def _raw_pingpong(ep: str, participants: int, rounds: int, hop: bool, tmp: Path) -> dict[str, Any]:
+    report = tmp / f"ping_{'hop' if hop else 'cb'}.json"
+    extra = ["--hop"] if hop else []
+    pongs = [_spawn_worker("pong", "--connect", ep, "--id", f"p{i}", *extra) for i in range(participants)]
+    ping = _spawn_worker(
+        "ping", "--connect", ep, "--n", str(participants), "--rounds", str(rounds), "--report", str(report)
+    )
+    try:
+        if ping.wait(timeout=180) != 0:
+            raise RuntimeError("bench: raw ping-pong worker failed")
+    finally:
+        for p in pongs:
+            p.terminate()
+        _stop_procs([*pongs, ping])
+    return json.loads(report.read_text())
+
+
 def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]:
     """Lockstep ticks/s with ``participants`` no-op processes vs a raw ping-pong round with as many."""
     from cosim.launcher import Launcher, NodeSpec
@@ -486,24 +557,33 @@ def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]
     with Launcher(specs, echo_logs=False) as launcher:
         launcher.wait_alive(60)
         ep = launcher.endpoint
-        # Raw floor first: 5 responder processes + 1 ping process on the same router.
-        pongs = [_spawn_worker("pong", "--connect", ep, "--id", f"p{i}") for i in range(participants)]
-        ping = _spawn_worker("ping", "--connect", ep, "--n", str(participants), "--rounds", str(ticks),
-                             "--report", str(tmp / "ping.json"))
-        try:
-            if ping.wait(timeout=180) != 0:
-                raise RuntimeError("bench: raw ping-pong worker failed")
-        finally:
-            launcher.session.put("bench_ctl/stop", b"")
-            _stop_procs([*pongs, ping])
-        raw = json.loads((tmp / "ping.json").read_text())
+        # Raw floors first, on the same router: answers from the callback, and after a hand-off
+        # to the main thread (the thread structure of bridge.process, without our messages).
+        raw = _raw_pingpong(ep, participants, ticks, hop=False, tmp=tmp)
+        raw_hop = _raw_pingpong(ep, participants, ticks, hop=True, tmp=tmp)
+        launcher.session.put("bench_ctl/stop", b"")
         master_cmd = [
-            sys.executable, "-m", "cosim.clock", "--master", "bridge.demo_nodes:DemoNoop",
-            "--params", json.dumps({"name": "master"}), "--participants", ",".join(names),
-            "--ticks", str(ticks), "--dt", "0.001", "--connect", ep, "--report", str(tmp / "lockstep.json"),
+            sys.executable,
+            "-m",
+            "cosim.clock",
+            "--master",
+            "bridge.demo_nodes:DemoNoop",
+            "--params",
+            json.dumps({"name": "master"}),
+            "--participants",
+            ",".join(names),
+            "--ticks",
+            str(ticks),
+            "--dt",
+            "0.001",
+            "--connect",
+            ep,
+            "--report",
+            str(tmp / "lockstep.json"),
         ]
-        master = subprocess.Popen(master_cmd, stdin=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                  start_new_session=True)
+        master = subprocess.Popen(
+            master_cmd, stdin=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        )
         try:
             if master.wait(timeout=300) != 0:
                 raise RuntimeError("bench: lockstep master failed")
@@ -513,20 +593,53 @@ def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]
     tps, rps = ours["ticks_per_s"], raw["rounds_per_s"]
     goal = GOALS["lockstep_ticks_per_s"]
     figures = [
-        figure("lockstep_ticks_per_s", tps, "ticks/s", rps, f"raw zenoh ping-pong, 1 -> {participants} -> 1",
-               goal=f">= {goal:.0f}", met=tps >= goal),
-        figure("barrier_ms_per_tick", 1e3 / tps, "ms", 1e3 / rps, "raw ping-pong round",
-               goal="<= 1.0", met=1e3 / tps <= 1.0),
+        figure(
+            "lockstep_ticks_per_s",
+            tps,
+            "ticks/s",
+            rps,
+            f"raw zenoh ping-pong, 1 -> {participants} -> 1",
+            goal=f">= {goal:.0f}",
+            met=tps >= goal,
+        ),
+        figure(
+            "barrier_ms_per_tick",
+            1e3 / tps,
+            "ms",
+            1e3 / rps,
+            "raw ping-pong round",
+            goal="<= 1.0",
+            met=1e3 / tps <= 1.0,
+        ),
+        figure(
+            "lockstep_ticks_per_s_vs_handoff",
+            tps,
+            "ticks/s",
+            raw_hop["rounds_per_s"],
+            "raw ping-pong, responders answer from their main thread after a queue hand-off",
+        ),
     ]
-    return {"figures": figures, "detail": {"participants": participants, "ticks": ours["ticks"],
-                                           "missed": ours.get("missed", {}), "lockstep": ours, "raw": raw,
-                                           "note": "master and participants are no-ops: a tick is barrier only"}}
+    return {
+        "figures": figures,
+        "detail": {
+            "participants": participants,
+            "ticks": ours["ticks"],
+            "missed": ours.get("missed", {}),
+            "lockstep": ours,
+            "raw": raw,
+            "raw_handoff": raw_hop,
+            "note": "master and participants are no-ops: a tick is barrier only",
+        },
+    }
 
 
 def bench_transport(quick: bool = False) -> dict[str, Any]:
     a = bench_transport_messages(quick)
     c = bench_lockstep(quick)
-    return {"figures": a["figures"] + c["figures"], "detail": {"messages": a["detail"], "lockstep": c["detail"]}}
+    return {
+        "figures": a["figures"] + c["figures"],
+        "detail": {"messages": a["detail"], "lockstep": c["detail"]},
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -556,33 +669,64 @@ def bench_run(quick: bool = False, scenario_path: str | Path = "scenarios/nomina
     sc = load_scenario(path)
     out: dict[str, dict[str, Any]] = {}
     for record in (True, False):
-        rep = run_scenario(sc, policy=None, out_dir=tmp / ("rec" if record else "norec"), record=record).to_dict()
+        rep = run_scenario(
+            sc, policy=None, out_dir=tmp / ("rec" if record else "norec"), record=record
+        ).to_dict()
         ep = rep["episodes"][0] if rep["episodes"] else {}
         sim_s = float(ep.get("sim_time_s", 0.0))
         ep_wall = float((ep.get("extra") or {}).get("wall_time_s") or ep.get("wall_time_s") or 0.0)
         out["recorder" if record else "no_recorder"] = {
-            "wall_time_s": rep["wall_time_s"], "realtime_factor": rep["realtime_factor"], "sim_time_s": sim_s,
-            "episode_wall_s": ep_wall, "episode_rtf": sim_s / ep_wall if ep_wall else None,
-            "success": ep.get("success"), "failure": ep.get("failure"),
+            "wall_time_s": rep["wall_time_s"],
+            "realtime_factor": rep["realtime_factor"],
+            "sim_time_s": sim_s,
+            "episode_wall_s": ep_wall,
+            "episode_rtf": sim_s / ep_wall if ep_wall else None,
+            "success": ep.get("success"),
+            "failure": ep.get("failure"),
         }
     r, n = out["recorder"], out["no_recorder"]
     goal = GOALS["run_rtf"]
     rtf = r["realtime_factor"] or 0.0
     # Wall per simulated second, so a run that ended at another tick is still comparable.
-    rec_cost = (r["wall_time_s"] / max(r["sim_time_s"], 1e-9)) / (n["wall_time_s"] / max(n["sim_time_s"], 1e-9))
+    rec_cost = (r["wall_time_s"] / max(r["sim_time_s"], 1e-9)) / (
+        n["wall_time_s"] / max(n["sim_time_s"], 1e-9)
+    )
     figures = [
-        figure("run_realtime_factor", rtf, "sim s / wall s", 1.0, "realtime", goal=f">= {goal}", met=rtf >= goal),
+        figure(
+            "run_realtime_factor", rtf, "sim s / wall s", 1.0, "realtime", goal=f">= {goal}", met=rtf >= goal
+        ),
         figure("run_wall_time", r["wall_time_s"], "s", r["sim_time_s"], "simulated time of the episode"),
-        figure("recorder_overhead", r["wall_time_s"] / max(r["sim_time_s"], 1e-9), "wall s per sim s",
-               n["wall_time_s"] / max(n["sim_time_s"], 1e-9), "same episode without the recorder",
-               ratio=rec_cost),
+        figure(
+            "recorder_overhead",
+            r["wall_time_s"] / max(r["sim_time_s"], 1e-9),
+            "wall s per sim s",
+            n["wall_time_s"] / max(n["sim_time_s"], 1e-9),
+            "same episode without the recorder",
+            ratio=rec_cost,
+        ),
     ]
     if r["episode_rtf"]:
-        figures.insert(1, figure("episode_realtime_factor", r["episode_rtf"], "sim s / wall s", 1.0,
-                                 "realtime (episode only, without process start-up)",
-                                 goal=f">= {goal}", met=r["episode_rtf"] >= goal))
-    return {"figures": figures, "detail": {**out, "cpu_count": os.cpu_count(), "scenario": str(src),
-                                           "quick_timeout_s": 15 if quick else None}}
+        figures.insert(
+            1,
+            figure(
+                "episode_realtime_factor",
+                r["episode_rtf"],
+                "sim s / wall s",
+                1.0,
+                "realtime (episode only, without process start-up)",
+                goal=f">= {goal}",
+                met=r["episode_rtf"] >= goal,
+            ),
+        )
+    return {
+        "figures": figures,
+        "detail": {
+            **out,
+            "cpu_count": os.cpu_count(),
+            "scenario": str(src),
+            "quick_timeout_s": 15 if quick else None,
+        },
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -597,8 +741,14 @@ def bench_world_section(quick: bool = False) -> dict[str, Any]:
     scenes = ["living_room"] if quick else list(SCENES)
     res = bench_world(scenes, 2.0 if quick else 5.0)
     figures = [
-        figure(f"world_step_{s}", r["world_steps_per_s"], "steps/s", r["bare_mj_step_per_s"], "bare mj_step",
-               ratio=r["overhead_ratio"])
+        figure(
+            f"world_step_{s}",
+            r["world_steps_per_s"],
+            "steps/s",
+            r["bare_mj_step_per_s"],
+            "bare mj_step",
+            ratio=r["overhead_ratio"],
+        )
         for s, r in res["scenes"].items()
     ]
     return {"figures": figures, "detail": res}
@@ -612,10 +762,24 @@ def bench_sensors_section(quick: bool = False) -> dict[str, Any]:
     lid = bench_lidar(frames=3 if quick else 10)
     g = GOALS["sensor_ratio"]
     figures = [
-        figure("d455_rgbd_frame", cam["frame_ms"], "ms", cam["bare_render_ms"], "bare Renderer.render colour+depth",
-               goal=f"ratio <= {g}", met=cam["ratio"] <= g),
-        figure("mid360_frame", lid["frame_ms"], "ms", lid["bare_multiray_ms"], "bare mj_multiRay, same rays",
-               goal=f"ratio <= {g}", met=lid["ratio"] <= g),
+        figure(
+            "d455_rgbd_frame",
+            cam["frame_ms"],
+            "ms",
+            cam["bare_render_ms"],
+            "bare Renderer.render colour+depth",
+            goal=f"ratio <= {g}",
+            met=cam["ratio"] <= g,
+        ),
+        figure(
+            "mid360_frame",
+            lid["frame_ms"],
+            "ms",
+            lid["bare_multiray_ms"],
+            "bare mj_multiRay, same rays",
+            goal=f"ratio <= {g}",
+            met=lid["ratio"] <= g,
+        ),
     ]
     return {"figures": figures, "detail": {"camera": cam, "lidar": lid}}
 
@@ -628,10 +792,17 @@ def bench_policy_section(quick: bool = False) -> dict[str, Any]:
     for name, r in res["variants"].items():
         trunk_ms = res["trunks"][r["trunk"]]["eager_fp32"]["median_ms"]
         goal = GOALS_S.get(name)
-        figures.append(figure(
-            f"policy_{name}_latency", r["best_ms"], "ms", trunk_ms, f"bare DLA-34 trunk {r['trunk']}",
-            goal=None if goal is None else f"<= {1e3 * goal:.0f} ms", met=r.get("meets_goal"),
-        ))
+        figures.append(
+            figure(
+                f"policy_{name}_latency",
+                r["best_ms"],
+                "ms",
+                trunk_ms,
+                f"bare DLA-34 trunk {r['trunk']}",
+                goal=None if goal is None else f"<= {1e3 * goal:.0f} ms",
+                met=r.get("meets_goal"),
+            )
+        )
     return {"figures": figures, "detail": res}
 
 
@@ -640,11 +811,22 @@ def bench_controller_section(quick: bool = False) -> dict[str, Any]:
 
     res = bench_controller(repeats=5 if quick else 30)
     figures = [
-        figure("dwa_cycle", res["controller_cycle_s"] * 1e3, "ms", res["bare_numpy_pass_s"] * 1e3,
-               "bare numpy crop of the same cloud", goal=f"<= {res['control_period_s'] * 1e3:.0f} ms (period)",
-               met=res["controller_cycle_s"] <= res["control_period_s"]),
-        figure("ekf_gyro_step", res["ekf_predict_gyro_s"] * 1e6, "us", res["bare_cov_propagation_s"] * 1e6,
-               "bare F P F^T + Q"),
+        figure(
+            "dwa_cycle",
+            res["controller_cycle_s"] * 1e3,
+            "ms",
+            res["bare_numpy_pass_s"] * 1e3,
+            "bare numpy crop of the same cloud",
+            goal=f"<= {res['control_period_s'] * 1e3:.0f} ms (period)",
+            met=res["controller_cycle_s"] <= res["control_period_s"],
+        ),
+        figure(
+            "ekf_gyro_step",
+            res["ekf_predict_gyro_s"] * 1e6,
+            "us",
+            res["bare_cov_propagation_s"] * 1e6,
+            "bare F P F^T + Q",
+        ),
     ]
     return {"figures": figures, "detail": res}
 
@@ -654,8 +836,26 @@ def bench_dataset_section(quick: bool = False) -> dict[str, Any]:
         from cosim.bench_dataset import bench_dataset
     except ImportError as err:
         return {"figures": [], "skipped": f"cosim.bench_dataset is not available ({err})"}
-    res = bench_dataset(4 if quick else 20)
-    figures = list(res.get("figures", [])) if isinstance(res, dict) else []
+    res = bench_dataset(2 if quick else 8)
+    figures = [
+        figure(
+            "dataset_wall_per_sim_s",
+            res["generate_wall_per_sim_s"],
+            "wall s per sim s",
+            res["baseline_bare_wall_per_sim_s"],
+            "bare expert rollout of the same episodes (cosim.bench_dataset)",
+            ratio=res["ratio_generate_over_bare_per_sim_s"],
+        ),
+        figure(
+            "dataset_projection_10k_on_2_cores",
+            res["projection_10k_on_2_cores_h"],
+            "h",
+            None,
+            "none (projection from accepted samples/min)",
+            goal=f"<= {res['goal_h']} h",
+            met=res["meets_goal"],
+        ),
+    ]
     return {"figures": figures, "detail": res}
 
 
@@ -700,12 +900,13 @@ def _worker_main(argv: list[str]) -> int:
     p.add_argument("--n", type=int, default=5)
     p.add_argument("--rounds", type=int, default=1000)
     p.add_argument("--report", default="")
+    p.add_argument("--hop", action="store_true")
     a = p.parse_args(argv)
     logging.basicConfig(level="WARNING", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     if a.role == "receiver":
         return _worker_receiver(a.connect)
     if a.role == "pong":
-        return _worker_pong(a.connect, a.id)
+        return _worker_pong(a.connect, a.id, a.hop)
     return _worker_ping(a.connect, a.n, a.rounds, a.report)
 
 

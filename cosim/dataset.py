@@ -750,8 +750,11 @@ def _run_ray(
         import ray
     except ImportError as err:
         raise ValueError("generate: --ray needs the optional 'ray' package (pip install 'ray>=2.9')") from err
+    local = address == "local"  # start a private single-machine Ray instance (tests, one box)
+    started = not ray.is_initialized()
     ray.init(
-        address=None if address == "local" else address,
+        address=None if local else address,
+        num_cpus=workers if local else None,
         ignore_reinit_error=True,
         runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}},
     )
@@ -761,10 +764,14 @@ def _run_ray(
         remote.remote(str(out), todo[k : k + chunk], cfg, f"r{k:06d}") for k in range(0, len(todo), chunk)
     ]
     log.info("ray: %d task(s) on %s (%s)", len(pending), address, workers)
-    while pending:
-        ready, pending = ray.wait(pending, num_returns=1)
-        for ev in ray.get(ready[0]):
-            on_event(ev)
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ev in ray.get(ready[0]):
+                on_event(ev)
+    finally:
+        if started and local:
+            ray.shutdown()
 
 
 # --------------------------------------------------------------------------------------------

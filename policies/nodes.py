@@ -229,7 +229,7 @@ class PolicyNode(Node):
 
 
 def replan_from(dock_rel: tuple[float, float, float], contact_offset_m: float, params,
-                near_vdp_m: float = 0.3, corridor_m: float = 0.06, corridor_yaw: float = math.radians(10.0)):
+                near_vdp_m: float = 0.3, corridor_m: float = 0.03, corridor_yaw: float = math.radians(10.0)):
     """A corrective re-plan from the robot's current pose, or None where re-planning would hurt.
 
     Far from the virtual docking point: the full VPG plan again. In the docking corridor, facing
@@ -246,15 +246,19 @@ def replan_from(dock_rel: tuple[float, float, float], contact_offset_m: float, p
     if math.hypot(xd - vdp_x, yd) > near_vdp_m and xd > vdp_x:
         return plan_vpg((0.0, 0.0, 0.0), dock_rel, contact_offset_m, params)
     if facing and abs(yd) < corridor_m and contact_offset_m + 0.02 < xd <= vdp_x + 0.05:
-        # Straight in: rotate (slightly) to face the real docking point, drive, square up.
+        # Straight in: square up to the docking heading in place, then drive along it. The
+        # charging plates need the heading (about 1 degree), a lateral offset of a centimetre
+        # or two they tolerate; aiming at the real docking point instead would leave a heading
+        # error of offset / distance.
         dx, dy, dth = dock_rel
-        rdp = np.array([dx + contact_offset_m * math.cos(dth), dy + contact_offset_m * math.sin(dth)])
         docked_yaw = math.remainder(dth + math.pi, 2 * math.pi)
-        face = math.atan2(rdp[1], rdp[0])
-        n = max(2, int(math.ceil(float(np.hypot(*rdp)) / params.step_m)) + 1)
-        line = np.linspace([0.0, 0.0], rdp, n)
-        xy = np.concatenate([[[0.0, 0.0]], line, [rdp]])
-        yaw = np.concatenate([[0.0], np.full(n, face), [docked_yaw]])
+        ax, ay = math.cos(dth), math.sin(dth)  # dock x axis in the robot frame
+        along = xd - contact_offset_m  # distance still to go along the axis
+        end = np.array([-along * ax, -along * ay])  # robot position moved along -axis by `along`
+        n = max(2, int(math.ceil(along / params.step_m)) + 1)
+        line = np.linspace([0.0, 0.0], end, n)
+        xy = np.concatenate([[[0.0, 0.0]], line])
+        yaw = np.concatenate([[0.0], np.full(n, docked_yaw)])
         return xy, yaw
     return None
 

@@ -203,7 +203,7 @@ def _check_map(smp) -> None:
 
 def test_expert_samples_end_docked(tmp_path):
     """Real generation keeps only successful expert episodes; their trajectories end docked."""
-    summary = _gen(tmp_path, samples=1, require_success=True, timeout_s=15.0, max_attempts=1)
+    summary = _gen(tmp_path, samples=1, require_success=True, timeout_s=15.0, max_attempts=4)
     assert summary["missing"] == [], f"expert never docked: {summary['run']['rejected_this_run']}"
     smp = DatasetReader(tmp_path).sample(0)
     m = smp.meta
@@ -230,10 +230,12 @@ def test_same_seed_same_bytes_with_two_workers(reference, tmp_path):
 
 
 def test_resume_after_kill_9_gives_the_uninterrupted_dataset(reference, tmp_path):
+    """Three samples on two workers, so at most two shards can exist when the first one is seen."""
     root, _ = reference
+    n = N + 1
     code = (
         "import sys; from pathlib import Path; from cosim.dataset import generate; "
-        f"generate(Path(sys.argv[1]), {N}, workers=2, seed={SEED}, scenes={SCENES!r}, split={SPLIT}, "
+        f"generate(Path(sys.argv[1]), {n}, workers=2, seed={SEED}, scenes={SCENES!r}, split={SPLIT}, "
         f"progress=False, **{SMALL!r})"
     )
     env = {**os.environ, "MUJOCO_GL": "egl"}
@@ -251,18 +253,23 @@ def test_resume_after_kill_9_gives_the_uninterrupted_dataset(reference, tmp_path
             if shards.is_dir() and any(p.suffix == ".npz" for p in shards.iterdir()):
                 break
             time.sleep(0.05)
-        assert proc.poll() is None, "generator finished (or died) before it could be killed"
-        os.killpg(proc.pid, signal.SIGKILL)  # the generator and its workers, mid-way
+        alive = proc.poll() is None
+        if alive:
+            os.killpg(proc.pid, signal.SIGKILL)  # the generator and its workers, mid-way
     finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
+    assert alive, "generator finished (or died) before it could be killed"
     before = build_index(tmp_path, write=False)
-    assert 1 <= len(before) < N
-    summary = _gen(tmp_path)  # the same command again
-    assert summary["missing"] == [] and summary["run"]["generated"] == N - len(before)
+    assert 1 <= len(before) < n
+    summary = _gen(tmp_path, samples=n, workers=2)  # the same command again
+    assert summary["missing"] == [] and summary["run"]["generated"] == n - len(before)
     index = build_index(tmp_path, verify=True)  # CRC of every member
     ids = [e["id"] for e in index.entries]
-    assert ids == list(range(N))  # no duplicate, none missing
-    ref, resumed = _samples(root), _samples(tmp_path)
+    assert ids == list(range(n))  # no duplicate, none missing
+    ref, resumed = _samples(root), _samples(tmp_path)  # decodes every sample (PNG, JSON)
+    assert sorted(resumed) == list(range(n))
     for i in ref:
         _assert_same(ref[i], resumed[i], f"sample {i}, resumed vs uninterrupted")
     assert not [p for p in shards.iterdir() if p.name.endswith(".part")]

@@ -90,6 +90,8 @@ class DockingParams:
     blocked_fail_s: float = 4.0
     lost_dock_s: float = 3.0
     contact_wait_s: float = 2.0
+    contact_push_s: float = 0.6
+    contact_push_speed: float = 0.02
     final_alignment_dist_m: float = 0.7
     dock_ignore_dist_m: float = 1.2
     contact_offset_m: float = 0.35
@@ -159,6 +161,7 @@ class DockingStateMachine:
         self._blocked_since: float | None = None
         self._lost_since: float | None = None
         self._goal_since: float | None = None
+        self._contact_since: float | None = None
         self._backoff_from: tuple[float, float] | None = None
         self._pending: Failure | None = None
         self._mode: str | None = None
@@ -293,9 +296,14 @@ class DockingStateMachine:
             self._lost_since = None
 
         if inp.contact and self.phase == Phase.FINAL_ALIGNMENT:
-            # The charger reports contact (both plates): that is what docked means; stop pushing.
-            self._enter(now, Phase.DOCKED, "docked (charging contact)")
-            return 0.0, 0.0
+            # The charger reports contact (both plates): push gently for a moment so the spring
+            # contacts seat and square the robot up, then stop: docked.
+            self._contact_since = now if self._contact_since is None else self._contact_since
+            if now - self._contact_since >= p.contact_push_s:
+                self._enter(now, Phase.DOCKED, "docked (charging contact)")
+                return 0.0, 0.0
+            return p.contact_push_speed, 0.0
+        self._contact_since = None
         assert self._plan_xy is not None and self._plan_yaw is not None
         remaining_before = self.controller.remaining_translation_m()
         ignore = self._dock_region(pose) if remaining_before <= p.dock_ignore_dist_m else None

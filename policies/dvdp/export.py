@@ -97,7 +97,7 @@ def export_onnx(
     try:
         with torch.no_grad():
             torch.onnx.export(
-                InferenceGraph(model),
+                InferenceGraph(model).eval(),
                 example_inputs(batch),
                 str(path),
                 input_names=list(INPUT_NAMES),
@@ -231,7 +231,8 @@ def export_onnx_split(
     try:
         with torch.no_grad():
             inputs = example_inputs(batch)
-            enc = EncoderGraph(model)
+            # wrappers in eval mode: export restores the wrapper's mode, which recurses into model
+            enc = EncoderGraph(model).eval()
             torch.onnx.export(
                 enc,
                 inputs,
@@ -245,7 +246,7 @@ def export_onnx_split(
             _, mem_kv = enc(*inputs)
             feeds = step_feeds(model, mem_kv.numpy())
             torch.onnx.export(
-                DecoderStepGraph(model),
+                DecoderStepGraph(model).eval(),
                 tuple(torch.from_numpy(feeds[n]) for n in STEP_INPUTS),
                 str(step_path),
                 input_names=list(STEP_INPUTS),

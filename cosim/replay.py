@@ -1,0 +1,106 @@
+"""``cosim replay``: publish an MCAP recording back onto Zenoh at its recorded timing.
+
+Each message goes out on the Zenoh key of its topic (``/scout/odom`` -> ``scout/odom``,
+with ``--prefix run7`` -> ``run7/scout/odom``), as the CDR bytes that were recorded, so
+every node and tool that reads the live topics reads the replay unchanged. The gaps
+between messages follow the recording's ``log_time`` differences divided by ``speed``;
+the schedule is kept against one start time, so a slow put does not shift the rest.
+JSON-encoded channels (fault and run events) are published too, as recorded.
+
+Without ``--connect`` the replay opens its own Zenoh **router** on a free loopback port and
+logs its endpoint (``replay: router listening on tcp/127.0.0.1:PORT``); other processes
+join it with ``--connect tcp/127.0.0.1:PORT`` (e.g. ``python -m bridge.process ...
+--connect ...``). Subscribers must be declared before the replay starts sending; with an
+own router the replay therefore waits ``wait_s`` (default 2 s) after opening it. With
+``--connect`` it is a client of that router (a running ``cosim run``, ``zenohd``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+from bridge.record import normalize_topic, read_mcap
+from bridge.transport import zenoh_config
+
+log = logging.getLogger(__name__)
+
+
+def topic_key(topic: str, prefix: str = "") -> str:
+    """``/scout/odom`` -> ``scout/odom`` (``prefix/scout/odom``): the live key of a recorded topic."""
+    key = normalize_topic(topic).lstrip("/")
+    return f"{prefix.strip('/')}/{key}" if prefix.strip("/") else key
+
+
+def replay(
+    file: str | Path,
+    keys: Iterable[str] | None = None,
+    connect: Iterable[str] = (),
+    speed: float = 1.0,
+    prefix: str = "",
+    *,
+    session=None,
+    wait_s: float = 2.0,
+) -> int:
+    """Publishes ``file`` (or only the topics ``keys``, ROS names or Zenoh keys); returns the
+    number of messages published.
+
+    ``session``: an open Zenoh session to publish on (tests, embedding); otherwise one is
+    opened as a client of ``connect`` or, when ``connect`` is empty, as a router on a free
+    loopback port. ``wait_s``: pause between opening an own router and the first message,
+    so that subscribers can connect.
+    """
+    import zenoh
+
+    path = Path(file)
+    if not path.is_file():
+        raise FileNotFoundError(f"replay: no such recording: {path}")
+    if not speed > 0:
+        raise ValueError(f"replay: speed must be > 0, got {speed}")
+    wanted = None if not keys else list(keys)
+    connect = list(connect)
+    own = session is None
+    if own:
+        if connect:
+            session = zenoh.open(zenoh_config(mode="client", connect=connect))
+            log.info("replay: client of %s", ", ".join(connect))
+        else:
+            from cosim.launcher import free_tcp_port
+
+            endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+            session = zenoh.open(zenoh_config(mode="router", listen=[endpoint]))
+            log.info("replay: router listening on %s (join with --connect %s)", endpoint, endpoint)
+            time.sleep(wait_s)
+    publishers: dict[str, object] = {}
+    count = 0
+    t_first: int | None = None
+    wall0 = 0.0
+    try:
+        for msg in read_mcap(path, wanted):
+            if t_first is None:
+                t_first, wall0 = msg.log_time_ns, time.monotonic()
+            due = wall0 + (msg.log_time_ns - t_first) * 1e-9 / speed
+            left = due - time.monotonic()
+            if left > 0:
+                time.sleep(left)
+            key = topic_key(msg.topic, prefix)
+            pub = publishers.get(key)
+            if pub is None:
+                # Lossless and in order, as a recording is meant to be read back.
+                pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+                publishers[key] = pub
+            pub.put(msg.data)
+            count += 1
+    finally:
+        for pub in publishers.values():
+            with contextlib.suppress(Exception):  # already gone with the session
+                pub.undeclare()
+        if own:
+            session.close()
+    if count == 0:
+        log.warning("replay: %s had no messages%s", path, f" on {wanted}" if wanted else "")
+    log.info("replay: published %d messages from %s", count, path)
+    return count

@@ -1,0 +1,169 @@
+"""``cosim replay``: a recording comes back onto Zenoh byte-exact, in order, filtered, at its timing."""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+
+import pytest
+import zenoh
+
+from bridge import messages as msgs
+from bridge.record import McapRecorder
+from bridge.transport import zenoh_config
+from cosim.launcher import free_tcp_port
+from cosim.replay import replay
+
+SPEED = 4.0
+# (topic, type, message, log time in s): irregular gaps so pacing errors show.
+RECORDING = [
+    ("/scout/cmd_vel", msgs.TWIST, msgs.twist(0.1, 0.0), 0.0),
+    ("/scout/odom", msgs.ODOMETRY, msgs.odometry(0.2, 0.5, -0.2, 0.1, 0.3, 0.05, "odom", "base_link"), 0.2),
+    ("/scout/cmd_vel", msgs.TWIST, msgs.twist(0.2, 0.1), 0.6),
+    ("/sim/clock", msgs.CLOCK, msgs.clock(0.9), 0.9),
+    ("/scout/cmd_vel", msgs.TWIST, msgs.twist(0.3, -0.4), 1.6),
+    ("/scout/odom", msgs.ODOMETRY, msgs.odometry(1.7, 0.9, -0.1, 0.2, 0.3, 0.0, "odom", "base_link"), 2.0),
+]
+T0_NS = 1_700_000_000_000_000_000
+
+
+@pytest.fixture
+def recording(tmp_path):
+    path = tmp_path / "rec.mcap"
+    with McapRecorder(path) as rec:
+        for topic, msgtype, msg, t in RECORDING:
+            rec.write(topic, msgtype, msgs.serialize(msg, msgtype), log_time_ns=T0_NS + int(t * 1e9))
+    return path
+
+
+class Tap:
+    """A client session that records (key, payload, arrival time) of everything it sees."""
+
+    def __init__(self, endpoint: str):
+        self.session = zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
+        self.got: list[tuple[str, bytes, float]] = []
+        self.probe = threading.Event()
+        self.lock = threading.Lock()
+        self.sub = self.session.declare_subscriber("**", self._on)
+
+    def _on(self, sample) -> None:
+        key = str(sample.key_expr)
+        if key.startswith("_probe"):
+            self.probe.set()
+            return
+        with self.lock:
+            self.got.append((key, sample.payload.to_bytes(), time.monotonic()))
+
+    def wait_routed(self, publisher_session, timeout_s: float = 10.0) -> None:
+        """Until a put from ``publisher_session`` reaches us: our subscription is known to the router."""
+        deadline = time.monotonic() + timeout_s
+        while not self.probe.is_set():
+            assert time.monotonic() < deadline, "subscriber never became reachable"
+            publisher_session.put("_probe/x", b"")
+            self.probe.wait(0.05)
+
+    def wait_count(self, n: int, timeout_s: float = 10.0) -> list[tuple[str, bytes, float]]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                if len(self.got) >= n:
+                    return list(self.got)
+            time.sleep(0.01)
+        with self.lock:
+            return list(self.got)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+@pytest.fixture
+def router():
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    session = zenoh.open(zenoh_config(mode="router", listen=[endpoint]))
+    yield endpoint, session
+    session.close()
+
+
+def expected(topics: set[str] | None = None, prefix: str = "") -> list[tuple[str, bytes, float]]:
+    out = []
+    for topic, msgtype, msg, t in RECORDING:
+        if topics is None or topic in topics:
+            key = topic.lstrip("/")
+            out.append((f"{prefix}/{key}" if prefix else key, msgs.serialize(msg, msgtype), t))
+    return out
+
+
+def test_replay_is_byte_exact_in_order_and_paced(recording, router):
+    endpoint, rsession = router
+    tap = Tap(endpoint)
+    try:
+        tap.wait_routed(rsession)
+        n = replay(recording, connect=[endpoint], speed=SPEED)
+        got = tap.wait_count(len(RECORDING))
+    finally:
+        tap.close()
+    want = expected()
+    assert n == len(RECORDING)
+    assert [(k, p) for k, p, _ in got] == [(k, p) for k, p, _ in want]
+    # Arrival gaps follow the recorded log_time gaps divided by the speed (0.6 s in all).
+    arrived = [t - got[0][2] for _, _, t in got]
+    planned = [t / SPEED for _, _, t in want]
+    for a, p in zip(arrived, planned, strict=True):
+        assert a == pytest.approx(p, abs=0.04), (arrived, planned)
+
+
+def test_replay_key_filter_accepts_ros_names_and_keys_and_applies_prefix(recording, router):
+    endpoint, rsession = router
+    tap = Tap(endpoint)
+    try:
+        tap.wait_routed(rsession)
+        n = replay(
+            recording, keys=["/scout/cmd_vel", "sim/clock"], connect=[endpoint], speed=20.0, prefix="run7"
+        )
+        got = tap.wait_count(n)
+    finally:
+        tap.close()
+    want = expected({"/scout/cmd_vel", "/sim/clock"}, prefix="run7")
+    assert n == len(want) == 4
+    assert [(k, p) for k, p, _ in got] == [(k, p) for k, p, _ in want]
+
+
+def test_replay_opens_own_router_and_logs_its_endpoint(recording, caplog):
+    found = threading.Event()
+    endpoint: list[str] = []
+
+    class Catch(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            m = re.search(r"router listening on (tcp/127\.0\.0\.1:\d+)", record.getMessage())
+            if m:
+                endpoint.append(m.group(1))
+                found.set()
+
+    handler = Catch()
+    logging.getLogger("cosim.replay").addHandler(handler)
+    logging.getLogger("cosim.replay").setLevel(logging.INFO)
+    result: list[int] = []
+    worker = threading.Thread(
+        target=lambda: result.append(replay(recording, keys=["/scout/odom"], speed=20.0, wait_s=4.0))
+    )
+    worker.start()
+    try:
+        assert found.wait(10.0), "replay never logged its router endpoint"
+        tap = Tap(endpoint[0])
+        got = tap.wait_count(2)
+        tap.close()
+    finally:
+        worker.join(30.0)
+        logging.getLogger("cosim.replay").removeHandler(handler)
+    assert result == [2]
+    assert [(k, p) for k, p, _ in got] == [(k, p) for k, p, _ in expected({"/scout/odom"})]
+
+
+def test_replay_rejects_missing_file_and_bad_speed(recording, tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such recording"):
+        replay(tmp_path / "nope.mcap", connect=["tcp/127.0.0.1:1"])
+    with pytest.raises(ValueError, match="speed must be > 0"):
+        replay(recording, connect=["tcp/127.0.0.1:1"], speed=0.0)
