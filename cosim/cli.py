@@ -121,7 +121,8 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
     try:
         summary = generate(out=Path(args.out), samples=args.samples, workers=args.workers, seed=args.seed,
-                           scenes=args.scenes, split=args.split, progress=not args.no_progress)
+                           scenes=args.scenes, split=args.split, progress=not args.no_progress,
+                           ray_address=args.ray)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -198,6 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--scenes", nargs="*")
     g.add_argument("--split", type=float, default=0.8)
     g.add_argument("--no-progress", action="store_true")
+    g.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run on Ray: 'local' starts a private instance, else ray.init(address=ADDRESS); "
+                        "needs the optional extra [ray] and --out on a shared filesystem")
     g.set_defaults(func=cmd_dataset)
 
     sub.add_parser("train", help="train a registered policy (see `cosim train --help`)", add_help=False)

@@ -69,8 +69,11 @@ class GraphSpec:
 
     def node_params(self) -> dict[str, dict[str, Any]]:
         off = contact_offset_m(self.scenario)
+        cam = self.scenario.sensors.camera
+        d455 = {"width": cam.width, "height": cam.height, "color_rate_hz": cam.rate_hz,
+                "depth_rate_hz": cam.rate_hz, **self.camera}
         return {
-            "camera": {"scenario": self.scenario_path, "d455": self.camera},
+            "camera": {"scenario": self.scenario_path, "d455": d455},
             "lidar": {"scenario": self.scenario_path},
             "policy": {"policy": self.policy, "contact_offset_m": off, "T_base_camera": camera_extrinsic(),
                        "policy_args": dict(self.scenario.policy_args)},

@@ -164,6 +164,22 @@ class RobotSpec:
 
 
 @dataclass(frozen=True)
+class CameraSpec:
+    """D455 stream settings (an extension of ARCHITECTURE.md's format; defaults = the real default mode)."""
+
+    width: int = param(640, kind="int", lo=32, hi=1280, doc="colour and aligned-depth width (px)")
+    height: int = param(480, kind="int", lo=24, hi=800, doc="colour and aligned-depth height (px)")
+    rate_hz: float = param(15.0, kind="float", lo=0.0, hi=90.0, lo_open=True, doc="frame rate in sim time")
+
+
+@dataclass(frozen=True)
+class SensorsSpec:
+    """Sensor settings of the run."""
+
+    camera: CameraSpec = param(kind="nested", nested=CameraSpec, doc="RealSense D455")
+
+
+@dataclass(frozen=True)
 class PassCriteria:
     """When a scenario passes. The per-episode thresholds are the seed paper's."""
 
@@ -422,6 +438,7 @@ class Scenario:
     robot: RobotSpec = param(kind="nested", nested=RobotSpec, doc="robot")
     policy: str = param("expert", kind="choice", choices=KNOWN_POLICIES, doc="policy name")
     policy_args: dict[str, Any] = param({}, kind="mapping", doc="free-form arguments for the policy (dvdp)")
+    sensors: SensorsSpec = param(kind="nested", nested=SensorsSpec, doc="sensor settings")
     faults: tuple[Fault, ...] = ()
     pass_: PassCriteria = field(default_factory=PassCriteria)
     source: str = "<string>"
