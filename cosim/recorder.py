@@ -42,6 +42,7 @@ ROBOT_TOPICS = {
 }
 SIM_TOPICS = {
     "sim/clock": msgs.CLOCK,
+    "sim/state": msgs.SIM_STATE,
     "sim/ground_truth": msgs.GROUND_TRUTH,
     "sim/episode": msgs.EPISODE_CONTROL,
     "sim/events": msgs.EVENT,

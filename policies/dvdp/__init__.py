@@ -24,7 +24,10 @@ Batch dict (tensors, batch first):
 Model: ``model.loss(batch) -> (loss, {"loss", "pos_l1", "ori_l1"})`` (teacher forcing);
 ``model.predict(batch)`` == ``model(batch)`` -> ``{"xy": (B,Q,2), "cs": (B,Q,2) unit norm}``
 (autoregressive decoding, no targets needed); ``model(batch, targets=True)`` gives the
-teacher-forced outputs.  ONNX export: ``policies.dvdp.export``; benchmark: ``policies.dvdp.bench``.
+teacher-forced outputs.  ONNX export: ``policies.dvdp.export`` (monolithic ``export_onnx`` or the
+split encoder + KV-cached decoder step, ``export_onnx_split`` / ``SplitOnnxPolicy``); benchmark:
+``policies.dvdp.bench``.  Fast CPU inference: ``inference_copy(model)`` (BatchNorm folded,
+channels_last; a copy for inference only) and ``torch.inference_mode()`` around ``predict``.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from .configuration_dvdp import (
     list_models,
     register_model,
 )
-from .modeling_dvdp import DockingPathModel, build_model, synthetic_batch
+from .modeling_dvdp import DockingPathModel, build_model, inference_copy, synthetic_batch
 
 __all__ = [
     "ConfigMismatchError",
@@ -48,6 +51,7 @@ __all__ = [
     "config_from_dict",
     "config_to_dict",
     "get_config",
+    "inference_copy",
     "list_models",
     "register_model",
     "synthetic_batch",

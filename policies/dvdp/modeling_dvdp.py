@@ -42,6 +42,22 @@ Choices the paper leaves open (all documented where they are made):
 * Decoder: pre-LN transformer decoder layers (self-attention, cross-attention to memory, FFN);
   learned positional embeddings; dropout 0 by default.  The two decoders are independent and each
   conditions on its own previous outputs, as in the paper.
+
+Inference speed (CPU, batch 1; none of this changes parameters, configs or, beyond float rounding,
+outputs):
+
+* AR decoding is KV-cached: each step runs the layers on the newest token only, the memory's
+  cross-attention keys / values are computed once per sequence, and both decoders run stacked
+  (one ``baddbmm`` per linear layer of both, :func:`generate_pair`).  ``generate(use_cache=False)``
+  keeps the prefix-recomputing reference.  Greedy decoding of an *untrained* unit-norm decoder
+  amplifies rounding differences (1e-7 -> ~1e-4 over 32 steps; the reference loop moves as much
+  between 1 and 2 threads), so equality is asserted per step (== teacher forcing on its own
+  outputs) and, end to end, on small models.
+* FPS stays exact (no voxel hashing; configs unchanged) and runs its sequential loop in NumPy on
+  CPU (bit-identical indices, ~10x less per-step dispatch); the torch loop remains for export / GPU.
+* The resize gathers the two source rows / columns of every output pixel from the uint8 image
+  before converting to float (:class:`ImagePreprocessor`), normalisation folded into one affine.
+* :func:`inference_copy` gives an eval copy with BatchNorm folded and NHWC (channels_last) convs.
 """
 
 from __future__ import annotations

@@ -1,0 +1,111 @@
+"""A lockstep scenario is a function of scenario and seed: across runs, and in-process vs processes.
+
+One short docking episode (the robot starts 1.3 m in front of the dock) is run twice as real
+processes over Zenoh and once in-process on the in-memory bus. The reports must agree (wall
+clock aside), every recorded payload must be identical between the two process runs, and the
+in-process message log must equal the recording topic by topic. A different seed must give a
+different start.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+from bridge.record import read_mcap
+from bridge.transport import LocalBus
+from cosim.report import strip_wall_clock
+from cosim.run_cmd import run_scenario
+from cosim.runner import run_in_process
+from cosim.scenario import parse_scenario
+
+SCENARIO = """
+name: determinism
+seed: 11
+episodes: 1
+world: {scene: bedroom, randomize: {textures: true, lighting: true, clutter: 2}}
+robot: {start: {distance_m: [1.2, 1.4], bearing_deg: [-10, 10], heading_deg: [-15, 15]}}
+sensors: {camera: {width: 160, height: 120, rate_hz: 5}}
+policy: expert
+pass: {success_rate_min: 0.0, timeout_s: 30}
+"""
+
+# Topics whose payloads are a function of the run (everything but wall-clock-driven ones).
+COMPARED = ("sim/clock", "sim/state", "sim/ground_truth", "sim/episode", "scout/odom", "scout/cmd_vel",
+            "scout/odometry/filtered", "scout/dock/plan", "scout/dock/status", "scout/livox/lidar",
+            "scout/livox/imu", "scout/camera/color/image_raw", "scout/camera/aligned_depth_to_color/image_raw")
+
+
+def _scenario(tmp_path: Path, seed: int | None = None):
+    path = tmp_path / "determinism.yaml"
+    path.write_text(SCENARIO)
+    from cosim.scenario import load_scenario
+
+    sc = load_scenario(path)
+    return sc.with_overrides(seed=seed) if seed is not None else sc
+
+
+def _payloads(run_dir: Path) -> dict[str, list[bytes]]:
+    out: dict[str, list[bytes]] = defaultdict(list)
+    for rec in read_mcap(run_dir / "mcap" / "episode_000.mcap"):
+        topic = rec.topic.lstrip("/")
+        if topic in COMPARED:
+            out[topic].append(bytes(rec.data))
+    return dict(out)
+
+
+def _clean(report: dict) -> dict:
+    d = strip_wall_clock(report)
+    d["episodes"] = [{k: v for k, v in e.items() if k != "wall_time_s"} for e in d["episodes"]]
+    d.pop("realtime_factor", None)
+    d.pop("in_process", None)
+    return d
+
+
+def test_lockstep_run_is_a_function_of_scenario_and_seed(tmp_path):
+    sc = _scenario(tmp_path)
+    a = run_scenario(sc, policy=None, out_dir=tmp_path / "a").to_dict()
+    b = run_scenario(sc, policy=None, out_dir=tmp_path / "b").to_dict()
+    assert a["episodes"][0]["sim_time_s"] > 1.0  # it really ran
+    assert _clean(a) == _clean(b)
+    pa, pb = _payloads(tmp_path / "a"), _payloads(tmp_path / "b")
+    assert set(pa) == set(COMPARED)
+    for topic in COMPARED:
+        assert len(pa[topic]) > 0, topic
+        assert pa[topic] == pb[topic], f"{topic}: payloads differ between two runs of one seed"
+
+    # The same episode in-process on the in-memory bus: the same message log, topic by topic.
+    bus = LocalBus()
+    local: dict[str, list[bytes]] = defaultdict(list)
+    bus.tap.append(lambda key, payload, tag: local[key].append(payload) if key in COMPARED else None)
+    res = run_in_process(sc, bus=bus)
+    assert res[0]["final_position_error_m"] == pytest.approx(a["episodes"][0]["final_position_error_m"], abs=0)
+    for topic in COMPARED:
+        # The recorder joins a little after the world starts publishing and is stopped when the
+        # world exits; compare the common part, which must be almost everything.
+        rec, mem = pa[topic], local[topic]
+        assert len(rec) >= 0.9 * len(mem), topic
+        start = mem.index(rec[0])
+        assert mem[start:start + len(rec)] == rec, f"{topic}: in-process log differs from the recording"
+
+
+def test_a_different_seed_gives_a_different_start(tmp_path):
+    from cosim.world_process import EpisodeSpec, build_world
+
+    starts = []
+    for seed in (11, 12):
+        sc = _scenario(tmp_path, seed)
+        spec = EpisodeSpec.from_scenario(sc, 0)
+        world = build_world(spec.scene, spec.seed, spec.randomize)
+        import numpy as np
+
+        rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 0xD0C]))
+        starts.append(world.sample_start(spec.start, rng))
+    assert math.dist(starts[0][:2], starts[1][:2]) > 1e-3 or abs(starts[0][2] - starts[1][2]) > 1e-3
+
+
+def test_scenario_text_is_valid():
+    assert parse_scenario(SCENARIO, "determinism").episodes == 1
