@@ -210,7 +210,7 @@ class PolicyNode(Node):
         rgb = msgs.image_to_array(color)
         dep = msgs.image_to_array(depth)
         batch = {
-            "rgb": torch.from_numpy(np.ascontiguousarray(rgb))[None],
+            "rgb": torch.from_numpy(np.array(rgb))[None],  # a copy: the wire buffer is read-only
             "depth": torch.from_numpy(dep.astype(np.float32))[None],
             "depth_scale": torch.tensor([1000.0]),
             "K": torch.from_numpy(np.asarray(info.k, dtype=np.float32).reshape(3, 3))[None],

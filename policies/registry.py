@@ -24,7 +24,7 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 _REGISTRY: dict[str, type] = {}
-_BUILTIN_MODULES = ("policies.expert.vpg", "policies.marker")
+_BUILTIN_MODULES = ("policies.expert.vpg", "policies.marker", "policies.learned")
 _builtins_loaded = False
 
 
