@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 MSG_DIR = Path(__file__).parent / "msg"
 
@@ -196,8 +196,13 @@ def odometry(
 def odometry_to_tuple(msg: Any) -> tuple[float, float, float, float, float]:
     """(x, y, yaw, v, w) of a nav_msgs/Odometry."""
     p = msg.pose.pose
-    return (p.position.x, p.position.y, yaw_from_quat(p.orientation), msg.twist.twist.linear.x,
-            msg.twist.twist.angular.z)
+    return (
+        p.position.x,
+        p.position.y,
+        yaw_from_quat(p.orientation),
+        msg.twist.twist.linear.x,
+        msg.twist.twist.angular.z,
+    )
 
 
 def pose_stamped(t_s: float, x: float, y: float, yaw: float, frame_id: str, z: float = 0.0):
@@ -263,7 +268,9 @@ def image_to_array(msg: Any) -> np.ndarray:
     data = np.asarray(msg.data, dtype=np.uint8)
     rows = data.reshape(msg.height, msg.step)[:, : msg.width * channels * dtype.itemsize]
     arr = rows.view(dtype if not msg.is_bigendian else dtype.newbyteorder(">"))
-    return arr.reshape(msg.height, msg.width, channels) if channels > 1 else arr.reshape(msg.height, msg.width)
+    return (
+        arr.reshape(msg.height, msg.width, channels) if channels > 1 else arr.reshape(msg.height, msg.width)
+    )
 
 
 def camera_info(
@@ -302,7 +309,9 @@ def pointcloud_from_array(points: np.ndarray, t_s: float, frame_id: str = "livox
     if points.ndim != 2 or points.shape[1] != 4:
         raise ValueError(f"point cloud needs N x 4 float32, got {points.shape}")
     PF = msg_class("sensor_msgs/msg/PointField")
-    fields = [PF(name=n, offset=4 * i, datatype=POINTFIELD_FLOAT32, count=1) for i, n in enumerate(XYZI_FIELDS)]
+    fields = [
+        PF(name=n, offset=4 * i, datatype=POINTFIELD_FLOAT32, count=1) for i, n in enumerate(XYZI_FIELDS)
+    ]
     n = points.shape[0]
     return msg_class(POINTCLOUD2)(
         header=header(t_s, frame_id),
@@ -327,8 +336,14 @@ def pointcloud_to_array(msg: Any) -> np.ndarray:
     return _xyzi_view(msg, _xyzi_offsets(msg))
 
 
-def imu(t_s: float, gyro: np.ndarray, accel: np.ndarray, frame_id: str = "livox_frame",
-        gyro_var: float = 0.0, accel_var: float = 0.0):
+def imu(
+    t_s: float,
+    gyro: np.ndarray,
+    accel: np.ndarray,
+    frame_id: str = "livox_frame",
+    gyro_var: float = 0.0,
+    accel_var: float = 0.0,
+):
     Imu = msg_class(IMU)
     Q = msg_class("geometry_msgs/msg/Quaternion")
     ocov = np.zeros(9)
@@ -348,16 +363,26 @@ POWER_SUPPLY_STATUS_CHARGING = 1
 POWER_SUPPLY_STATUS_DISCHARGING = 2
 
 
-def battery_state(t_s: float, charging: bool, voltage: float = 25.2, percentage: float = 0.8,
-                  frame_id: str = "base_link"):
+def battery_state(
+    t_s: float, charging: bool, voltage: float = 25.2, percentage: float = 0.8, frame_id: str = "base_link"
+):
     """sensor_msgs/BatteryState; ``power_supply_status`` CHARGING while the dock's contacts conduct."""
     return msg_class(BATTERY_STATE)(
-        header=header(t_s, frame_id), voltage=float(voltage), temperature=float("nan"),
-        current=float("nan"), charge=float("nan"), capacity=float("nan"), design_capacity=float("nan"),
+        header=header(t_s, frame_id),
+        voltage=float(voltage),
+        temperature=float("nan"),
+        current=float("nan"),
+        charge=float("nan"),
+        capacity=float("nan"),
+        design_capacity=float("nan"),
         percentage=float(percentage),
         power_supply_status=POWER_SUPPLY_STATUS_CHARGING if charging else POWER_SUPPLY_STATUS_DISCHARGING,
-        power_supply_health=1, power_supply_technology=3, present=True,
-        cell_voltage=np.zeros(0, np.float32), cell_temperature=np.zeros(0, np.float32), location="base",
+        power_supply_health=1,
+        power_supply_technology=3,
+        present=True,
+        cell_voltage=np.zeros(0, np.float32),
+        cell_temperature=np.zeros(0, np.float32),
+        location="base",
         serial_number="",
     )
 
@@ -390,9 +415,12 @@ def _validate_image(msg: Any) -> None:
         raise MessageError(IMAGE, f"step {msg.step} < width*bytes_per_pixel {row}")
     if len(msg.data) != msg.step * msg.height:
         raise MessageError(IMAGE, f"data has {len(msg.data)} bytes, step*height is {msg.step * msg.height}")
-    if dtype == np.float32 and msg.step == row:
-        if not np.isfinite(np.asarray(msg.data, np.uint8).view(np.float32)).all():
-            raise MessageError(IMAGE, "non-finite pixels")
+    if (
+        dtype == np.float32
+        and msg.step == row
+        and not np.isfinite(np.asarray(msg.data, np.uint8).view(np.float32)).all()
+    ):
+        raise MessageError(IMAGE, "non-finite pixels")
 
 
 def _xyzi_offsets(msg: Any) -> tuple[int, int, int, int]:
@@ -402,9 +430,13 @@ def _xyzi_offsets(msg: Any) -> tuple[int, int, int, int]:
     for name in XYZI_FIELDS:
         f = by_name.get(name)
         if f is None or f.datatype != POINTFIELD_FLOAT32 or f.count not in (0, 1):
-            raise MessageError(POINTCLOUD2, f"no float32 field {name!r} (fields: {[g.name for g in msg.fields]})")
+            raise MessageError(
+                POINTCLOUD2, f"no float32 field {name!r} (fields: {[g.name for g in msg.fields]})"
+            )
         if f.offset + 4 > msg.point_step:
-            raise MessageError(POINTCLOUD2, f"field {name!r} at offset {f.offset} beyond point_step {msg.point_step}")
+            raise MessageError(
+                POINTCLOUD2, f"field {name!r} at offset {f.offset} beyond point_step {msg.point_step}"
+            )
         offsets.append(int(f.offset))
     return tuple(offsets)  # type: ignore[return-value]
 
@@ -415,7 +447,9 @@ def _validate_pointcloud(msg: Any) -> None:
         raise MessageError(POINTCLOUD2, "big-endian point clouds are not supported")
     n = msg.height * msg.width
     if msg.row_step != msg.width * msg.point_step or len(msg.data) != n * msg.point_step:
-        raise MessageError(POINTCLOUD2, f"data has {len(msg.data)} bytes for {n} points of point_step {msg.point_step} bytes")
+        raise MessageError(
+            POINTCLOUD2, f"data has {len(msg.data)} bytes for {n} points of point_step {msg.point_step} bytes"
+        )
     if not np.isfinite(_xyzi_view(msg, offsets)[:, :3]).all():
         raise MessageError(POINTCLOUD2, "non-finite point coordinates")
 
@@ -425,8 +459,14 @@ def _xyzi_view(msg: Any, offsets: tuple[int, int, int, int]) -> np.ndarray:
     n = msg.height * msg.width
     if msg.point_step == 16 and offsets == (0, 4, 8, 12):
         return data.view(np.float32).reshape(n, 4)  # our own layout: a plain view
-    dt = np.dtype({"names": list(XYZI_FIELDS), "formats": ["<f4"] * 4, "offsets": list(offsets),
-                   "itemsize": msg.point_step})
+    dt = np.dtype(
+        {
+            "names": list(XYZI_FIELDS),
+            "formats": ["<f4"] * 4,
+            "offsets": list(offsets),
+            "itemsize": msg.point_step,
+        }
+    )
     rec = data.view(dt)
     return np.stack([rec[name] for name in XYZI_FIELDS], axis=1)
 
@@ -441,14 +481,31 @@ def _validate_camera_info(msg: Any) -> None:
 
 def _validate_odometry(msg: Any) -> None:
     p, t = msg.pose.pose, msg.twist.twist
-    _finite(ODOMETRY, "pose", p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
-            p.orientation.z, p.orientation.w)
+    _finite(
+        ODOMETRY,
+        "pose",
+        p.position.x,
+        p.position.y,
+        p.position.z,
+        p.orientation.x,
+        p.orientation.y,
+        p.orientation.z,
+        p.orientation.w,
+    )
     _finite(ODOMETRY, "twist", t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z)
 
 
 def _validate_twist(msg: Any) -> None:
-    _finite(TWIST, "velocity", msg.linear.x, msg.linear.y, msg.linear.z, msg.angular.x, msg.angular.y,
-            msg.angular.z)
+    _finite(
+        TWIST,
+        "velocity",
+        msg.linear.x,
+        msg.linear.y,
+        msg.linear.z,
+        msg.angular.x,
+        msg.angular.y,
+        msg.angular.z,
+    )
 
 
 def _validate_imu(msg: Any) -> None:
@@ -462,16 +519,32 @@ def _validate_imu(msg: Any) -> None:
 def _validate_path(msg: Any) -> None:
     for i, ps in enumerate(msg.poses):
         p = ps.pose
-        values = (p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
-                  p.orientation.w)
+        values = (
+            p.position.x,
+            p.position.y,
+            p.position.z,
+            p.orientation.x,
+            p.orientation.y,
+            p.orientation.z,
+            p.orientation.w,
+        )
         if not all(math.isfinite(v) for v in values):
             raise MessageError(PATH, f"non-finite pose {i}")
 
 
 def _validate_pose_stamped(msg: Any) -> None:
     p = msg.pose
-    _finite(POSE_STAMPED, "pose", p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
-            p.orientation.z, p.orientation.w)
+    _finite(
+        POSE_STAMPED,
+        "pose",
+        p.position.x,
+        p.position.y,
+        p.position.z,
+        p.orientation.x,
+        p.orientation.y,
+        p.orientation.z,
+        p.orientation.w,
+    )
 
 
 def _validate_sim_state(msg: Any) -> None:

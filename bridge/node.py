@@ -149,7 +149,9 @@ class NodeRuntime:
             self._visible[name] = deque(maxlen=inp.queue_size)
             transport.subscribe(self.input_keys[name], self._on_raw)
         shaper_faults = [f for f in link_faults if any(f.matches(k) for k in self.output_keys.values())]
-        self.shaper = LinkShaper(shaper_faults, np.random.default_rng(node_seed.spawn(1)[0])) if shaper_faults else None
+        self.shaper = (
+            LinkShaper(shaper_faults, np.random.default_rng(node_seed.spawn(1)[0])) if shaper_faults else None
+        )
         self.published: dict[str, int] = defaultdict(int)
         self.publish_tag = NO_TAG
         self._next_due = -math.inf
@@ -177,7 +179,9 @@ class NodeRuntime:
             st.rejected[err.reason] += 1
             if (key, err.reason) not in self._logged_reasons:
                 self._logged_reasons.add((key, err.reason))
-                self.log.warning("rejected message on %s: %s (further ones counted silently)", key, err.reason)
+                self.log.warning(
+                    "rejected message on %s: %s (further ones counted silently)", key, err.reason
+                )
         with self._cond:
             st.received += 1
             self._arrivals[(key, tag)] += 1
@@ -264,7 +268,9 @@ class NodeRuntime:
                 self._arrivals.pop((k, tick), None)
         return []
 
-    def handle_tick(self, tick: int, now: float, expected: dict[str, int], publish_tag: int) -> dict[str, int]:
+    def handle_tick(
+        self, tick: int, now: float, expected: dict[str, int], publish_tag: int
+    ) -> dict[str, int]:
         """Lockstep: wait for tick's inputs, reveal tags <= tick, step if due, return published counts."""
         short = self.wait_for(tick, expected)
         if short:

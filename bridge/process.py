@@ -12,6 +12,7 @@ liveliness token ``<prefix>/_cosim/alive/<node>`` and sends an application heart
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import logging
@@ -74,7 +75,9 @@ class ProcessPresence:
     def _beat(self) -> None:
         seq = 0
         while not self._stop.is_set():
-            hb = msgs.make(msgs.HEARTBEAT, node=self.node_name, pid=os.getpid(), seq=seq, wall_time=time.time())
+            hb = msgs.make(
+                msgs.HEARTBEAT, node=self.node_name, pid=os.getpid(), seq=seq, wall_time=time.time()
+            )
             try:
                 self._pub.put(msgs.serialize(hb))
             except Exception:
@@ -126,7 +129,9 @@ def run_participant(
     )
     if runtime.lockstep:
         session_entities.append(
-            session.declare_subscriber(control_key(TICK_KEY, prefix), lambda s: ticks.put(s.payload.to_bytes()))
+            session.declare_subscriber(
+                control_key(TICK_KEY, prefix), lambda s: ticks.put(s.payload.to_bytes())
+            )
         )
         import zenoh
 
@@ -146,7 +151,9 @@ def run_participant(
                 log.error("bad tick message: %s", err)
                 continue
             expected = dict(zip(tick.keys, (int(c) for c in tick.counts), strict=True))
-            counts = runtime.handle_tick(int(tick.tick), msgs.stamp_s(tick.stamp), expected, int(tick.tick) + 1)
+            counts = runtime.handle_tick(
+                int(tick.tick), msgs.stamp_s(tick.stamp), expected, int(tick.tick) + 1
+            )
             ack = msgs.make(
                 msgs.TICK_ACK,
                 node=runtime.node.name,
@@ -160,10 +167,8 @@ def run_participant(
         clock_state = {"t": None}
 
         def on_clock(sample) -> None:
-            try:
+            with contextlib.suppress(msgs.MessageError):
                 clock_state["t"] = msgs.stamp_s(msgs.decode(sample.payload.to_bytes(), msgs.CLOCK).clock)
-            except msgs.MessageError:
-                pass
 
         session_entities.append(session.declare_subscriber(control_key("/sim/clock", prefix), on_clock))
         if on_ready:
@@ -182,7 +187,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Run one cosim node as its own process over Zenoh.")
     parser.add_argument("--node", required=True, help="package.module:ClassName of a bridge.node.Node")
     parser.add_argument("--params", default="{}", help="JSON object of keyword arguments for the node")
-    parser.add_argument("--connect", action="append", default=[], help="Zenoh endpoint, e.g. tcp/127.0.0.1:7447")
+    parser.add_argument(
+        "--connect", action="append", default=[], help="Zenoh endpoint, e.g. tcp/127.0.0.1:7447"
+    )
     parser.add_argument("--prefix", default="", help="key prefix of this run")
     parser.add_argument("--namespace", default="scout")
     parser.add_argument("--seed", type=int, default=0)
@@ -203,12 +210,18 @@ def main(argv: list[str] | None = None) -> int:
     stop.install_signal_handlers()
     transport = ZenohTransport.open(args.connect, prefix=args.prefix)
     runtime = NodeRuntime(
-        node, transport, namespace=args.namespace, seed=args.seed, lockstep=args.mode == "lockstep",
+        node,
+        transport,
+        namespace=args.namespace,
+        seed=args.seed,
+        lockstep=args.mode == "lockstep",
         link_faults=faults,
     )
     presence: list[ProcessPresence] = []
     try:
-        run_participant(runtime, transport, stop, on_ready=lambda: presence.append(ProcessPresence(transport, node.name)))
+        run_participant(
+            runtime, transport, stop, on_ready=lambda: presence.append(ProcessPresence(transport, node.name))
+        )
     finally:
         runtime.shutdown()
         for p in presence:

@@ -18,8 +18,11 @@ log = logging.getLogger("cosim")
 
 
 def _setup_logging(verbose: bool) -> None:
-    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -27,23 +30,37 @@ def cmd_run(args: argparse.Namespace) -> int:
     from cosim.scenario import ScenarioError, load_scenario
 
     try:
-        sc = load_scenario(args.scenario).with_overrides(policy=args.policy, episodes=args.episodes, seed=args.seed)
+        sc = load_scenario(args.scenario).with_overrides(
+            policy=args.policy, episodes=args.episodes, seed=args.seed
+        )
         if args.policy:
             from policies.registry import list_policies
 
             if args.policy not in list_policies():
-                raise ScenarioError("--policy", None, "policy",
-                                    f"expected one of {', '.join(list_policies())}, got {args.policy!r}")
+                raise ScenarioError(
+                    "--policy",
+                    None,
+                    "policy",
+                    f"expected one of {', '.join(list_policies())}, got {args.policy!r}",
+                )
     except ScenarioError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     out = Path(args.out or f"runs/{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    report = run_scenario(sc, policy=args.policy, out_dir=out, in_process=args.in_process,
-                          record=not args.no_record, echo_logs=args.verbose)
+    report = run_scenario(
+        sc,
+        policy=args.policy,
+        out_dir=out,
+        in_process=args.in_process,
+        record=not args.no_record,
+        echo_logs=args.verbose,
+    )
     d = report.to_dict()
-    print(f"{sc.name}: {'PASS' if d['passed'] else 'FAIL'}  success {d['success_rate']:.0%} "
-          f"({sum(e['success'] for e in d['episodes'])}/{len(d['episodes'])})  wall {d['wall_time_s']:.1f} s  "
-          f"RTF {d['realtime_factor'] or 0:.2f}  -> {out}/report.md")
+    print(
+        f"{sc.name}: {'PASS' if d['passed'] else 'FAIL'}  success {d['success_rate']:.0%} "
+        f"({sum(e['success'] for e in d['episodes'])}/{len(d['episodes'])})  wall {d['wall_time_s']:.1f} s  "
+        f"RTF {d['realtime_factor'] or 0:.2f}  -> {out}/report.md"
+    )
     if args.json:
         print(report.to_json())
     return 0 if d["passed"] else 1
@@ -68,13 +85,16 @@ def cmd_suite(args: argparse.Namespace) -> int:
             cases.append(SuiteCase(name=f.stem, passed=False, error=str(err), file=str(f)))
             print(f"{f.stem}: ERROR {err}", file=sys.stderr)
             continue
-        report = run_scenario(sc, policy=None, out_dir=out_root / sc.name, in_process=args.in_process,
-                              record=not args.no_record)
+        report = run_scenario(
+            sc, policy=None, out_dir=out_root / sc.name, in_process=args.in_process, record=not args.no_record
+        )
         case = SuiteCase.from_report(report)
         case.time_s = time.perf_counter() - t0
         case.file = str(f)
         cases.append(case)
-        print(f"{sc.name}: {'PASS' if case.passed else 'FAIL'} ({case.time_s:.0f} s) {'; '.join(case.reasons)}")
+        print(
+            f"{sc.name}: {'PASS' if case.passed else 'FAIL'} ({case.time_s:.0f} s) {'; '.join(case.reasons)}"
+        )
     if args.junit:
         write_junit(args.junit, cases)
     bad_input = any(c.error for c in cases)
@@ -120,9 +140,16 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     from cosim.dataset import generate
 
     try:
-        summary = generate(out=Path(args.out), samples=args.samples, workers=args.workers, seed=args.seed,
-                           scenes=args.scenes, split=args.split, progress=not args.no_progress,
-                           ray_address=args.ray)
+        summary = generate(
+            out=Path(args.out),
+            samples=args.samples,
+            workers=args.workers,
+            seed=args.seed,
+            scenes=args.scenes,
+            split=args.split,
+            progress=not args.no_progress,
+            ray_address=args.ray,
+        )
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -143,12 +170,17 @@ def cmd_eval(argv: list[str]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cosim", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="cosim",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging and node logs on stderr")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    r = sub.add_parser("run", help="run a scenario's closed-loop episodes; writes report.json/md, plots, MCAP")
+    r = sub.add_parser(
+        "run", help="run a scenario's closed-loop episodes; writes report.json/md, plots, MCAP"
+    )
     r.add_argument("scenario")
     r.add_argument("--policy", help="override the scenario's policy (expert | marker | dvdp)")
     r.add_argument("--episodes", type=int)
@@ -169,8 +201,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_suite)
 
     b = sub.add_parser("bench", help="performance figures, each with its baseline from the same run")
-    b.add_argument("what", nargs="?", default="all",
-                   choices=["all", "transport", "world", "sensors", "policy", "controller", "dataset", "run"])
+    b.add_argument(
+        "what",
+        nargs="?",
+        default="all",
+        choices=["all", "transport", "world", "sensors", "policy", "controller", "dataset", "run"],
+    )
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
     b.set_defaults(func=cmd_bench)
@@ -184,7 +220,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="publish an MCAP recording back onto Zenoh at its recorded timing")
     rp.add_argument("file")
     rp.add_argument("--keys", nargs="*", help="only these topics")
-    rp.add_argument("--connect", action="append", default=[], help="Zenoh router endpoint (default: own router)")
+    rp.add_argument(
+        "--connect", action="append", default=[], help="Zenoh router endpoint (default: own router)"
+    )
     rp.add_argument("--prefix", default="")
     rp.add_argument("--speed", type=float, default=1.0)
     rp.set_defaults(func=cmd_replay)
@@ -199,9 +237,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--scenes", nargs="*")
     g.add_argument("--split", type=float, default=0.8)
     g.add_argument("--no-progress", action="store_true")
-    g.add_argument("--ray", metavar="ADDRESS", default=None,
-                   help="run on Ray: 'local' starts a private instance, else ray.init(address=ADDRESS); "
-                        "needs the optional extra [ray] and --out on a shared filesystem")
+    g.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        default=None,
+        help="run on Ray: 'local' starts a private instance, else ray.init(address=ADDRESS); "
+        "needs the optional extra [ray] and --out on a shared filesystem",
+    )
     g.set_defaults(func=cmd_dataset)
 
     sub.add_parser("train", help="train a registered policy (see `cosim train --help`)", add_help=False)

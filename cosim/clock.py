@@ -13,6 +13,7 @@ visibility tags make both produce identical message logs.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -61,8 +62,9 @@ class LocalBarrier(Barrier):
 class ZenohBarrier(Barrier):
     """Publishes Tick on ``sim/tick`` and collects TickAck from ``sim/tick_ack``."""
 
-    def __init__(self, session, prefix: str, participants: list[str], deadline_s: float = 5.0,
-                 on_missed=None):
+    def __init__(
+        self, session, prefix: str, participants: list[str], deadline_s: float = 5.0, on_missed=None
+    ):
         self.session = session
         self.prefix = prefix
         self.registered = list(participants)
@@ -121,14 +123,23 @@ class ZenohBarrier(Barrier):
 
     def run_tick(self, tick: int, now: float, dt: float, expected: dict[str, int]) -> dict[str, int]:
         t0 = time.perf_counter()
-        msg = msgs.make(msgs.TICK, tick=tick, stamp=msgs.time_msg(now), dt=dt, keys=list(expected),
-                        counts=np.array(list(expected.values()), dtype=np.uint32))
+        msg = msgs.make(
+            msgs.TICK,
+            tick=tick,
+            stamp=msgs.time_msg(now),
+            dt=dt,
+            keys=list(expected),
+            counts=np.array(list(expected.values()), dtype=np.uint32),
+        )
         self._tick_pub.put(msgs.serialize(msg))
         deadline = time.monotonic() + self.deadline_s
         with self._cond:
             while True:
-                waiting = [p for p in self.registered
-                           if p in self.alive and p not in self.excluded and p not in self._acks[tick]]
+                waiting = [
+                    p
+                    for p in self.registered
+                    if p in self.alive and p not in self.excluded and p not in self._acks[tick]
+                ]
                 if not waiting:
                     break
                 left = deadline - time.monotonic()
@@ -136,7 +147,9 @@ class ZenohBarrier(Barrier):
                     for p in waiting:
                         self.excluded.add(p)
                         self.stats.missed[p] += 1
-                        log.error("participant %s missed the deadline of tick %d (%.1f s)", p, tick, self.deadline_s)
+                        log.error(
+                            "participant %s missed the deadline of tick %d (%.1f s)", p, tick, self.deadline_s
+                        )
                         if self.on_missed:
                             self.on_missed(p, tick)
                     break
@@ -154,10 +167,8 @@ class ZenohBarrier(Barrier):
 
     def close(self) -> None:
         for s in self._subs:
-            try:
+            with contextlib.suppress(Exception):
                 s.undeclare()
-            except Exception:
-                pass
 
 
 class LockstepMaster:
@@ -233,8 +244,12 @@ def run_master_process(argv: list[str] | None = None) -> int:
     while master.tick_index < args.ticks and not stop.event.is_set():
         master.step()
     wall = time.perf_counter() - t0
-    summary = {"ticks": master.tick_index, "wall_s": wall, "ticks_per_s": master.tick_index / wall if wall else 0.0,
-               "missed": dict(barrier.stats.missed)}
+    summary = {
+        "ticks": master.tick_index,
+        "wall_s": wall,
+        "ticks_per_s": master.tick_index / wall if wall else 0.0,
+        "missed": dict(barrier.stats.missed),
+    }
     if args.report:
         with open(args.report, "w") as f:
             json.dump(summary, f)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from bridge import messages as msgs
-from cosim.launcher import LaunchError, Launcher, NodeFailure, NodeSpec
+from cosim.launcher import Launcher, NodeFailure, NodeSpec
 from cosim.report import EpisodeResult, EpisodeTrace, RunReport, write_report
 from cosim.runner import PARTICIPANTS, GraphSpec, run_in_process
 from cosim.scenario import Scenario
@@ -33,26 +33,62 @@ def launch_specs(graph: GraphSpec, out_dir: Path, record: bool) -> list[NodeSpec
     link_faults = []
     for f in sc.faults_of("link"):
         d = {k: v for k, v in vars(f.params).items() if v is not None}
-        link_faults.append({"at_s": f.at_s, "duration_s": f.duration_s if f.duration_s is not None else math.inf,
-                            **d})
-    restart = {f.params.kill: ("on_failure" if getattr(f.params, "restart", None) else "never")
-               for f in sc.faults_of("node")}
+        link_faults.append(
+            {"at_s": f.at_s, "duration_s": f.duration_s if f.duration_s is not None else math.inf, **d}
+        )
+    restart = {
+        f.params.kill: ("on_failure" if getattr(f.params, "restart", None) else "never")
+        for f in sc.faults_of("node")
+    }
     specs = [
-        NodeSpec(name="camera", node="cosim.sensor_nodes:CameraNode", params=params["camera"],
-                 link_faults=link_faults),
-        NodeSpec(name="lidar", node="cosim.sensor_nodes:LidarNode", params=params["lidar"], link_faults=link_faults),
-        NodeSpec(name="policy", node="policies.nodes:PolicyNode", params=params["policy"], link_faults=link_faults,
-                 restart=restart.get("policy", "never")),
-        NodeSpec(name="controller", node="policies.nodes:ControllerNode", params=params["controller"],
-                 link_faults=link_faults, restart=restart.get("controller", "never")),
-        NodeSpec(name="world", module="cosim.world_process",
-                 args=["--scenario", str(graph.scenario_path), "--participants", ",".join(PARTICIPANTS),
-                       "--results", str(out_dir / "episodes.jsonl"), "--episodes", str(sc.episodes),
-                       "--seed", str(sc.seed)]),
+        NodeSpec(
+            name="camera",
+            node="cosim.sensor_nodes:CameraNode",
+            params=params["camera"],
+            link_faults=link_faults,
+        ),
+        NodeSpec(
+            name="lidar", node="cosim.sensor_nodes:LidarNode", params=params["lidar"], link_faults=link_faults
+        ),
+        NodeSpec(
+            name="policy",
+            node="policies.nodes:PolicyNode",
+            params=params["policy"],
+            link_faults=link_faults,
+            restart=restart.get("policy", "never"),
+        ),
+        NodeSpec(
+            name="controller",
+            node="policies.nodes:ControllerNode",
+            params=params["controller"],
+            link_faults=link_faults,
+            restart=restart.get("controller", "never"),
+        ),
+        NodeSpec(
+            name="world",
+            module="cosim.world_process",
+            args=[
+                "--scenario",
+                str(graph.scenario_path),
+                "--participants",
+                ",".join(PARTICIPANTS),
+                "--results",
+                str(out_dir / "episodes.jsonl"),
+                "--episodes",
+                str(sc.episodes),
+                "--seed",
+                str(sc.seed),
+            ],
+        ),
     ]
     if record:
-        specs.append(NodeSpec(name="recorder", module="cosim.recorder",
-                              args=["--out", str(out_dir / "mcap"), "--namespace", sc.robot.namespace]))
+        specs.append(
+            NodeSpec(
+                name="recorder",
+                module="cosim.recorder",
+                args=["--out", str(out_dir / "mcap"), "--namespace", sc.robot.namespace],
+            )
+        )
     return specs
 
 
@@ -68,10 +104,14 @@ class KillScheduler:
         self.events: list[dict[str, Any]] = []
         self.lock = threading.Lock()
         s = launcher.session
-        self.subs = [] if not self.faults else [
-            s.declare_subscriber("sim/episode", self._on_episode),
-            s.declare_subscriber("sim/clock", self._on_clock),
-        ]
+        self.subs = (
+            []
+            if not self.faults
+            else [
+                s.declare_subscriber("sim/episode", self._on_episode),
+                s.declare_subscriber("sim/clock", self._on_clock),
+            ]
+        )
 
     def _on_episode(self, sample) -> None:
         ep = msgs.deserialize(sample.payload.to_bytes(), msgs.EPISODE_CONTROL)
@@ -91,7 +131,9 @@ class KillScheduler:
                     self.done.add(key)
                     name = f.params.kill
                     log.warning("fault: killing %s at episode %d t=%.2f s", name, self.episode, t - self.t0)
-                    self.events.append({"episode": self.episode, "t_s": t - self.t0, "kind": "node", "node": name})
+                    self.events.append(
+                        {"episode": self.episode, "t_s": t - self.t0, "kind": "node", "node": name}
+                    )
                     try:
                         self.launcher.kill(name)
                     except (KeyError, ProcessLookupError) as err:
@@ -102,16 +144,27 @@ class KillScheduler:
             s.undeclare()
 
 
-def run_processes(graph: GraphSpec, out_dir: Path, record: bool = True, echo_logs: bool = False,
-                  wall_limit_s: float | None = None) -> tuple[list[dict], list[NodeFailure], list[dict]]:
+def run_processes(
+    graph: GraphSpec,
+    out_dir: Path,
+    record: bool = True,
+    echo_logs: bool = False,
+    wall_limit_s: float | None = None,
+) -> tuple[list[dict], list[NodeFailure], list[dict]]:
     sc = graph.scenario
     out_dir.mkdir(parents=True, exist_ok=True)
     results_path = out_dir / "episodes.jsonl"
     results_path.unlink(missing_ok=True)
     specs = launch_specs(graph, out_dir, record)
     wall_limit_s = wall_limit_s or sc.episodes * (sc.pass_.timeout_s * 4 + 60) + 120
-    launcher = Launcher(specs, namespace=sc.robot.namespace, seed=sc.seed, mode=sc.mode,
-                        log_dir=out_dir / "logs", echo_logs=echo_logs)
+    launcher = Launcher(
+        specs,
+        namespace=sc.robot.namespace,
+        seed=sc.seed,
+        mode=sc.mode,
+        log_dir=out_dir / "logs",
+        echo_logs=echo_logs,
+    )
     with launcher:
         kills = KillScheduler(launcher, sc)
         world = launcher.procs["world"].popen
@@ -123,7 +176,9 @@ def run_processes(graph: GraphSpec, out_dir: Path, record: bool = True, echo_log
         kills.close()
         events = kills.events
         failures = list(launcher.failures)
-    results = [json.loads(line) for line in results_path.read_text().splitlines()] if results_path.exists() else []
+    results = (
+        [json.loads(line) for line in results_path.read_text().splitlines()] if results_path.exists() else []
+    )
     return results, failures, events
 
 
@@ -135,26 +190,46 @@ def _episode_objects(sc: Scenario, results: list[dict], kill_events: list[dict])
         if not r["success"] and killed:
             failure = f"node_died:{killed[0]['node']}"
         extra = {k: r[k] for k in ("collided_with", "dock_status", "start_pose", "wall_time_s") if k in r}
-        episodes.append(EpisodeResult(
-            index=r["index"], seed=r["seed"], success=bool(r["success"]),
-            final_position_error_m=r["final_position_error_m"], final_heading_error_deg=r["final_heading_error_deg"],
-            sim_time_s=r["sim_time_s"], path_length_m=r["path_length_m"], collisions=r["collisions"],
-            failure=failure, extra=extra))
+        episodes.append(
+            EpisodeResult(
+                index=r["index"],
+                seed=r["seed"],
+                success=bool(r["success"]),
+                final_position_error_m=r["final_position_error_m"],
+                final_heading_error_deg=r["final_heading_error_deg"],
+                sim_time_s=r["sim_time_s"],
+                path_length_m=r["path_length_m"],
+                collisions=r["collisions"],
+                failure=failure,
+                extra=extra,
+            )
+        )
         tr = r.get("trace", {})
         gt = np.asarray(tr.get("gt", []), dtype=float).reshape(-1, 3)
-        fault_marks = [(e["t_s"], f"{e.get('kind')}:{e.get('phase', '')}") for e in r.get("events", [])
-                       if "t_s" in e] + [(e["t_s"], f"kill {e['node']}") for e in killed]
+        fault_marks = [
+            (e["t_s"], f"{e.get('kind')}:{e.get('phase', '')}") for e in r.get("events", []) if "t_s" in e
+        ] + [(e["t_s"], f"kill {e['node']}") for e in killed]
         room = r.get("room")
         poly = None
         if room:
             x0, y0, x1, y1 = room
             poly = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-        traces.append(EpisodeTrace(
-            index=r["index"], ground_truth=gt, times_s=np.asarray(tr.get("t", []), dtype=float),
-            dock_pose=tuple(r["dock_pose"]), start_pose=tuple(r["start_pose"]),
-            executed=_odom_in_world(np.asarray(tr.get("odom", []), dtype=float).reshape(-1, 3), r["start_pose"]),
-            planned=[np.asarray(p) for p in r.get("plans", [])], obstacles=r.get("obstacles", []),
-            faults=fault_marks, room=poly))
+        traces.append(
+            EpisodeTrace(
+                index=r["index"],
+                ground_truth=gt,
+                times_s=np.asarray(tr.get("t", []), dtype=float),
+                dock_pose=tuple(r["dock_pose"]),
+                start_pose=tuple(r["start_pose"]),
+                executed=_odom_in_world(
+                    np.asarray(tr.get("odom", []), dtype=float).reshape(-1, 3), r["start_pose"]
+                ),
+                planned=[np.asarray(p) for p in r.get("plans", [])],
+                obstacles=r.get("obstacles", []),
+                faults=fault_marks,
+                room=poly,
+            )
+        )
     return episodes, traces
 
 
@@ -170,8 +245,15 @@ def _odom_in_world(odom: np.ndarray, start_pose) -> np.ndarray | None:
     return np.stack([x0 + c * rel[:, 0] - s * rel[:, 1], y0 + s * rel[:, 0] + c * rel[:, 1]], 1)
 
 
-def run_scenario(sc: Scenario, *, policy: str | None, out_dir: Path, in_process: bool = False,
-                 record: bool = True, echo_logs: bool = False) -> RunReport:
+def run_scenario(
+    sc: Scenario,
+    *,
+    policy: str | None,
+    out_dir: Path,
+    in_process: bool = False,
+    record: bool = True,
+    echo_logs: bool = False,
+) -> RunReport:
     policy = policy or sc.policy
     graph = GraphSpec(sc, policy, str(Path(sc.source).resolve()) if sc.source else None)
     t0 = time.perf_counter()
@@ -185,15 +267,34 @@ def run_scenario(sc: Scenario, *, policy: str | None, out_dir: Path, in_process:
     missing = sc.episodes - len(episodes)
     for i in range(len(episodes), sc.episodes):
         died = next((f for f in failures if f.name == "world"), None)
-        episodes.append(EpisodeResult(index=i, seed=sc.seed + i, success=False, final_position_error_m=math.nan,
-                                      final_heading_error_deg=math.nan, sim_time_s=0.0, path_length_m=0.0,
-                                      collisions=0, failure=died.code() if died else "not_run"))
+        episodes.append(
+            EpisodeResult(
+                index=i,
+                seed=sc.seed + i,
+                success=False,
+                final_position_error_m=math.nan,
+                final_heading_error_deg=math.nan,
+                sim_time_s=0.0,
+                path_length_m=0.0,
+                collisions=0,
+                failure=died.code() if died else "not_run",
+            )
+        )
     sim_total = sum(e.sim_time_s for e in episodes)
     report = RunReport.build(
-        scenario=sc.name, policy=policy, seed=sc.seed, mode=sc.mode, episodes=episodes, criteria=sc.pass_,
-        wall_time_s=wall, realtime_factor=sim_total / wall if wall > 0 else None,
-        extra={"node_failures": [vars(f) for f in failures], "episodes_missing": missing,
-               "in_process": in_process},
+        scenario=sc.name,
+        policy=policy,
+        seed=sc.seed,
+        mode=sc.mode,
+        episodes=episodes,
+        criteria=sc.pass_,
+        wall_time_s=wall,
+        realtime_factor=sim_total / wall if wall > 0 else None,
+        extra={
+            "node_failures": [vars(f) for f in failures],
+            "episodes_missing": missing,
+            "in_process": in_process,
+        },
     )
     write_report(out_dir, report, traces, sc.pass_)
     return report

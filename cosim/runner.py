@@ -8,14 +8,9 @@ launches every box as its own OS process over Zenoh.
 
 from __future__ import annotations
 
-import json
 import logging
-import math
-import os
-import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from bridge.node import NodeRuntime
@@ -70,20 +65,35 @@ class GraphSpec:
     def node_params(self) -> dict[str, dict[str, Any]]:
         off = contact_offset_m(self.scenario)
         cam = self.scenario.sensors.camera
-        d455 = {"width": cam.width, "height": cam.height, "color_rate_hz": cam.rate_hz,
-                "depth_rate_hz": cam.rate_hz, **self.camera}
+        d455 = {
+            "width": cam.width,
+            "height": cam.height,
+            "color_rate_hz": cam.rate_hz,
+            "depth_rate_hz": cam.rate_hz,
+            **self.camera,
+        }
         return {
             "camera": {"scenario": self.scenario_path, "d455": d455},
             "lidar": {"scenario": self.scenario_path},
-            "policy": {"policy": self.policy, "contact_offset_m": off, "T_base_camera": camera_extrinsic(),
-                       "policy_args": dict(self.scenario.policy_args)},
+            "policy": {
+                "policy": self.policy,
+                "contact_offset_m": off,
+                "T_base_camera": camera_extrinsic(),
+                "policy_args": dict(self.scenario.policy_args),
+            },
             "controller": {"contact_offset_m": off},
         }
 
 
-def run_in_process(scenario: Scenario, policy: str | None = None, episodes: list[int] | None = None,
-                   camera: dict[str, Any] | None = None, with_camera: bool = True,
-                   bus: LocalBus | None = None, on_tick=None) -> list[dict[str, Any]]:
+def run_in_process(
+    scenario: Scenario,
+    policy: str | None = None,
+    episodes: list[int] | None = None,
+    camera: dict[str, Any] | None = None,
+    with_camera: bool = True,
+    bus: LocalBus | None = None,
+    on_tick=None,
+) -> list[dict[str, Any]]:
     """Run episodes of ``scenario`` with every node in this process on the in-memory bus."""
     from cosim.sensor_nodes import CameraNode, LidarNode
     from policies.nodes import ControllerNode, PolicyNode

@@ -27,7 +27,10 @@ LIVOX_FRAME = "livox_frame"
 class _SceneFollower(Node):
     """Keeps a local copy of the world's scene and state in step with the world process."""
 
-    inputs: ClassVar[list[Input]] = [Input("/sim/episode", msgs.EPISODE_CONTROL), Input("/sim/state", msgs.SIM_STATE)]
+    inputs: ClassVar[list[Input]] = [
+        Input("/sim/episode", msgs.EPISODE_CONTROL),
+        Input("/sim/state", msgs.SIM_STATE),
+    ]
 
     def __init__(self, scenario: str | None = None):
         self.scenario_path = scenario
@@ -95,8 +98,13 @@ class CameraNode(_SceneFollower):
         if self._fault_list:
             from cosim.faults import SensorFaults
 
-            self.faults = SensorFaults(self._fault_list, self.camera, None, None,
-                                       np.random.default_rng(np.random.SeedSequence([seed, 0xCA4])))
+            self.faults = SensorFaults(
+                self._fault_list,
+                self.camera,
+                None,
+                None,
+                np.random.default_rng(np.random.SeedSequence([seed, 0xCA4])),
+            )
 
     def step(self, io: NodeIO) -> None:
         states = self.follow(io)
@@ -111,11 +119,15 @@ class CameraNode(_SceneFollower):
         ci = self.camera.camera_info()
         info = msgs.camera_info(now, COLOR_FRAME, ci["width"], ci["height"], ci["K"], ci["D"])
         if "color" in frames:
-            io.publish("camera/color/image_raw", msgs.image_from_array(frames["color"], now, COLOR_FRAME, "rgb8"))
+            io.publish(
+                "camera/color/image_raw", msgs.image_from_array(frames["color"], now, COLOR_FRAME, "rgb8")
+            )
             io.publish("camera/color/camera_info", info)
         if "depth" in frames:
-            io.publish("camera/aligned_depth_to_color/image_raw",
-                       msgs.image_from_array(frames["depth"], now, COLOR_FRAME, "16UC1"))
+            io.publish(
+                "camera/aligned_depth_to_color/image_raw",
+                msgs.image_from_array(frames["depth"], now, COLOR_FRAME, "16UC1"),
+            )
             io.publish("camera/aligned_depth_to_color/camera_info", info)
 
     def stop(self, io: NodeIO) -> None:
@@ -133,8 +145,12 @@ class LidarNode(_SceneFollower):
         Output("livox/imu", msgs.IMU, qos="sensor"),
     ]
 
-    def __init__(self, scenario: str | None = None, mid360: dict[str, Any] | None = None,
-                 imu: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        scenario: str | None = None,
+        mid360: dict[str, Any] | None = None,
+        imu: dict[str, Any] | None = None,
+    ):
         super().__init__(scenario)
         from cosim.sensors.imu import ImuConfig
         from cosim.sensors.lidar import Mid360Config
@@ -149,15 +165,24 @@ class LidarNode(_SceneFollower):
         from cosim.sensors.imu import ImuModel
         from cosim.sensors.lidar import Mid360
 
-        self.lidar = Mid360(world.model, world.data, self.lidar_config,
-                            np.random.default_rng(np.random.SeedSequence([seed, 0x11D])))
+        self.lidar = Mid360(
+            world.model,
+            world.data,
+            self.lidar_config,
+            np.random.default_rng(np.random.SeedSequence([seed, 0x11D])),
+        )
         self.imu = ImuModel(self.imu_config, np.random.default_rng(np.random.SeedSequence([seed, 0x1A0])))
         self._t0 = float(self.episode["t0"])
         if self._fault_list:
             from cosim.faults import SensorFaults
 
-            self.faults = SensorFaults(self._fault_list, None, self.lidar, self.imu,
-                                       np.random.default_rng(np.random.SeedSequence([seed, 0x11E])))
+            self.faults = SensorFaults(
+                self._fault_list,
+                None,
+                self.lidar,
+                self.imu,
+                np.random.default_rng(np.random.SeedSequence([seed, 0x11E])),
+            )
 
     def step(self, io: NodeIO) -> None:
         states = self.follow(io)

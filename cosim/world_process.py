@@ -77,10 +77,14 @@ def full_render_state(world) -> dict[str, np.ndarray]:
 def pack_render_state(state: dict[str, np.ndarray]) -> dict[str, Any]:
     keys = [k for k in state if k not in _CORE_STATE]
     flat = [np.asarray(state[k], dtype=np.float64).reshape(-1) for k in keys]
-    return {"qpos": state["qpos"], "mocap_pos": state["mocap_pos"].reshape(-1),
-            "mocap_quat": state["mocap_quat"].reshape(-1), "look_keys": keys,
-            "look_sizes": np.array([f.size for f in flat], dtype=np.uint32),
-            "look_values": np.concatenate(flat) if flat else np.zeros(0)}
+    return {
+        "qpos": state["qpos"],
+        "mocap_pos": state["mocap_pos"].reshape(-1),
+        "mocap_quat": state["mocap_quat"].reshape(-1),
+        "look_keys": keys,
+        "look_sizes": np.array([f.size for f in flat], dtype=np.uint32),
+        "look_values": np.concatenate(flat) if flat else np.zeros(0),
+    }
 
 
 def unpack_render_state(msg: Any, template: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -97,8 +101,10 @@ def unpack_render_state(msg: Any, template: dict[str, np.ndarray]) -> dict[str, 
         size = int(size)
         ref = template.get(key)
         if ref is None or ref.size != size:
-            raise ValueError(f"sim/state field {key!r} has {size} values, this scene needs "
-                             f"{None if ref is None else ref.size} (sensor and world built different scenes?)")
+            raise ValueError(
+                f"sim/state field {key!r} has {size} values, this scene needs "
+                f"{None if ref is None else ref.size} (sensor and world built different scenes?)"
+            )
         out[key] = values[pos : pos + size].reshape(ref.shape).astype(ref.dtype)
         pos += size
     return out
@@ -138,8 +144,12 @@ class WorldNode(Node):
         Output("battery_state", msgs.BATTERY_STATE, qos="sensor"),
     ]
 
-    def __init__(self, episodes: list[EpisodeSpec] | list[dict] | None = None, tick_dt_s: float = TICK_DT_S,
-                 faults: tuple = ()):
+    def __init__(
+        self,
+        episodes: list[EpisodeSpec] | list[dict] | None = None,
+        tick_dt_s: float = TICK_DT_S,
+        faults: tuple = (),
+    ):
         self.queue = [e if isinstance(e, EpisodeSpec) else EpisodeSpec(**e) for e in (episodes or [])]
         self.fault_list = tuple(faults)
         self.tick_dt_s = tick_dt_s
@@ -178,15 +188,37 @@ class WorldNode(Node):
         if self.fault_list:
             from cosim.faults import WorldFaults
 
-            self.faults = WorldFaults(self.fault_list, self.world,
-                                      np.random.default_rng(np.random.SeedSequence([spec.seed, 0xFA17])))
+            self.faults = WorldFaults(
+                self.fault_list,
+                self.world,
+                np.random.default_rng(np.random.SeedSequence([spec.seed, 0xFA17])),
+            )
         self.t0 = io.now
-        desc = {**asdict(spec), "start_pose": list(self.start_pose), "dock_pose": list(self.world.build.dock_pose),
-                "docked_pose": list(self.world.build.docked_pose()), "t0": io.now}
-        io.publish("/sim/episode", msgs.make(msgs.EPISODE_CONTROL, header=io.now, command="begin",
-                                             episode=spec.index, seed=spec.seed, config_json=json.dumps(desc)))
-        log.info("episode %d: scene %s seed %d start %s", spec.index, spec.scene, spec.seed,
-                 tuple(round(v, 3) for v in self.start_pose))
+        desc = {
+            **asdict(spec),
+            "start_pose": list(self.start_pose),
+            "dock_pose": list(self.world.build.dock_pose),
+            "docked_pose": list(self.world.build.docked_pose()),
+            "t0": io.now,
+        }
+        io.publish(
+            "/sim/episode",
+            msgs.make(
+                msgs.EPISODE_CONTROL,
+                header=io.now,
+                command="begin",
+                episode=spec.index,
+                seed=spec.seed,
+                config_json=json.dumps(desc),
+            ),
+        )
+        log.info(
+            "episode %d: scene %s seed %d start %s",
+            spec.index,
+            spec.scene,
+            spec.seed,
+            tuple(round(v, 3) for v in self.start_pose),
+        )
 
     def _finish(self, io: NodeIO) -> None:
         w, spec = self.world, self.episode
@@ -208,27 +240,57 @@ class WorldNode(Node):
             else:
                 failure = "not_docked"
         result = {
-            "index": spec.index, "seed": spec.seed, "success": success,
+            "index": spec.index,
+            "seed": spec.seed,
+            "success": success,
             "final_position_error_m": float(ds.position_error_m),
             "final_heading_error_deg": float(math.degrees(abs(ds.heading_error_rad))),
-            "sim_time_s": round(io.now - self.t0, 6), "path_length_m": float(self.path_length),
-            "collisions": len(collisions), "failure": failure,
-            "collided_with": collisions, "plates_touching": dict(ds.plates_touching),
-            "dock_status": None if status is None else {"phase": status.phase, "result_code": status.result_code,
-                                                        "message": status.message, "retries": int(status.retries)},
-            "start_pose": list(self.start_pose), "dock_pose": list(w.build.dock_pose),
-            "trace": self.trace, "plans": self.plans, "events": self.events,
-            "obstacles": [{"center": [o.cx, o.cy], "size": [o.hx, o.hy], "yaw": o.yaw}
-                          for o in getattr(w.build, "obstacles", []) if hasattr(o, "cx")],
+            "sim_time_s": round(io.now - self.t0, 6),
+            "path_length_m": float(self.path_length),
+            "collisions": len(collisions),
+            "failure": failure,
+            "collided_with": collisions,
+            "plates_touching": dict(ds.plates_touching),
+            "dock_status": None
+            if status is None
+            else {
+                "phase": status.phase,
+                "result_code": status.result_code,
+                "message": status.message,
+                "retries": int(status.retries),
+            },
+            "start_pose": list(self.start_pose),
+            "dock_pose": list(w.build.dock_pose),
+            "trace": self.trace,
+            "plans": self.plans,
+            "events": self.events,
+            "obstacles": [
+                {"center": [o.cx, o.cy], "size": [o.hx, o.hy], "yaw": o.yaw}
+                for o in getattr(w.build, "obstacles", [])
+                if hasattr(o, "cx")
+            ],
             "room": list(w.build.room),
         }
         self.results.append(result)
-        io.publish("/sim/episode", msgs.make(msgs.EPISODE_CONTROL, header=io.now, command="end",
-                                             episode=spec.index, seed=spec.seed,
-                                             config_json=json.dumps({k: v for k, v in result.items()
-                                                                     if k not in ("trace", "plans")})))
-        log.info("episode %d done: success=%s failure=%s err=%.3f m %.1f deg", spec.index, success, failure,
-                 result["final_position_error_m"], result["final_heading_error_deg"])
+        io.publish(
+            "/sim/episode",
+            msgs.make(
+                msgs.EPISODE_CONTROL,
+                header=io.now,
+                command="end",
+                episode=spec.index,
+                seed=spec.seed,
+                config_json=json.dumps({k: v for k, v in result.items() if k not in ("trace", "plans")}),
+            ),
+        )
+        log.info(
+            "episode %d done: success=%s failure=%s err=%.3f m %.1f deg",
+            spec.index,
+            success,
+            failure,
+            result["final_position_error_m"],
+            result["final_heading_error_deg"],
+        )
         self.episode = None
 
     # --- per tick ---
@@ -258,12 +320,24 @@ class WorldNode(Node):
         if self.faults is not None:
             for ev in self.faults.apply(t_ep):
                 self.events.append(ev.to_dict())
-                io.publish("/sim/events", msgs.make(msgs.EVENT, header=io.now, source="world", kind=ev.kind,
-                                                    detail_json=json.dumps(ev.to_dict())))
+                io.publish(
+                    "/sim/events",
+                    msgs.make(
+                        msgs.EVENT,
+                        header=io.now,
+                        source="world",
+                        kind=ev.kind,
+                        detail_json=json.dumps(ev.to_dict()),
+                    ),
+                )
         if not self.started and t_ep >= START_DELAY_S - 1e-9:
             self.started = True
-            io.publish("dock/start", msgs.make(msgs.DOCK_COMMAND, header=io.now, command="start",
-                                               request_id=self.episode.index + 1))
+            io.publish(
+                "dock/start",
+                msgs.make(
+                    msgs.DOCK_COMMAND, header=io.now, command="start", request_id=self.episode.index + 1
+                ),
+            )
         w.step(self.tick_dt_s)
         self._publish_state(io, t_ep)
         if self.end_at is None and t_ep >= self.episode.timeout_s:
@@ -275,16 +349,46 @@ class WorldNode(Node):
         w = self.world
         now = io.now + self.tick_dt_s  # state after this tick's physics
         odom = self.faults.odometry() if self.faults is not None else w.odometry()
-        io.publish("odom", msgs.odometry(now, odom.x, odom.y, odom.yaw, odom.v, odom.w,
-                                         pose_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 5e-3),
-                                         twist_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 4e-3)))
+        io.publish(
+            "odom",
+            msgs.odometry(
+                now,
+                odom.x,
+                odom.y,
+                odom.yaw,
+                odom.v,
+                odom.w,
+                pose_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 5e-3),
+                twist_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 4e-3),
+            ),
+        )
         packed = pack_render_state(full_render_state(w))
         t_imu, gyro, acc = w.imu_samples()
-        imu = np.concatenate([np.asarray(t_imu).reshape(-1, 1) + (io.now - w.time + self.tick_dt_s)
-                              if len(t_imu) else np.zeros((0, 1)), np.asarray(gyro).reshape(-1, 3),
-                              np.asarray(acc).reshape(-1, 3)], axis=1) if len(t_imu) else np.zeros((0, 7))
-        io.publish("/sim/state", msgs.make(msgs.SIM_STATE, header=msgs.header(now, "world"), tick=io.tick,
-                                           episode=self.episode.index, imu_samples=imu.reshape(-1), **packed))
+        imu = (
+            np.concatenate(
+                [
+                    np.asarray(t_imu).reshape(-1, 1) + (io.now - w.time + self.tick_dt_s)
+                    if len(t_imu)
+                    else np.zeros((0, 1)),
+                    np.asarray(gyro).reshape(-1, 3),
+                    np.asarray(acc).reshape(-1, 3),
+                ],
+                axis=1,
+            )
+            if len(t_imu)
+            else np.zeros((0, 7))
+        )
+        io.publish(
+            "/sim/state",
+            msgs.make(
+                msgs.SIM_STATE,
+                header=msgs.header(now, "world"),
+                tick=io.tick,
+                episode=self.episode.index,
+                imu_samples=imu.reshape(-1),
+                **packed,
+            ),
+        )
         gt = w.ground_truth()
         ds = w.docking_state()
         if self._last_xy is not None:
@@ -296,13 +400,25 @@ class WorldNode(Node):
             self.trace["gt"].append([round(gt.x, 4), round(gt.y, 4), round(gt.yaw, 4)])
             self.trace["odom"].append([round(odom.x, 4), round(odom.y, 4), round(odom.yaw, 4)])
             dx, dy, dyaw = w.build.dock_pose
-            io.publish("/sim/ground_truth", msgs.make(
-                msgs.GROUND_TRUTH, header=msgs.header(now, "world"), episode=self.episode.index,
-                robot_x=gt.x, robot_y=gt.y, robot_yaw=gt.yaw, dock_x=dx, dock_y=dy, dock_yaw=dyaw,
-                contact=any(ds.plates_touching.values()), docked=bool(ds.success),
-                position_error_m=float(ds.position_error_m),
-                heading_error_deg=float(math.degrees(abs(ds.heading_error_rad))),
-                collisions=[c.geom for c in w.collisions()]))
+            io.publish(
+                "/sim/ground_truth",
+                msgs.make(
+                    msgs.GROUND_TRUTH,
+                    header=msgs.header(now, "world"),
+                    episode=self.episode.index,
+                    robot_x=gt.x,
+                    robot_y=gt.y,
+                    robot_yaw=gt.yaw,
+                    dock_x=dx,
+                    dock_y=dy,
+                    dock_yaw=dyaw,
+                    contact=any(ds.plates_touching.values()),
+                    docked=bool(ds.success),
+                    position_error_m=float(ds.position_error_m),
+                    heading_error_deg=float(math.degrees(abs(ds.heading_error_rad))),
+                    collisions=[c.geom for c in w.collisions()],
+                ),
+            )
         # The base's BMS reports charging once both charging plates conduct (as the real dock does).
         io.publish("battery_state", msgs.battery_state(now, all(ds.plates_touching.values())))
         if t_ep + 1e-9 >= self._next_oracle:
@@ -351,14 +467,18 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as err:
         log.error("%s", err)
         return 2
-    specs = [EpisodeSpec.from_scenario(scenario, i)
-             for i in range(args.first_episode, scenario.episodes)]
+    specs = [EpisodeSpec.from_scenario(scenario, i) for i in range(args.first_episode, scenario.episodes)]
     node = WorldNode(specs, faults=scenario.faults)
     stop = StopFlag()
     stop.install_signal_handlers()
     transport = ZenohTransport.open(args.connect, prefix=args.prefix)
-    runtime = NodeRuntime(node, transport, namespace=scenario.robot.namespace, seed=scenario.seed,
-                          lockstep=scenario.mode == "lockstep")
+    runtime = NodeRuntime(
+        node,
+        transport,
+        namespace=scenario.robot.namespace,
+        seed=scenario.seed,
+        lockstep=scenario.mode == "lockstep",
+    )
     participants = [p for p in args.participants.split(",") if p]
     barrier = ZenohBarrier(transport.session, args.prefix, participants, deadline_s=args.deadline_s)
     presence = ProcessPresence(transport, node.name)

@@ -30,9 +30,13 @@ class _Feeder(Node):
         self.plans += io.take("dock/plan")
         io.publish("camera/color/image_raw", msgs.image_from_array(self.rgb, io.now, "cam"))
         io.publish("camera/color/camera_info", msgs.camera_info(io.now, "cam", 64, 48, self.K))
-        io.publish("camera/aligned_depth_to_color/image_raw", msgs.image_from_array(self.depth, io.now, "cam"))
+        io.publish(
+            "camera/aligned_depth_to_color/image_raw", msgs.image_from_array(self.depth, io.now, "cam")
+        )
         if io.tick == 1:
-            io.publish("dock/start", msgs.make(msgs.DOCK_COMMAND, header=io.now, command="start", request_id=1))
+            io.publish(
+                "dock/start", msgs.make(msgs.DOCK_COMMAND, header=io.now, command="start", request_id=1)
+            )
 
 
 def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
@@ -59,9 +63,13 @@ def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
     assert xy.shape == (cfg.num_points + 1, 2) and np.all(np.isfinite(xy))
     assert xy[0].tolist() == [0.0, 0.0]  # the plan starts at the robot, in base_link
     # The node's plan is exactly the network's prediction for that frame.
-    batch = {"rgb": torch.from_numpy(rgb)[None], "depth": torch.from_numpy(depth.astype(np.float32))[None],
-             "depth_scale": torch.tensor([1000.0]), "K": torch.from_numpy(K.astype(np.float32))[None],
-             "T_base_camera": torch.from_numpy(pol.T_base_camera.astype(np.float32))[None]}
+    batch = {
+        "rgb": torch.from_numpy(rgb)[None],
+        "depth": torch.from_numpy(depth.astype(np.float32))[None],
+        "depth_scale": torch.tensor([1000.0]),
+        "K": torch.from_numpy(K.astype(np.float32))[None],
+        "T_base_camera": torch.from_numpy(pol.T_base_camera.astype(np.float32))[None],
+    }
     with torch.no_grad():
         out = model.predict(batch)
     np.testing.assert_allclose(xy[1:], out["xy"][0].numpy(), atol=1e-5)

@@ -21,7 +21,9 @@ TICKS = 150
 def run_three_processes(tmp_path, seed: int) -> dict[str, list[bytes]]:
     specs = [
         NodeSpec(name="relay_a", node="bridge.demo_nodes:DemoRelay", params={"name": "relay_a"}),
-        NodeSpec(name="relay_b", node="bridge.demo_nodes:DemoRelay", params={"name": "relay_b", "period_s": 0.03}),
+        NodeSpec(
+            name="relay_b", node="bridge.demo_nodes:DemoRelay", params={"name": "relay_b", "period_s": 0.03}
+        ),
     ]
     log: dict[str, list[bytes]] = defaultdict(list)
     lock = threading.Lock()
@@ -38,10 +40,26 @@ def run_three_processes(tmp_path, seed: int) -> dict[str, list[bytes]]:
         sub = tap.declare_subscriber("**", on_sample)
         launcher.wait_alive(30)
         master = Launcher(
-            [NodeSpec(name="source", module="cosim.clock",
-                      args=["--master", "bridge.demo_nodes:DemoSource", "--participants", "relay_a,relay_b",
-                            "--ticks", str(TICKS), "--dt", "0.01", "--report", str(report)])],
-            seed=seed, echo_logs=False,
+            [
+                NodeSpec(
+                    name="source",
+                    module="cosim.clock",
+                    args=[
+                        "--master",
+                        "bridge.demo_nodes:DemoSource",
+                        "--participants",
+                        "relay_a,relay_b",
+                        "--ticks",
+                        str(TICKS),
+                        "--dt",
+                        "0.01",
+                        "--report",
+                        str(report),
+                    ],
+                )
+            ],
+            seed=seed,
+            echo_logs=False,
         )
         # The master joins the same router as the relays.
         master.endpoint = launcher.endpoint
@@ -61,8 +79,10 @@ def run_in_process(seed: int) -> dict[str, list[bytes]]:
     log: dict[str, list[bytes]] = defaultdict(list)
     bus.tap.append(lambda key, payload, tag: log[key].append(payload))
     master = NodeRuntime(DemoSource(), bus.transport(), seed=seed)
-    parts = [NodeRuntime(DemoRelay("relay_a"), bus.transport(), seed=seed),
-             NodeRuntime(DemoRelay("relay_b", period_s=0.03), bus.transport(), seed=seed)]
+    parts = [
+        NodeRuntime(DemoRelay("relay_a"), bus.transport(), seed=seed),
+        NodeRuntime(DemoRelay("relay_b", period_s=0.03), bus.transport(), seed=seed),
+    ]
     lm = LockstepMaster(master, LocalBarrier(parts), dt=0.01)
     for _ in range(TICKS):
         lm.step()

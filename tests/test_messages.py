@@ -405,18 +405,36 @@ def test_livox_point_layout_with_extra_fields_is_read():
     """livox_ros_driver2 (xfer_format 0) sends 26-byte points: x y z intensity tag line timestamp."""
     PF = msgs.msg_class("sensor_msgs/msg/PointField")
     n = 5
-    dt = np.dtype({"names": ["x", "y", "z", "intensity", "tag", "line", "timestamp"],
-                   "formats": ["<f4", "<f4", "<f4", "<f4", "u1", "u1", "<f8"],
-                   "offsets": [0, 4, 8, 12, 16, 17, 18], "itemsize": 26})
+    dt = np.dtype(
+        {
+            "names": ["x", "y", "z", "intensity", "tag", "line", "timestamp"],
+            "formats": ["<f4", "<f4", "<f4", "<f4", "u1", "u1", "<f8"],
+            "offsets": [0, 4, 8, 12, 16, 17, 18],
+            "itemsize": 26,
+        }
+    )
     rec = np.zeros(n, dt)
     rec["x"], rec["y"], rec["z"], rec["intensity"] = np.arange(n), 2 * np.arange(n), 3.0, 50.0
-    fields = [PF(name="x", offset=0, datatype=7, count=1), PF(name="y", offset=4, datatype=7, count=1),
-              PF(name="z", offset=8, datatype=7, count=1), PF(name="intensity", offset=12, datatype=7, count=1),
-              PF(name="tag", offset=16, datatype=2, count=1), PF(name="line", offset=17, datatype=2, count=1),
-              PF(name="timestamp", offset=18, datatype=8, count=1)]
+    fields = [
+        PF(name="x", offset=0, datatype=7, count=1),
+        PF(name="y", offset=4, datatype=7, count=1),
+        PF(name="z", offset=8, datatype=7, count=1),
+        PF(name="intensity", offset=12, datatype=7, count=1),
+        PF(name="tag", offset=16, datatype=2, count=1),
+        PF(name="line", offset=17, datatype=2, count=1),
+        PF(name="timestamp", offset=18, datatype=8, count=1),
+    ]
     cloud = msgs.msg_class(msgs.POINTCLOUD2)(
-        header=msgs.header(1.0, "livox_frame"), height=1, width=n, fields=fields, is_bigendian=False,
-        point_step=26, row_step=26 * n, data=rec.view(np.uint8).reshape(-1), is_dense=True)
+        header=msgs.header(1.0, "livox_frame"),
+        height=1,
+        width=n,
+        fields=fields,
+        is_bigendian=False,
+        point_step=26,
+        row_step=26 * n,
+        data=rec.view(np.uint8).reshape(-1),
+        is_dense=True,
+    )
     back = msgs.decode(msgs.serialize(cloud), msgs.POINTCLOUD2)
     pts = msgs.pointcloud_to_array(back)
     assert pts.shape == (n, 4)

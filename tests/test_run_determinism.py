@@ -34,9 +34,21 @@ pass: {success_rate_min: 0.0, timeout_s: 30}
 """
 
 # Topics whose payloads are a function of the run (everything but wall-clock-driven ones).
-COMPARED = ("sim/clock", "sim/state", "sim/ground_truth", "sim/episode", "scout/odom", "scout/cmd_vel",
-            "scout/odometry/filtered", "scout/dock/plan", "scout/dock/status", "scout/livox/lidar",
-            "scout/livox/imu", "scout/camera/color/image_raw", "scout/camera/aligned_depth_to_color/image_raw")
+COMPARED = (
+    "sim/clock",
+    "sim/state",
+    "sim/ground_truth",
+    "sim/episode",
+    "scout/odom",
+    "scout/cmd_vel",
+    "scout/odometry/filtered",
+    "scout/dock/plan",
+    "scout/dock/status",
+    "scout/livox/lidar",
+    "scout/livox/imu",
+    "scout/camera/color/image_raw",
+    "scout/camera/aligned_depth_to_color/image_raw",
+)
 
 
 def _scenario(tmp_path: Path, seed: int | None = None):
@@ -82,14 +94,16 @@ def test_lockstep_run_is_a_function_of_scenario_and_seed(tmp_path):
     local: dict[str, list[bytes]] = defaultdict(list)
     bus.tap.append(lambda key, payload, tag: local[key].append(payload) if key in COMPARED else None)
     res = run_in_process(sc, bus=bus)
-    assert res[0]["final_position_error_m"] == pytest.approx(a["episodes"][0]["final_position_error_m"], abs=0)
+    assert res[0]["final_position_error_m"] == pytest.approx(
+        a["episodes"][0]["final_position_error_m"], abs=0
+    )
     for topic in COMPARED:
         # The recorder joins a little after the world starts publishing and is stopped when the
         # world exits; compare the common part, which must be almost everything.
         rec, mem = pa[topic], local[topic]
         assert len(rec) >= 0.9 * len(mem), topic
         start = mem.index(rec[0])
-        assert mem[start:start + len(rec)] == rec, f"{topic}: in-process log differs from the recording"
+        assert mem[start : start + len(rec)] == rec, f"{topic}: in-process log differs from the recording"
 
 
 def test_a_different_seed_gives_a_different_start(tmp_path):
