@@ -14,6 +14,7 @@ and logs rejections per key (see :mod:`bridge.transport`).
 from __future__ import annotations
 
 import math
+import struct
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -89,7 +90,37 @@ def msg_class(msgtype: str):
 
 def serialize(msg: Any, msgtype: str | None = None) -> bytes:
     msgtype = msgtype or msg.__msgtype__
+    if msgtype == IMAGE:
+        return _serialize_image(msg)
     return bytes(typestore().serialize_cdr(msg, msgtype))
+
+
+_CDR_LE = b"\x00\x01\x00\x00"  # CDR encapsulation header: little-endian plain CDR
+
+
+def _cdr_string(buf: bytearray, text: str) -> None:
+    raw = text.encode()
+    buf += (-len(buf) % 4) * b"\x00"
+    buf += struct.pack("<I", len(raw) + 1) + raw + b"\x00"
+
+
+def _serialize_image(msg: Any) -> bytes:
+    """sensor_msgs/Image to CDR with one copy of the pixels (rosbags zero-fills, then copies twice).
+
+    Byte-identical to rosbags' ``serialize_cdr`` (tests check it); images are the largest and
+    most frequent payloads, so this is the transport's hot path.
+    """
+    body = bytearray()
+    body += struct.pack("<iI", msg.header.stamp.sec, msg.header.stamp.nanosec)
+    _cdr_string(body, msg.header.frame_id)
+    body += (-len(body) % 4) * b"\x00"
+    body += struct.pack("<II", msg.height, msg.width)
+    _cdr_string(body, msg.encoding)
+    body += struct.pack("<B", msg.is_bigendian)
+    body += (-len(body) % 4) * b"\x00"
+    data = memoryview(np.ascontiguousarray(msg.data, dtype=np.uint8)).cast("B")
+    body += struct.pack("<II", msg.step, data.nbytes)
+    return b"".join((_CDR_LE, body, data))
 
 
 def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
