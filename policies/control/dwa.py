@@ -115,43 +115,134 @@ class BoxRegion:
         return (np.abs(lx) <= self.half_length) & (np.abs(ly) <= self.half_width)
 
 
-def footprint_distance(
-    points: np.ndarray, poses: np.ndarray, params: DwaParams, chunk: int = 256
-) -> np.ndarray:
-    """Min distance from ``points`` (N,2) to the footprint at each of ``poses`` (..., 3); 0 inside.
+def _pose_terms(poses: np.ndarray, params: DwaParams) -> tuple[np.ndarray, ...]:
+    """Per-pose float32 ``(cos, sin, tx, ty)`` of the point-to-footprint transform (flat poses).
 
-    Everything is in one frame. Returns an array shaped like ``poses[..., 0]``.
+    Local point = R^T p - R^T t: the pose translation is rotated once instead of every point.
+    Computed exactly as the original single-function version did, so every distance is
+    bit-identical whatever subset of points or poses it is evaluated on.
     """
-    shape = poses.shape[:-1]
-    flat = poses.reshape(-1, 3)
-    if len(points) == 0:
-        return np.full(shape, np.inf)
-    # float32: half the memory traffic of this hot loop; centimetre distances lose nothing.
-    c = np.cos(flat[:, 2]).astype(np.float32)[:, None]
-    s = np.sin(flat[:, 2]).astype(np.float32)[:, None]
-    hl = params.footprint_length_m / 2
-    hw = params.footprint_width_m / 2
-    # Rotate the pose translation instead of every point: local = R^T p - R^T t.
-    tx = c[:, 0] * flat[:, 0] + s[:, 0] * flat[:, 1] + params.footprint_offset_x_m
-    ty = -s[:, 0] * flat[:, 0] + c[:, 0] * flat[:, 1]
-    tx, ty = tx.astype(np.float32)[:, None], ty.astype(np.float32)[:, None]
-    points = np.asarray(points, dtype=np.float32)
-    hl, hw = np.float32(hl), np.float32(hw)
-    best = np.full(flat.shape[0], np.inf, dtype=np.float32)
-    for i in range(0, len(points), chunk):
-        px = points[None, i : i + chunk, 0]
-        py = points[None, i : i + chunk, 1]
-        ex = np.abs(c * px + s * py - tx)
+    c = np.cos(poses[:, 2]).astype(np.float32)
+    s = np.sin(poses[:, 2]).astype(np.float32)
+    tx = (c * poses[:, 0] + s * poses[:, 1] + params.footprint_offset_x_m).astype(np.float32)
+    ty = (-s * poses[:, 0] + c * poses[:, 1]).astype(np.float32)
+    return c, s, tx, ty
+
+
+def _tile_sq_distance(
+    c: np.ndarray,
+    s: np.ndarray,
+    tx: np.ndarray,
+    ty: np.ndarray,
+    points32: np.ndarray,
+    hl,
+    hw,
+    tile: int = 32768,
+) -> np.ndarray:
+    """Squared point-to-rectangle distance, min over ``points32`` (N,2 float32), per pose (float32).
+
+    Chunks of points are sized so each temporary (poses x chunk) stays about ``tile`` elements:
+    in-cache temporaries are what makes this loop fast, not fewer operations.
+    """
+    n = len(c)
+    best = np.full(n, np.inf, dtype=np.float32)
+    chunk = max(8, tile // max(n, 1))
+    c, s, tx, ty = c[:, None], s[:, None], tx[:, None], ty[:, None]
+    for i in range(0, len(points32), chunk):
+        px = points32[None, i : i + chunk, 0]
+        py = points32[None, i : i + chunk, 1]
+        ex = c * px
+        ex += s * py
+        ex -= tx
+        np.abs(ex, out=ex)
         ex -= hl
         np.maximum(ex, 0.0, out=ex)
-        ey = np.abs(c * py - s * px - ty)
+        ey = c * py
+        ey -= s * px
+        ey -= ty
+        np.abs(ey, out=ey)
         ey -= hw
         np.maximum(ey, 0.0, out=ey)
         ex *= ex
         ey *= ey
         ex += ey
         np.minimum(best, ex.min(axis=1), out=best)
+    return best
+
+
+def footprint_distance(
+    points: np.ndarray, poses: np.ndarray, params: DwaParams, chunk: int = 256
+) -> np.ndarray:
+    """Min distance from ``points`` (N,2) to the footprint at each of ``poses`` (..., 3); 0 inside.
+
+    Everything is in one frame. Returns an array shaped like ``poses[..., 0]``. Arithmetic is
+    float32 (half the memory traffic; centimetre distances lose nothing). ``chunk`` is kept for
+    compatibility; chunks are now sized to keep temporaries in cache.
+    """
+    shape = poses.shape[:-1]
+    flat = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0:
+        return np.full(shape, np.inf)
+    c, s, tx, ty = _pose_terms(flat, params)
+    pts32 = np.asarray(points, dtype=np.float32)[:, :2]
+    hl, hw = np.float32(params.footprint_length_m / 2), np.float32(params.footprint_width_m / 2)
+    best = _tile_sq_distance(c, s, tx, ty, pts32, hl, hw)
     return np.sqrt(best).astype(np.float64).reshape(shape)
+
+
+def _circumradius(params: DwaParams) -> float:
+    """Radius around ``base_link`` of the disc that contains the footprint."""
+    return math.hypot(
+        params.footprint_length_m / 2 + abs(params.footprint_offset_x_m), params.footprint_width_m / 2
+    )
+
+
+def footprint_distance_below(
+    points: np.ndarray, poses: np.ndarray, params: DwaParams, limit: float, cell_m: float = 0.3
+) -> np.ndarray:
+    """Like :func:`footprint_distance`, exact where the distance is ``<= limit``; beyond, inf or exact.
+
+    Why: the DWA only needs clearances up to ``clearance_soft_m`` (the clearance cost saturates
+    there) and contacts (``<= threshold``) on its probe. Poses are grouped by a ``cell_m`` grid
+    on their centres; each group is checked only against the points within
+    ``circumradius + limit`` of any pose in its cell (plus 1 mm so float32 rounding can never
+    move a point across ``limit``). A point that far from a pose's centre is farther than
+    ``limit`` from its footprint, so dropping it cannot change any value ``<= limit``, and the
+    values kept are bit-identical to :func:`footprint_distance`'s.
+    """
+    shape = poses.shape[:-1]
+    flat = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0 or len(flat) == 0 or not limit >= 0:  # distances are >= 0: none <= limit < 0
+        return np.full(shape, np.inf)
+    out = np.full(len(flat), np.inf, dtype=np.float32)
+    pts32 = np.asarray(points, dtype=np.float32)[:, :2]
+    c, s, tx, ty = _pose_terms(flat, params)
+    hl, hw = np.float32(params.footprint_length_m / 2), np.float32(params.footprint_width_m / 2)
+    reach = _circumradius(params) + limit + 1e-3 + cell_m * math.sqrt(0.5)
+    reach2 = np.float32(reach * reach)
+    kxy = np.floor(flat[:, :2] / cell_m).astype(np.int64)
+    kx0, ky0 = kxy.min(axis=0)
+    key = (kxy[:, 0] - kx0) * (int(kxy[:, 1].max() - ky0) + 1) + (kxy[:, 1] - ky0)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    bounds = np.flatnonzero(ks[1:] != ks[:-1]) + 1
+    starts = np.concatenate(([0], bounds))
+    ends = np.concatenate((bounds, [len(ks)]))
+    px, py = pts32[:, 0], pts32[:, 1]
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+        idx = order[a:b]
+        cx = np.float32((kxy[idx[0], 0] + 0.5) * cell_m)
+        cy = np.float32((kxy[idx[0], 1] + 0.5) * cell_m)
+        dx = px - cx
+        dy = py - cy
+        dx *= dx
+        dy *= dy
+        dx += dy
+        near = dx <= reach2
+        if not near.any():
+            continue
+        out[idx] = _tile_sq_distance(c[idx], s[idx], tx[idx], ty[idx], pts32[near], hl, hw)
+    return np.sqrt(out).astype(np.float64).reshape(shape)
 
 
 @dataclass
