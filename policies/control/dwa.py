@@ -550,7 +550,11 @@ class DwaController:
         clear = np.full(len(V), np.inf)
         d_coll = np.full(len(V), np.inf)
         if len(pts):
-            fd = footprint_distance(pts, arcs, p)
+            # Only clearances up to clearance_soft_m matter to the cost (it saturates there) and
+            # only contacts to the probe: distances beyond are culled (exact, see the function).
+            fd = np.empty(arcs.shape[:2])
+            fd[:, :K] = footprint_distance_below(pts, arcs[:, :K], p, max(p.clearance_soft_m, threshold))
+            fd[:, K:] = footprint_distance_below(pts, arcs[:, K:], p, threshold)
             clear = fd[:, :K].min(axis=1)
             hit = fd <= threshold
             first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
@@ -576,7 +580,12 @@ class DwaController:
             return (*self._brake(v0, w0), info)
         cost = np.where(admissible, cost, np.inf)
         k = int(np.argmin(cost))
-        info["traj_clearance_m"] = float(clear[k])
+        # The culled clearance is exact only below the soft limit: report the chosen arc's in full.
+        info["traj_clearance_m"] = (
+            float(footprint_distance(pts, traj[k], p).min())
+            if len(pts) and clear[k] > p.clearance_soft_m
+            else float(clear[k])
+        )
         return float(V[k]), float(W[k]), info
 
     def _rotate(self, seg: _Segment, th: float, v0: float, w0: float, pts, threshold, info):
