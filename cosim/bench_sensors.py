@@ -7,13 +7,22 @@ the same scene with the same renderer settings. ``bench_lidar``: one 100 ms MID-
 one bare ``mj_multiRay`` of the same number of rays. Full and bare runs are interleaved and
 medians reported, so load from other processes hits both alike. The figures are ratios
 (goal <= 1.5). The lead wires these into ``cosim bench sensors --json``.
+
+``bench_lidar(reference=PATH)`` also times a reference ``lidar.py`` (an earlier version, e.g.
+from ``git show``) in the same interleaved loop, on its own copy of the scene, and reports its
+ratio to the same bare call: before / after figures from one run. Command line:
+``python -m cosim.bench_sensors [--lidar-only] [--lidar-reference /tmp/lidar_ref.py]``.
 """
 
 from __future__ import annotations
 
+import argparse
+import importlib.util
 import logging
 import statistics
+import sys
 import time
+from types import ModuleType
 from typing import Any
 
 import mujoco
@@ -169,11 +178,16 @@ def bench_lidar(
     slices: int = 10,
     warmup: int = 1,
     seed: int = 0,
+    reference: str | None = None,
 ) -> dict[str, Any]:
     """MID-360 frame (``slices`` slices per sweep, as a 100 Hz world gives) vs bare mj_multiRay."""
     model, data = _model(model)
     cfg = config or Mid360Config()
     lidar = Mid360(model, data, cfg, rng=np.random.default_rng(seed))
+    ref = None
+    if reference is not None:
+        mod = _load_module(reference, "lidar_reference")
+        ref = mod.Mid360(model, data, mod.Mid360Config(**vars(cfg)), rng=np.random.default_rng(seed))
     n = cfg.points_per_frame
     pos, R = lidar.sensor_pose()
     vec = (ScanPattern(cfg).directions(0, n) @ R.T).ravel()
@@ -186,17 +200,24 @@ def bench_lidar(
             model, data, pos, vec, lidar.geomgroup, 1, lidar.exclude_body, gid, dist, None, n, cfg.max_range_m
         )
 
-    t_full, t_bare = [], []
+    def full(sensor, k: int) -> bytes:
+        for s in range(slices):
+            sensor.scan_slice(k * period + s * period / slices, k * period + (s + 1) * period / slices)
+        return encode_points(sensor.frame())
+
+    t_full, t_bare, t_ref = [], [], []
     npts = 0
     for k in range(warmup + frames):
         t0 = time.perf_counter()
         bare()
         t1 = time.perf_counter()
-        for s in range(slices):
-            lidar.scan_slice(k * period + s * period / slices, k * period + (s + 1) * period / slices)
-        pts = lidar.frame()
-        buf = encode_points(pts)
+        buf = full(lidar, k)
         t2 = time.perf_counter()
+        if ref is not None:
+            buf_ref = full(ref, k)
+            t_ref.append(time.perf_counter() - t2)
+            if buf_ref != buf:
+                log.warning("bench_lidar: frame %d differs from the reference's", k)
         if k >= warmup:
             t_bare.append(t1 - t0)
             t_full.append(t2 - t1)
@@ -211,10 +232,33 @@ def bench_lidar(
         "bare_multiray_ms": _median_ms(t_bare),
     }
     out["ratio"] = out["frame_ms"] / out["bare_multiray_ms"]
+    if ref is not None:
+        out["reference"] = reference
+        out["reference_frame_ms"] = _median_ms(t_ref[warmup:])
+        out["reference_ratio"] = out["reference_frame_ms"] / out["bare_multiray_ms"]
     return out
+
+
+def _load_module(path: str, name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ValueError(f"bench_sensors: cannot load a module from {path!r}")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses resolve their module by name
+    spec.loader.exec_module(mod)
+    return mod
 
 
 if __name__ == "__main__":  # quick manual run: python -m cosim.bench_sensors
     import json
 
-    print(json.dumps({"camera": bench_camera(), "lidar": bench_lidar(), "shadows": bench_camera_shadows()}))
+    ap = argparse.ArgumentParser(description="sensor frame vs bare MuJoCo call (JSON)")
+    ap.add_argument("--lidar-only", action="store_true", help="skip the camera benchmarks")
+    ap.add_argument("--lidar-reference", help="an earlier lidar.py to time in the same loop")
+    ap.add_argument("--frames", type=int, default=10)
+    a = ap.parse_args()
+    lidar = bench_lidar(frames=a.frames, reference=a.lidar_reference)
+    if a.lidar_only:
+        print(json.dumps({"lidar": lidar}))
+    else:
+        print(json.dumps({"camera": bench_camera(), "lidar": lidar, "shadows": bench_camera_shadows()}))

@@ -6,15 +6,27 @@
 * EKF: one ``predict + update_gyro`` (200 Hz IMU path) and one ``predict + update_odom``,
   against a bare 6x6 ``F P F^T + Q`` in numpy (the floor of any covariance propagation).
 
-Run: ``python -m policies.bench_control`` (prints JSON).
+The controller figure is the median over ``repeats`` cycles, each on a *fresh copy* of the frame
+(``controller_cycle_s``: the per-frame obstacle cache misses, the worst case) and on the same frame
+(``controller_cycle_cached_s``: 2-3 of every 3 cycles when a 10 Hz LiDAR feeds a 25 Hz controller).
+With ``--reference PATH`` (a ``dwa.py`` of an earlier version, e.g. from ``git show``) the
+reference controller runs interleaved with the current one on the same inputs, so both see the
+same machine load, and the speed-up is reported as a ratio of medians.
+
+Run: ``python -m policies.bench_control [--reference /tmp/dwa_ref.py]`` (prints JSON).
 """
 
 from __future__ import annotations
 
+import argparse
+import importlib.util
 import json
 import math
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
@@ -58,7 +70,19 @@ def synthetic_lidar_frame(rng: np.random.Generator, n_points: int = 20000) -> np
     return pts
 
 
-def bench_controller(n_points: int = 20000, repeats: int = 30, seed: int = 0) -> dict:
+def _load_module(path: str | Path, name: str = "dwa_reference") -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ValueError(f"bench_control: cannot load a module from {path!r} (--reference)")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses resolve their module by name
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def bench_controller(
+    n_points: int = 20000, repeats: int = 30, seed: int = 0, reference: str | Path | None = None
+) -> dict:
     """Median seconds per call and ratios; see the module docstring."""
     rng = np.random.default_rng(seed)
     pts = synthetic_lidar_frame(rng, n_points)
@@ -66,19 +90,49 @@ def bench_controller(n_points: int = 20000, repeats: int = 30, seed: int = 0) ->
     path_xy = np.stack([np.linspace(0, 4, n), np.zeros(n)], 1)
     path_yaw = np.zeros(n)
     ctl = DwaController(DwaParams())
+    ref = None
+    if reference is not None:
+        mod = _load_module(reference)
+        ref = mod.DwaController(mod.DwaParams())
     reach = 2.0 + 0.42 + 0.35
 
-    def cycle():
-        ctl.reset()
-        return ctl.compute((0.0, 0.0, 0.0), (0.2, 0.0), path_xy, path_yaw, pts)
+    def cycle(c=ctl, frame=pts):
+        c.reset()
+        return c.compute((0.0, 0.0, 0.0), (0.2, 0.0), path_xy, path_yaw, frame)
 
     def bare():
         r2 = np.einsum("ij,ij->i", pts, pts)
         return pts[r2 <= reach * reach]
 
-    t_ctl = _median_time(cycle, repeats)
-    t_bare = _median_time(bare, repeats)
-    _, _, info = cycle()
+    # Interleaved: fresh frame (cache miss), same frame (cache hit), reference, bare numpy pass.
+    frames = [pts.copy() for _ in range(repeats + 1)]
+    runs: dict[str, list[float]] = {"new_frame": [], "cached": [], "reference": [], "bare": []}
+    for i in range(repeats + 1):
+        jobs = [("new_frame", lambda i=i: cycle(frame=frames[i])), ("cached", cycle), ("bare", bare)]
+        if ref is not None:
+            jobs.append(("reference", lambda i=i: cycle(c=ref, frame=frames[i])))
+        for name, fn in jobs:
+            t0 = time.perf_counter()
+            fn()
+            if i:  # the first round is the warm-up
+                runs[name].append(time.perf_counter() - t0)
+    t_ctl = float(np.median(runs["new_frame"]))
+    t_cached = float(np.median(runs["cached"]))
+    t_bare = float(np.median(runs["bare"]))
+    v, w, info = cycle()
+    out_ref = {}
+    if ref is not None:
+        t_ref = float(np.median(runs["reference"]))
+        v_ref, w_ref, info_ref = cycle(c=ref)
+        out_ref = {
+            "reference": str(reference),
+            "reference_cycle_s": t_ref,
+            "speedup_vs_reference": t_ref / t_ctl,
+            "speedup_cached_vs_reference": t_ref / t_cached,
+            "same_decision_as_reference": bool(
+                info["mode"] == info_ref["mode"] and abs(v - v_ref) <= 1e-6 and abs(w - w_ref) <= 1e-6
+            ),
+        }
 
     ekf = PlanarEkf()
     ekf.update_odom(0.2, 0.1)
@@ -104,10 +158,12 @@ def bench_controller(n_points: int = 20000, repeats: int = 30, seed: int = 0) ->
         "n_points": n_points,
         "points_after_crop_and_voxel": info["n_points"],
         "controller_cycle_s": t_ctl,
+        "controller_cycle_cached_s": t_cached,
         "bare_numpy_pass_s": t_bare,
         "controller_vs_bare_ratio": t_ctl / t_bare,
         "control_period_s": ctl.params.control_period_s,
         "controller_duty_cycle": t_ctl / ctl.params.control_period_s,
+        **out_ref,
         "ekf_predict_gyro_s": t_gyro,
         "ekf_predict_odom_s": t_odom,
         "bare_cov_propagation_s": t_cov,
@@ -117,4 +173,8 @@ def bench_controller(n_points: int = 20000, repeats: int = 30, seed: int = 0) ->
 
 
 if __name__ == "__main__":
-    print(json.dumps(bench_controller(), indent=2))
+    ap = argparse.ArgumentParser(description="controller and EKF cost figures (JSON)")
+    ap.add_argument("--reference", help="an earlier dwa.py to time interleaved with the current one")
+    ap.add_argument("--repeats", type=int, default=30)
+    a = ap.parse_args()
+    print(json.dumps(bench_controller(repeats=a.repeats, reference=a.reference), indent=2))

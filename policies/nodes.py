@@ -298,6 +298,8 @@ class ControllerNode(Node):
         self.lidar_mount = np.asarray(lidar_mount_xyz or _default_lidar_mount(), dtype=np.float64)
         self.use_ekf = use_ekf
         self.docking_params = DockingParams(contact_offset_m=self.contact_offset_m, **(docking or {}))
+        self._cloud_msg: Any = None  # the last decoded LiDAR message and its obstacle points
+        self._cloud_obstacles: np.ndarray | None = None
         self._new_episode()
 
     def _new_episode(self) -> None:
@@ -374,12 +376,18 @@ class ControllerNode(Node):
             io.publish("odometry/filtered", msgs.odometry(io.now, *pose, *velocity))
         cloud = io.latest("livox/lidar")
         obstacles = None
-        if cloud is not None:
+        if cloud is not None and cloud is self._cloud_msg:
+            # A 10 Hz cloud serves 2-3 control cycles: decode and filter it once, and hand the
+            # controller the same array (its per-frame cache then hits as well).
+            obstacles = self._cloud_obstacles
+        elif cloud is not None:
             pts = msgs.pointcloud_to_array(cloud)
             # Points between 5 cm above the floor and the robot's height are obstacles.
             z = pts[:, 2] + self.lidar_mount[2]
             keep = (z > 0.05) & (z < 0.6)
             obstacles = pts[keep, :2].astype(np.float64) + self.lidar_mount[:2]
+            obstacles.flags.writeable = False  # shared by the cycles of this frame
+            self._cloud_msg, self._cloud_obstacles = cloud, obstacles
         plan = None
         for p in io.take("dock/plan"):
             xy, yaw = msgs.path_to_arrays(p)

@@ -118,7 +118,11 @@ def single_cases(seed: int = 20240611) -> list[dict[str, Any]]:
         cases.append(dict(pose=pose, velocity=vel, path_xy=xy, path_yaw=yaw, obstacles_xy=pts, region=region))
     # In-place rotations at the start of a VPG plan (robot facing away from the dock), clutter near.
     for _ in range(25):
-        robot = (float(rng.uniform(1.5, 2.5)), float(rng.uniform(-1, 1)), float(rng.uniform(-math.pi, math.pi)))
+        robot = (
+            float(rng.uniform(1.5, 2.5)),
+            float(rng.uniform(-1, 1)),
+            float(rng.uniform(-math.pi, math.pi)),
+        )
         xy, yaw = frame_to_world(robot, *plan_vpg(robot, (0.0, 0.0, 0.0), 0.35))
         nb = int(rng.integers(1, 6))
         boxes = np.array(robot[:2]) + rng.uniform(-0.9, 0.9, (nb, 2))
@@ -148,11 +152,15 @@ def single_cases(seed: int = 20240611) -> list[dict[str, Any]]:
         else:
             ring = rng.uniform(0.36, 0.5)
             ang = rng.uniform(0, 2 * math.pi, 3000)
-            pts = ring * np.stack([np.cos(ang), np.sin(ang)], 1) / np.maximum(
-                np.abs(np.cos(ang)), np.abs(np.sin(ang))
-            )[:, None]
+            pts = (
+                ring
+                * np.stack([np.cos(ang), np.sin(ang)], 1)
+                / np.maximum(np.abs(np.cos(ang)), np.abs(np.sin(ang)))[:, None]
+            )
         vel = (float(rng.uniform(0, 0.35)), float(rng.uniform(-0.5, 0.5)))
-        cases.append(dict(pose=(0.0, 0.0, 0.0), velocity=vel, path_xy=xy, path_yaw=np.zeros(100), obstacles_xy=pts))
+        cases.append(
+            dict(pose=(0.0, 0.0, 0.0), velocity=vel, path_xy=xy, path_yaw=np.zeros(100), obstacles_xy=pts)
+        )
     return cases
 
 
@@ -173,10 +181,22 @@ def sequences() -> list[dict[str, Any]]:
     pxy, pyaw = frame_to_world(robot, *plan_vpg(robot, (0.0, 0.0, 0.0), 0.35))
     dock = np.concatenate([_box_pts(-0.2, 0.0, 0.2, 0.3), _box_pts(0.5, 1.8, 3.5, 2.6, step=0.02)])
     return [
-        dict(start=(0.0, 0.0, 0.0), path_xy=straight, path_yaw=np.zeros(n), world=np.concatenate([clutter, walls]),
-             region=False, steps=260),
-        dict(start=(0.0, 0.05, 0.0), path_xy=straight, path_yaw=np.zeros(n),
-             world=np.concatenate([_box_pts(2.0, 0.05, 0.2, 0.2), walls]), region=False, steps=330),
+        dict(
+            start=(0.0, 0.0, 0.0),
+            path_xy=straight,
+            path_yaw=np.zeros(n),
+            world=np.concatenate([clutter, walls]),
+            region=False,
+            steps=260,
+        ),
+        dict(
+            start=(0.0, 0.05, 0.0),
+            path_xy=straight,
+            path_yaw=np.zeros(n),
+            world=np.concatenate([_box_pts(2.0, 0.05, 0.2, 0.2), walls]),
+            region=False,
+            steps=330,
+        ),
         dict(start=robot, path_xy=pxy, path_yaw=pyaw, world=dock, region=True, steps=420),
     ]
 
@@ -202,7 +222,9 @@ def run_single(mod: ModuleType) -> list[tuple]:
         region = c.get("region")
         if region is not None and mod is not dwa_under_test:
             region = mod.BoxRegion(region.cx, region.cy, region.yaw, region.half_length, region.half_width)
-        v, w, info = ctl.compute(c["pose"], c["velocity"], c["path_xy"], c["path_yaw"], c["obstacles_xy"], region)
+        v, w, info = ctl.compute(
+            c["pose"], c["velocity"], c["path_xy"], c["path_yaw"], c["obstacles_xy"], region
+        )
         rows.append(_row(v, w, info))
     return rows
 
@@ -244,7 +266,11 @@ def run_sequences(mod: ModuleType, recorded: dict[str, np.ndarray] | None = None
 
 def _pack(rows: list[tuple]) -> dict[str, np.ndarray]:
     cols = list(zip(*rows, strict=True))
-    out = {"v": np.array(cols[0], np.float64), "w": np.array(cols[1], np.float64), "mode": np.array(cols[2], "U16")}
+    out = {
+        "v": np.array(cols[0], np.float64),
+        "w": np.array(cols[1], np.float64),
+        "mode": np.array(cols[2], "U16"),
+    }
     for k, col in zip(INFO_KEYS, cols[3:], strict=True):
         out[k] = np.array(col, np.float64)
     return out
@@ -253,10 +279,14 @@ def _pack(rows: list[tuple]) -> dict[str, np.ndarray]:
 def _compare(got: dict[str, np.ndarray], ref: dict[str, np.ndarray], what: str) -> None:
     assert len(got["v"]) == len(ref["v"]), f"{what}: {len(got['v'])} cases, golden has {len(ref['v'])}"
     bad = np.flatnonzero(got["mode"] != ref["mode"])
-    assert not len(bad), f"{what}: mode differs in cases {bad[:10]}: {got['mode'][bad[:10]]} vs {ref['mode'][bad[:10]]}"
+    assert not len(bad), (
+        f"{what}: mode differs in cases {bad[:10]}: {got['mode'][bad[:10]]} vs {ref['mode'][bad[:10]]}"
+    )
     for k in ("v", "w"):
         err = np.abs(got[k] - ref[k])
-        assert err.max(initial=0.0) <= 1e-6, f"{what}: {k} differs by {err.max():.3g} in case {int(err.argmax())}"
+        assert err.max(initial=0.0) <= 1e-6, (
+            f"{what}: {k} differs by {err.max():.3g} in case {int(err.argmax())}"
+        )
     assert np.array_equal(got["n_points"], ref["n_points"]), f"{what}: n_points differ"
     assert np.array_equal(got["segment"], ref["segment"], equal_nan=True), f"{what}: segment differs"
     for k in ("min_clearance_m", "remaining_m", "traj_clearance_m"):
@@ -339,8 +369,10 @@ def main() -> None:
     GOLDEN.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(GOLDEN, **out)
     modes, counts = np.unique(np.concatenate([single["mode"], seq["mode"]]), return_counts=True)
-    print(f"wrote {GOLDEN}: {len(single['v'])} single cases, {len(seq['v'])} replay steps, modes "
-          f"{dict(zip(modes.tolist(), counts.tolist(), strict=True))}")
+    print(
+        f"wrote {GOLDEN}: {len(single['v'])} single cases, {len(seq['v'])} replay steps, modes "
+        f"{dict(zip(modes.tolist(), counts.tolist(), strict=True))}"
+    )
 
 
 if __name__ == "__main__":

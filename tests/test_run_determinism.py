@@ -74,6 +74,7 @@ def _clean(report: dict) -> dict:
     d["episodes"] = [{k: v for k, v in e.items() if k != "wall_time_s"} for e in d["episodes"]]
     d.pop("realtime_factor", None)
     d.pop("in_process", None)
+    d.pop("node_failures", None)  # wall-clock supervision (a heartbeat late under load), like wall_time_s
     return d
 
 

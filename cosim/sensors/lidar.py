@@ -285,9 +285,11 @@ class Mid360:
         self.pattern = ScanPattern(cfg)
         self._next_k = 0  # global firing index of the next point
         self._frame_start_k = 0
-        self._chunks: list[np.ndarray] = []
-        self._times: list[np.ndarray] = []
         n = cfg.points_per_frame
+        self._not_self = ~self._self_geom
+        self._buf = np.empty((n, 4), np.float32)  # the sweep being accumulated
+        self._tbuf = np.empty(n, np.float64)  # its firing times
+        self._count = 0
         self._geomid = np.empty(n, np.int32)
         self._dist = np.empty(n, np.float64)
         self.last_frame_times: np.ndarray = np.zeros(0)
@@ -334,7 +336,11 @@ class Mid360:
         return dist, gid
 
     def scan_slice(self, t0: float, t1: float) -> int:
-        """Cast the points fired in sim time ``[t0, t1)`` from the current pose; returns the count."""
+        """Cast the points fired in sim time ``[t0, t1)`` from the current pose; returns the count.
+
+        Kept points are written straight into the frame's preallocated buffers (no per-slice
+        chunk lists, no concatenation at the end of the sweep).
+        """
         cfg = self.config
         k0 = max(self._next_k, int(math.ceil(t0 * cfg.point_rate_hz - 1e-9)))
         k1 = int(math.ceil(t1 * cfg.point_rate_hz - 1e-9))
@@ -348,30 +354,47 @@ class Mid360:
         dist, gid = self._cast(cast_dirs)
         hit = dist >= 0
         rng_m = self.chain_range(dist, None)
-        rng_m[~hit] = -1.0
-        keep = hit & (rng_m >= cfg.min_range_m) & (rng_m <= cfg.max_range_m) & ~self._self_geom[gid]
-        if not keep.any():
+        # keep: a hit, within the range limits, not on the robot itself (no-hit gid -1 -> False)
+        keep = rng_m >= cfg.min_range_m
+        keep &= rng_m <= cfg.max_range_m
+        keep &= hit
+        keep &= self._not_self[gid]
+        idx = np.flatnonzero(keep)
+        m = len(idx)
+        if not m:
             return 0
-        r = rng_m[keep]
-        pts = np.empty((len(r), 4), np.float32)
-        pts[:, :3] = dirs[keep] * r[:, None]  # ... and is reported along the nominal direction
-        pts[:, 3] = self.reflectivity[gid[keep]]
-        self._chunks.append(pts)
-        self._times.append((k0 + np.flatnonzero(keep)) * (1.0 / cfg.point_rate_hz))
-        return len(r)
+        c = self._count
+        if c + m > len(self._buf):
+            self._grow_frame(c + m)
+        out = self._buf[c : c + m]
+        # ... and is reported along the nominal direction (float64 product, stored as float32)
+        np.multiply(dirs[idx], rng_m[idx, None], out=out[:, :3])
+        np.take(self.reflectivity, gid[idx], out=out[:, 3])
+        np.multiply(idx + k0, 1.0 / cfg.point_rate_hz, out=self._tbuf[c : c + m])
+        self._count = c + m
+        return m
+
+    def _grow_frame(self, need: int) -> None:
+        cap = max(need, 2 * len(self._buf), self.config.points_per_frame)
+        buf = np.empty((cap, 4), np.float32)
+        tbuf = np.empty(cap, np.float64)
+        buf[: self._count] = self._buf[: self._count]
+        tbuf[: self._count] = self._tbuf[: self._count]
+        self._buf, self._tbuf = buf, tbuf
 
     def frame(self) -> np.ndarray:
         """The accumulated sweep as N x 4 float32 (x, y, z, intensity) in livox_frame; resets it.
 
-        Per-point firing times (sim seconds) are left in ``last_frame_times``.
+        Per-point firing times (sim seconds) are left in ``last_frame_times``. The returned
+        array owns its memory (the next sweep writes into fresh buffers).
         """
-        if self._chunks:
-            out = np.concatenate(self._chunks)
-            self.last_frame_times = np.concatenate(self._times)
-        else:
-            out = np.zeros((0, 4), np.float32)
-            self.last_frame_times = np.zeros(0)
-        self._chunks, self._times = [], []
+        n = self._count
+        out = self._buf[:n]
+        self.last_frame_times = self._tbuf[:n]
+        cap = max(self.config.points_per_frame, n)
+        self._buf = np.empty((cap, 4), np.float32)
+        self._tbuf = np.empty(cap, np.float64)
+        self._count = 0
         self._frame_start_k = self._next_k
         return out
 

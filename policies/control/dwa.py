@@ -22,6 +22,14 @@ the last segment are driven slowly and straight (``w = 0``).
 Collision checking is exact point-to-rectangle distance, vectorised in numpy, on points
 cropped to the reachable disc and thinned on a ``voxel_m`` grid; the thinning error (half a
 cell diagonal) is added to the margin so the check stays conservative.
+
+Speed (the controller must run far inside its period on two cores shared with the simulator):
+the crop and voxel sort are done once per LiDAR frame (content-keyed cache; only the ignore
+region, which moves with the pose, is applied per cycle), and arc clearances are computed only
+where they can matter (below ``clearance_soft_m`` on the horizon, below the contact threshold
+on the probe) by grouping poses on a coarse grid and culling points by distance to each cell.
+Both are exact: decisions are bit-for-bit those of the unoptimised version
+(``tests/test_dwa_golden.py``).
 """
 
 from __future__ import annotations
@@ -198,7 +206,7 @@ def _circumradius(params: DwaParams) -> float:
 
 
 def footprint_distance_below(
-    points: np.ndarray, poses: np.ndarray, params: DwaParams, limit: float, cell_m: float = 0.3
+    points: np.ndarray, poses: np.ndarray, params: DwaParams, limit: float, cell_m: float = 0.2
 ) -> np.ndarray:
     """Like :func:`footprint_distance`, exact where the distance is ``<= limit``; beyond, inf or exact.
 
@@ -260,12 +268,26 @@ class _Segment:
 
 
 def _densify(pts: np.ndarray, step: float) -> np.ndarray:
-    out = [pts[:1]]
-    for a, b in zip(pts[:-1], pts[1:], strict=True):
-        n = max(1, math.ceil(float(np.linalg.norm(b - a)) / step))
-        f = np.arange(1, n + 1)[:, None] / n
-        out.append(a + f * (b - a))
-    return np.concatenate(out, axis=0)
+    """Insert points so consecutive ones are at most ``step`` apart (each original kept).
+
+    Vectorised, bit-identical to the per-segment loop it replaced: the per-segment count
+    ``ceil(|b - a| / step)`` is recomputed with the 1-D norm wherever the vectorised norm puts
+    the quotient within 1e-9 of an integer (VPG plans use ``step`` itself as their spacing).
+    """
+    pts = np.asarray(pts, dtype=np.float64)
+    if len(pts) < 2:
+        return pts[:1].copy()
+    d = pts[1:] - pts[:-1]
+    q = np.linalg.norm(d, axis=1) / step
+    n = np.ceil(q)
+    for i in np.flatnonzero(np.abs(q - np.round(q)) <= 1e-9 * np.maximum(q, 1.0)):
+        n[i] = math.ceil(float(np.linalg.norm(d[i])) / step)
+    n = np.maximum(n, 1).astype(np.int64)
+    seg = np.repeat(np.arange(len(d)), n)
+    start = np.cumsum(n) - n
+    j = np.arange(len(seg)) - np.repeat(start, n) + 1  # 1 .. n within each segment
+    f = (j / n[seg])[:, None]
+    return np.concatenate([pts[:1], pts[:-1][seg] + f * d[seg]], axis=0)
 
 
 def split_segments(path_xy: np.ndarray, path_yaw: np.ndarray, params: DwaParams) -> list[_Segment]:
@@ -294,6 +316,70 @@ def split_segments(path_xy: np.ndarray, path_yaw: np.ndarray, params: DwaParams)
     return segs
 
 
+class _FrameCache:
+    """Per-frame part of the obstacle preparation (see ``DwaController._prepare_points``).
+
+    Same result, point for point and in the same order, as cropping, removing the ignore region
+    and then keeping the first point of each voxel: each voxel group is sorted once per frame by
+    a 1-D cell key (stable, so ties keep frame order); per cycle the points inside the region are
+    dropped from that order and the first survivor of each cell is kept.
+    """
+
+    def __init__(self, src: np.ndarray, p: DwaParams) -> None:
+        self.src = src.copy()
+        pts = np.asarray(src, dtype=np.float64)[:, :2]
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        circ = _circumradius(p)
+        v_reach = max(abs(p.v_max), abs(p.v_min)) * p.horizon_s
+        reach = max(v_reach, p.probe_length_m) + circ + p.clearance_soft_m
+        r2 = np.einsum("ij,ij->i", pts, pts)
+        keep = r2 <= reach * reach
+        self.crop = pts[keep]
+        self.groups: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.voxel = p.voxel_m > 0 and len(self.crop) > 0
+        if self.voxel:
+            # Fine cells where the horizon's footprints can reach (admissibility), coarse cells
+            # beyond (only the probe's obstacle cost sees those; the brake check needs < 0.1 m).
+            near_r = v_reach + circ + p.clearance_soft_m
+            near = r2[keep] <= near_r * near_r
+            for sel, cell in ((near, p.voxel_m), (~near, max(p.voxel_far_m, p.voxel_m))):
+                idx = np.flatnonzero(sel)
+                if not len(idx):
+                    continue
+                k = np.floor(self.crop[idx] / cell).astype(np.int64)
+                k -= k.min(axis=0)
+                key = k[:, 0] * (int(k[:, 1].max()) + 1) + k[:, 1]
+                order = np.argsort(key, kind="stable")
+                self.groups.append((idx, key, order))
+        self._no_region = self._thin(None)
+
+    def matches(self, src: np.ndarray) -> bool:
+        a = self.src
+        if a.shape != src.shape or a.dtype != src.dtype:
+            return False
+        return bool(np.array_equal(a, src, equal_nan=a.dtype.kind in "fc"))
+
+    def _thin(self, keep: np.ndarray | None) -> np.ndarray:
+        if not self.voxel:
+            return self.crop if keep is None else self.crop[keep]
+        out = []
+        for idx, key, order in self.groups:
+            o = order if keep is None else order[keep[idx][order]]
+            if not len(o):
+                continue
+            ks = key[o]
+            first = np.empty(len(o), dtype=bool)
+            first[0] = True
+            np.not_equal(ks[1:], ks[:-1], out=first[1:])
+            out.append(self.crop[idx[np.sort(o[first])]])
+        return np.concatenate(out) if out else self.crop[:0]
+
+    def points(self, region: BoxRegion | None) -> np.ndarray:
+        if region is None or not len(self.crop):
+            return self._no_region
+        return self._thin(~region.contains(self.crop))
+
+
 class DwaController:
     """Stateful tracker: remembers which segment of the current plan it is in and its progress.
 
@@ -304,6 +390,7 @@ class DwaController:
     def __init__(self, params: DwaParams | None = None) -> None:
         self.params = params or DwaParams()
         self._path_key: tuple | None = None
+        self._frame: _FrameCache | None = None
         self._segs: list[_Segment] = []
         self._seg_idx = 0
         self._s_prog = 0.0
@@ -377,40 +464,22 @@ class DwaController:
         return np.stack([x, y, th], axis=-1)
 
     def _prepare_points(self, obstacles_xy: np.ndarray | None, ignore_region: BoxRegion | None) -> np.ndarray:
-        p = self.params
+        """Finite points within reach, outside ``ignore_region``, thinned on the voxel grids.
+
+        Everything that does not depend on ``ignore_region`` (which moves with the pose every
+        cycle) is done once per LiDAR frame: a 10 Hz frame feeds 2-3 cycles of a 25 Hz
+        controller. The cache is keyed by content (an equality check, tens of microseconds), so a
+        caller that refills one array in place still gets a fresh result.
+        """
         if obstacles_xy is None or len(obstacles_xy) == 0:
             return np.zeros((0, 2))
-        pts = np.asarray(obstacles_xy, dtype=np.float64)
-        if pts.ndim != 2 or pts.shape[1] < 2:
-            raise ValueError(f"DwaController.compute: obstacles_xy must be (N,2), got {pts.shape}")
-        pts = pts[:, :2]
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
-        reach = (
-            max(max(abs(p.v_max), abs(p.v_min)) * p.horizon_s, p.probe_length_m)
-            + math.hypot(p.footprint_length_m / 2 + abs(p.footprint_offset_x_m), p.footprint_width_m / 2)
-            + p.clearance_soft_m
-        )
-        pts = pts[np.einsum("ij,ij->i", pts, pts) <= reach * reach]
-        if ignore_region is not None and len(pts):
-            pts = pts[~ignore_region.contains(pts)]
-        if p.voxel_m > 0 and len(pts):
-            # Fine cells where the horizon's footprints can reach (admissibility), coarse cells
-            # beyond (only the probe's obstacle cost sees those; the brake check needs < 0.1 m).
-            near_r = (
-                max(abs(p.v_max), abs(p.v_min)) * p.horizon_s
-                + math.hypot(p.footprint_length_m / 2 + abs(p.footprint_offset_x_m), p.footprint_width_m / 2)
-                + p.clearance_soft_m
-            )
-            near = np.einsum("ij,ij->i", pts, pts) <= near_r * near_r
-            out = []
-            for sel, cell in ((near, p.voxel_m), (~near, max(p.voxel_far_m, p.voxel_m))):
-                q = pts[sel]
-                if len(q):
-                    keys = np.floor(q / cell).astype(np.int64)
-                    _, first = np.unique(keys, axis=0, return_index=True)
-                    out.append(q[np.sort(first)])
-            pts = np.concatenate(out) if out else pts[:0]
-        return pts
+        src = np.asarray(obstacles_xy)
+        if src.ndim != 2 or src.shape[1] < 2:
+            raise ValueError(f"DwaController.compute: obstacles_xy must be (N,2), got {src.shape}")
+        fc = self._frame
+        if fc is None or not fc.matches(src):
+            fc = self._frame = _FrameCache(src, self.params)
+        return fc.points(ignore_region)
 
     # ----------------------------------------------------------------- main entry
     def compute(
@@ -538,9 +607,11 @@ class DwaController:
         tang_yaw = np.arctan2(tang[:, 1], tang[:, 0])
         tang_yaw = np.append(tang_yaw, tang_yaw[-1])[sel] - th
 
-        ddx = traj[:, :, None, 0] - lp[None, None, :, 0]
+        d2 = traj[:, :, None, 0] - lp[None, None, :, 0]  # (M, K, S); in place, same arithmetic
         ddy = traj[:, :, None, 1] - lp[None, None, :, 1]
-        d2 = ddx * ddx + ddy * ddy  # (M, K, S)
+        d2 *= d2
+        ddy *= ddy
+        d2 += ddy
         nearest = d2.argmin(axis=2)
         cross = np.sqrt(np.take_along_axis(d2, nearest[..., None], axis=2)[..., 0])
         end_near = nearest[:, -1]

@@ -1,0 +1,167 @@
+"""The CI robustness suite can fail: a harsher version of each ``scenarios/ci`` scenario fails it.
+
+A suite that always passes proves nothing. For every scenario in ``scenarios/ci`` this file
+takes the shipped file, turns its fault up in code (``dataclasses.replace`` on the parsed
+:class:`~cosim.scenario.Scenario`) and checks that the scenario's own, unchanged pass
+criteria now reject the run, and for the reason the fault causes (not some unrelated one).
+That the shipped versions pass is what ``cosim suite scenarios/ci`` checks in ``make test``.
+
+Runs are in-process (``cosim.runner`` via ``run_scenario(in_process=True)``) where the fault
+acts in the world or the sensor nodes, and real processes over Zenoh where it needs them
+(``link`` faults live in the transport, ``node`` kills in the launcher). The harsher
+scenario is written to a YAML file first and loaded from there, because the world and
+sensor processes of a multi-process run re-read the scenario from its file.
+
+Every run is a closed-loop episode of 5-50 s of sim time, so all but the cheapest are
+``slow``; the unmarked ones end within a few seconds of sim time and stay in the default
+selection.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from cosim.report import RunReport, evaluate_pass
+from cosim.run_cmd import run_scenario
+from cosim.scenario import Fault, Scenario, load_scenario
+
+CI_DIR = Path(__file__).resolve().parents[1] / "scenarios" / "ci"
+
+
+def ci_scenario(name: str) -> Scenario:
+    """A shipped CI scenario, as ``cosim suite`` loads it."""
+    path = CI_DIR / f"{name}.yaml"
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such CI scenario")
+    return load_scenario(path)
+
+
+def harsher(sc: Scenario, kind: str, **changes) -> Scenario:
+    """``sc`` with the parameters of its first ``kind`` fault replaced by ``changes``."""
+    faults = list(sc.faults)
+    for i, f in enumerate(faults):
+        if f.kind == kind:
+            faults[i] = dataclasses.replace(f, params=dataclasses.replace(f.params, **changes))
+            return dataclasses.replace(sc, name=f"{sc.name}_harsh", faults=tuple(faults))
+    raise ValueError(f"{sc.source}: scenario {sc.name!r} has no {kind!r} fault to make harsher")
+
+
+def materialize(sc: Scenario, folder: Path) -> Scenario:
+    """Write ``sc`` as a scenario file and load it back (processes re-read it from the file)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{sc.name}.yaml"
+    path.write_text(yaml.safe_dump(sc.to_dict(), sort_keys=False))
+    return load_scenario(path)
+
+
+def run(sc: Scenario, tmp_path: Path, processes: bool = False) -> RunReport:
+    """One scenario run, scored against the scenario's own criteria; no MCAP (time)."""
+    sc = materialize(sc, tmp_path / "scenarios")
+    report = run_scenario(sc, policy=None, out_dir=tmp_path / sc.name, in_process=not processes, record=False)
+    # The verdict must be the evaluation of the criteria, not something the runner made up.
+    assert report.passed == evaluate_pass(sc.pass_, report.episodes)[0]
+    return report
+
+
+def only_episode(report: RunReport):
+    assert len(report.episodes) == 1
+    return report.episodes[0]
+
+
+def test_harsher_replaces_only_the_named_fault() -> None:
+    sc = ci_scenario("lidar_dropout")
+    h = harsher(sc, "lidar", frame_drop=0.95)
+    assert [f.kind for f in h.faults] == [f.kind for f in sc.faults]
+    lidar = h.faults_of("lidar")[0].params
+    assert lidar.frame_drop == 0.95 and lidar.dropout == sc.faults_of("lidar")[0].params.dropout
+    assert h.faults_of("obstacle") == sc.faults_of("obstacle") and h.pass_ == sc.pass_
+    with pytest.raises(ValueError, match="no 'imu' fault"):
+        harsher(sc, "imu", noise_scale=2.0)
+
+
+def test_materialize_round_trips(tmp_path: Path) -> None:
+    sc = harsher(ci_scenario("obstacle_on_path"), "obstacle", x_m=None, y_m=None, path_fraction=0.4)
+    back = materialize(sc, tmp_path)
+    assert back.faults == tuple(dataclasses.replace(f, line=g.line) for f, g in zip(sc.faults, back.faults))
+    assert back.pass_ == sc.pass_ and back.robot == sc.robot and back.sensors == sc.sensors
+
+
+# ---- cheap: these fail within a few seconds of sim time and run in CI ---------------------------
+
+
+def test_lidar_silent_fails_lidar_dropout(tmp_path: Path) -> None:
+    """95 % of LiDAR frames lost: the controller stops and, after 2 s without a cloud, gives up."""
+    rep = run(harsher(ci_scenario("lidar_dropout"), "lidar", frame_drop=0.95), tmp_path)
+    ep = only_episode(rep)
+    assert not rep.passed and not ep.success
+    assert ep.failure == "stale_inputs" and ep.collisions == 0
+    assert ep.sim_time_s < 15.0  # it gives up; it does not sit out the timeout
+
+
+# ---- slow: closed-loop episodes that run into the scenario timeout --------------------------------
+
+
+@pytest.mark.slow
+def test_nominal_passes_in_process(tmp_path: Path) -> None:
+    rep = run(ci_scenario("nominal"), tmp_path)
+    ep = only_episode(rep)
+    assert rep.passed, rep.extra["reasons"]
+    assert ep.final_position_error_m < 0.05 and ep.final_heading_error_deg < 5 and ep.collisions == 0
+
+
+@pytest.mark.slow
+def test_larger_pose_drift_fails(tmp_path: Path) -> None:
+    """5 cm sideways + 1 deg of believed pose: the plates miss, no charging contact, retries run out."""
+    rep = run(harsher(ci_scenario("pose_drift"), "pose_drift", y_m=0.05, yaw_deg=1.0), tmp_path)
+    ep = only_episode(rep)
+    assert not rep.passed and not ep.success and ep.collisions == 0
+    assert ep.final_position_error_m >= 0.05 or ep.failure in ("timeout", "no_contact")
+
+
+@pytest.mark.slow
+def test_larger_odometry_drift_fails(tmp_path: Path) -> None:
+    """5 % scale, 2 % left/right imbalance, 3x the random walk: the robot reaches the virtual
+    docking point 4-5 cm off the axis, where the expert no longer re-plans, and misses the plates."""
+    sc = harsher(ci_scenario("odometry_drift"), "odometry", wheel_scale_error=0.05, wheel_scale_error_left=0.02,
+                 drift_xy_m_sqrt_s=0.005, drift_yaw_deg_sqrt_s=0.3, slip_rate_hz=0.3, slip_fraction=0.3)
+    rep = run(sc, tmp_path)
+    ep = only_episode(rep)
+    assert not rep.passed and not ep.success and ep.collisions == 0
+
+
+@pytest.mark.slow
+def test_blocking_obstacle_fails(tmp_path: Path) -> None:
+    """A box across the path (40 % of the start-to-dock line): no docking, and no collision either."""
+    sc = harsher(ci_scenario("obstacle_on_path"), "obstacle", x_m=None, y_m=None, path_fraction=0.4)
+    rep = run(sc, tmp_path)
+    ep = only_episode(rep)
+    assert not rep.passed and not ep.success
+    assert ep.collisions == 0  # DWA stops in front of it rather than hit it
+
+
+@pytest.mark.slow
+def test_controller_crash_is_safe_and_named(tmp_path: Path) -> None:
+    """The stack does not recover from a controller restart (the restarted controller never sees
+    the start request again), so what must hold is safety and diagnosis: the base stops on its
+    watchdog, nothing is hit, and the report names the dead node."""
+    sc = ci_scenario("controller_crash")
+    rep = run(sc, tmp_path, processes=True)
+    ep = only_episode(rep)
+    assert rep.passed  # the shipped criteria (success_rate_min 0) accept a failed episode...
+    assert not ep.success and ep.failure == "node_died:controller"  # ...that says why
+    assert ep.collisions == 0
+    kill_at = sc.faults_of("node")[0].at_s
+    assert ep.sim_time_s >= kill_at
+    # With the controller gone the base stops within its 0.5 s watchdog: the robot covers far
+    # less ground than the path to the dock (about 1.7 m) over the rest of the episode.
+    assert ep.path_length_m < 1.0, ep.path_length_m
+    assert ep.final_position_error_m > 0.3 and math.isfinite(ep.final_position_error_m)
+
+
+def _fault(sc: Scenario, kind: str) -> Fault:
+    return sc.faults_of(kind)[0]
