@@ -30,7 +30,12 @@ CAMERA_TOPICS = {
 }
 DEFAULT_CONTACT_OFFSET_M = 0.326  # base_link -> dock mouth when docked (robot + dock geometry)
 # D455 optical frame -> base_link of the SCOUT Mini mount, used when no extrinsic is given.
-DEFAULT_T_BASE_CAMERA = [[0.0, 0.0, 1.0, 0.31], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.22], [0.0, 0.0, 0.0, 1.0]]
+DEFAULT_T_BASE_CAMERA = [
+    [0.0, 0.0, 1.0, 0.31],
+    [-1.0, 0.0, 0.0, 0.0],
+    [0.0, -1.0, 0.0, 0.22],
+    [0.0, 0.0, 0.0, 1.0],
+]
 
 
 def _pose_at(history: deque, t: float) -> tuple[float, float, float] | None:
@@ -84,8 +89,11 @@ class PolicyNode(Node):
             ]
         self.model = None
         if policy == "expert":
-            self.config = get_policy_config("expert", contact_offset_m=self.contact_offset_m,
-                                            **{k: v for k, v in args.items() if k != "ckpt"})
+            self.config = get_policy_config(
+                "expert",
+                contact_offset_m=self.contact_offset_m,
+                **{k: v for k, v in args.items() if k != "ckpt"},
+            )
         elif policy == "marker":
             from policies.marker import MarkerConfig, MarkerPolicy
 
@@ -94,11 +102,15 @@ class PolicyNode(Node):
         else:
             ckpt = args.get("ckpt")
             if not ckpt:
-                raise ValueError(f"policy {policy!r} needs policy_args.ckpt (a checkpoint from `cosim train`)")
+                raise ValueError(
+                    f"policy {policy!r} needs policy_args.ckpt (a checkpoint from `cosim train`)"
+                )
+            from policies.dvdp import inference_copy
             from policies.evaluate import load_checkpoint
 
-            self.model, self.model_cfg = load_checkpoint(ckpt)
-            self.model.eval()
+            model, self.model_cfg = load_checkpoint(ckpt)
+            # Folded BatchNorm + channels_last: same outputs, faster on CPU (never saved).
+            self.model = inference_copy(model.eval())
         self.request_id: int | None = None
         self.planned_for_request: tuple[int, int] | None = None
         self.odom_history: deque = deque(maxlen=200)
@@ -133,8 +145,12 @@ class PolicyNode(Node):
             if planned:
                 self.planned_for_request = wanted
                 self._last_replan = io.now
-        elif (self.policy == "expert" and status is not None and status.phase in ("approach", "final_alignment")
-              and io.now - self._last_replan >= self.replan_period_s - 1e-9):
+        elif (
+            self.policy == "expert"
+            and status is not None
+            and status.phase in ("approach", "final_alignment")
+            and io.now - self._last_replan >= self.replan_period_s - 1e-9
+        ):
             # The privileged expert closes the loop on the true pose: it re-plans from where the
             # robot really is, so wheel/EKF drift does not decide whether it docks.
             self._last_replan = io.now
@@ -182,8 +198,9 @@ class PolicyNode(Node):
         depth_m = None
         if depth is not None:
             depth_m = msgs.image_to_array(depth).astype(np.float32) / 1000.0
-        result = self.marker.step(stamp, msgs.image_to_array(color), K, np.asarray(info.d), self.T_base_camera,
-                                  odom, depth_m)
+        result = self.marker.step(
+            stamp, msgs.image_to_array(color), K, np.asarray(info.d), self.T_base_camera, odom, depth_m
+        )
         force = self.planned_for_request != wanted and result.dock_pose_odom is not None
         if result.plan_xy is not None:
             self._publish_plan(io, stamp, result.plan_xy, result.plan_yaw)
@@ -193,8 +210,12 @@ class PolicyNode(Node):
 
             cfg = self.marker.config
             dock_base = _relative(odom, result.dock_pose_odom)
-            xy, yaw = plan_vpg((0.0, 0.0, 0.0), dock_base, cfg.contact_offset_m,
-                               VpgParams(standoff_m=cfg.standoff_m, step_m=cfg.step_m, step_rad=cfg.step_rad))
+            xy, yaw = plan_vpg(
+                (0.0, 0.0, 0.0),
+                dock_base,
+                cfg.contact_offset_m,
+                VpgParams(standoff_m=cfg.standoff_m, step_m=cfg.step_m, step_rad=cfg.step_rad),
+            )
             self._publish_plan(io, stamp, xy, yaw)
             self.planned_for_request = wanted
         self._event(io, visible=bool(result.visible), failure=result.failure)
@@ -216,7 +237,7 @@ class PolicyNode(Node):
             "K": torch.from_numpy(np.asarray(info.k, dtype=np.float32).reshape(3, 3))[None],
             "T_base_camera": torch.from_numpy(self.T_base_camera.astype(np.float32))[None],
         }
-        with torch.no_grad():
+        with torch.inference_mode():
             out = self.model.predict(batch)
         xy = out["xy"][0].numpy().astype(np.float64)
         cs = out["cs"][0].numpy().astype(np.float64)
@@ -228,8 +249,14 @@ class PolicyNode(Node):
         return True
 
 
-def replan_from(dock_rel: tuple[float, float, float], contact_offset_m: float, params,
-                near_vdp_m: float = 0.3, corridor_m: float = 0.03, corridor_yaw: float = math.radians(10.0)):
+def replan_from(
+    dock_rel: tuple[float, float, float],
+    contact_offset_m: float,
+    params,
+    near_vdp_m: float = 0.3,
+    corridor_m: float = 0.03,
+    corridor_yaw: float = math.radians(10.0),
+):
     """A corrective re-plan from the robot's current pose, or None where re-planning would hurt.
 
     Far from the virtual docking point: the full VPG plan again. In the docking corridor, facing
@@ -263,7 +290,9 @@ def replan_from(dock_rel: tuple[float, float, float], contact_offset_m: float, p
     return None
 
 
-def _relative(ref: tuple[float, float, float], pose: tuple[float, float, float]) -> tuple[float, float, float]:
+def _relative(
+    ref: tuple[float, float, float], pose: tuple[float, float, float]
+) -> tuple[float, float, float]:
     dx, dy = pose[0] - ref[0], pose[1] - ref[1]
     c, s = math.cos(ref[2]), math.sin(ref[2])
     return (c * dx + s * dy, -s * dx + c * dy, math.remainder(pose[2] - ref[2], 2 * math.pi))
@@ -289,9 +318,13 @@ class ControllerNode(Node):
         Output("dock/status", msgs.DOCK_STATUS),
     ]
 
-    def __init__(self, contact_offset_m: float = DEFAULT_CONTACT_OFFSET_M,
-                 lidar_mount_xyz: list[float] | None = None, use_ekf: bool = True,
-                 docking: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        contact_offset_m: float = DEFAULT_CONTACT_OFFSET_M,
+        lidar_mount_xyz: list[float] | None = None,
+        use_ekf: bool = True,
+        docking: dict[str, Any] | None = None,
+    ):
         from policies.control.docking import DockingParams
 
         self.contact_offset_m = float(contact_offset_m)
@@ -402,15 +435,34 @@ class ControllerNode(Node):
             except (ValueError, AttributeError):
                 pass
         battery = io.latest("battery_state")
-        contact = None if battery is None else battery.power_supply_status == msgs.POWER_SUPPLY_STATUS_CHARGING
-        inputs = DockingInputs(pose=pose, velocity=velocity, obstacles_xy=obstacles, plan=plan, start=start,
-                               cancel=cancel, dock_visible=visible, contact=contact)
+        contact = (
+            None if battery is None else battery.power_supply_status == msgs.POWER_SUPPLY_STATUS_CHARGING
+        )
+        inputs = DockingInputs(
+            pose=pose,
+            velocity=velocity,
+            obstacles_xy=obstacles,
+            plan=plan,
+            start=start,
+            cancel=cancel,
+            dock_visible=visible,
+            contact=contact,
+        )
         (v, w), status = self.sm.update(io.now, inputs)
         io.publish("cmd_vel", msgs.twist(v, w))
-        io.publish("dock/status", msgs.make(
-            msgs.DOCK_STATUS, header=io.now, request_id=self.request_id or 0, phase=status.phase,
-            result_code="success" if status.phase == "docked" else (status.failure or ""),
-            message=status.detail[:200], retries=status.retries, plan_request=status.plan_request))
+        io.publish(
+            "dock/status",
+            msgs.make(
+                msgs.DOCK_STATUS,
+                header=io.now,
+                request_id=self.request_id or 0,
+                phase=status.phase,
+                result_code="success" if status.phase == "docked" else (status.failure or ""),
+                message=status.detail[:200],
+                retries=status.retries,
+                plan_request=status.plan_request,
+            ),
+        )
 
     def stop(self, io: NodeIO) -> None:
         # Zero velocity on every exit path; the base watchdog stops it anyway after 0.5 s.

@@ -87,7 +87,10 @@ def test_harsher_replaces_only_the_named_fault() -> None:
 def test_materialize_round_trips(tmp_path: Path) -> None:
     sc = harsher(ci_scenario("obstacle_on_path"), "obstacle", x_m=None, y_m=None, path_fraction=0.4)
     back = materialize(sc, tmp_path)
-    assert back.faults == tuple(dataclasses.replace(f, line=g.line) for f, g in zip(sc.faults, back.faults))
+    assert len(back.faults) == len(sc.faults)
+    assert back.faults == tuple(
+        dataclasses.replace(f, line=g.line) for f, g in zip(sc.faults, back.faults, strict=True)
+    )
     assert back.pass_ == sc.pass_ and back.robot == sc.robot and back.sensors == sc.sensors
 
 
@@ -127,8 +130,16 @@ def test_larger_pose_drift_fails(tmp_path: Path) -> None:
 def test_larger_odometry_drift_fails(tmp_path: Path) -> None:
     """5 % scale, 2 % left/right imbalance, 3x the random walk: the robot reaches the virtual
     docking point 4-5 cm off the axis, where the expert no longer re-plans, and misses the plates."""
-    sc = harsher(ci_scenario("odometry_drift"), "odometry", wheel_scale_error=0.05, wheel_scale_error_left=0.02,
-                 drift_xy_m_sqrt_s=0.005, drift_yaw_deg_sqrt_s=0.3, slip_rate_hz=0.3, slip_fraction=0.3)
+    sc = harsher(
+        ci_scenario("odometry_drift"),
+        "odometry",
+        wheel_scale_error=0.05,
+        wheel_scale_error_left=0.02,
+        drift_xy_m_sqrt_s=0.005,
+        drift_yaw_deg_sqrt_s=0.3,
+        slip_rate_hz=0.3,
+        slip_fraction=0.3,
+    )
     rep = run(sc, tmp_path)
     ep = only_episode(rep)
     assert not rep.passed and not ep.success and ep.collisions == 0
