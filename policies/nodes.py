@@ -9,6 +9,7 @@ real world that channel would be a motion-capture system or does not exist.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -430,10 +431,8 @@ class ControllerNode(Node):
                 plan = Plan(xy=xy, yaw=yaw, origin_odom=origin, plan_id=self.plan_id)
         visible = None
         for ev in io.take("dock/policy_event"):
-            try:
+            with contextlib.suppress(ValueError, AttributeError):
                 visible = bool(json.loads(ev.data).get("visible"))
-            except (ValueError, AttributeError):
-                pass
         battery = io.latest("battery_state")
         contact = (
             None if battery is None else battery.power_supply_status == msgs.POWER_SUPPLY_STATUS_CHARGING

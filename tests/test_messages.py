@@ -445,8 +445,13 @@ def test_livox_point_layout_with_extra_fields_is_read():
 
 @pytest.mark.parametrize(
     ("frame_id", "encoding", "shape", "dtype"),
-    [("camera_color_optical_frame", "rgb8", (48, 64, 3), np.uint8), ("c", "16UC1", (5, 7), np.uint16),
-     ("", "mono8", (3, 5), np.uint8), ("ab", "rgb8", (1, 1, 3), np.uint8), ("abc", "32FC1", (2, 3), np.float32)],
+    [
+        ("camera_color_optical_frame", "rgb8", (48, 64, 3), np.uint8),
+        ("c", "16UC1", (5, 7), np.uint16),
+        ("", "mono8", (3, 5), np.uint8),
+        ("ab", "rgb8", (1, 1, 3), np.uint8),
+        ("abc", "32FC1", (2, 3), np.float32),
+    ],
 )
 def test_fast_image_encoder_is_byte_identical_to_rosbags(frame_id, encoding, shape, dtype):
     arr = np.random.default_rng(1).integers(0, 255, shape).astype(dtype)

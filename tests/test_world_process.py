@@ -29,8 +29,11 @@ pass: {timeout_s: 6}
 def test_base_watchdog_stops_the_robot_half_a_second_after_cmd_vel_falls_silent(tmp_path):
     scen = tmp_path / "watchdog.yaml"
     scen.write_text(SCENARIO)
-    spec = NodeSpec(name="world", module="cosim.world_process",
-                    args=["--scenario", str(scen), "--participants", "", "--results", str(tmp_path / "r.jsonl")])
+    spec = NodeSpec(
+        name="world",
+        module="cosim.world_process",
+        args=["--scenario", str(scen), "--participants", "", "--results", str(tmp_path / "r.jsonl")],
+    )
     odom: list[tuple[float, float]] = []
     clock = {"t": 0.0}
     lock = threading.Lock()
@@ -46,7 +49,9 @@ def test_base_watchdog_stops_the_robot_half_a_second_after_cmd_vel_falls_silent(
             clock["t"] = msgs.stamp_s(msgs.decode(s.payload.to_bytes(), msgs.CLOCK).clock)
 
         subs = [tap.declare_subscriber("scout/odom", on_odom), tap.declare_subscriber("sim/clock", on_clock)]
-        pub = tap.declare_publisher("scout/cmd_vel", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        pub = tap.declare_publisher(
+            "scout/cmd_vel", congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
         deadline = time.monotonic() + 60
         while clock["t"] < 0.5 and time.monotonic() < deadline:  # world built and running
             time.sleep(0.02)
