@@ -299,7 +299,13 @@ class Launcher:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._lock:
-                missing = [n for n in names if n not in self.alive or not self.procs[n].heartbeat_seen]
+                missing = [
+                    n
+                    for n in names
+                    if n not in self.alive
+                    or not self.procs[n].heartbeat_seen
+                    or self.procs[n].popen.poll() is not None
+                ]
                 dead = [n for n in names if self.procs[n].reported and not self.procs[n].restart_pending]
                 details = [f.detail for f in self.failures if f.name in dead]
             if dead:

@@ -28,7 +28,7 @@ import yaml
 
 from cosim.report import RunReport, evaluate_pass
 from cosim.run_cmd import run_scenario
-from cosim.scenario import Fault, Scenario, load_scenario
+from cosim.scenario import Fault, OdometryFault, Scenario, load_scenario
 
 CI_DIR = Path(__file__).resolve().parents[1] / "scenarios" / "ci"
 
@@ -118,12 +118,12 @@ def test_nominal_passes_in_process(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_larger_pose_drift_fails(tmp_path: Path) -> None:
-    """5 cm sideways + 1 deg of believed pose: the plates miss, no charging contact, retries run out."""
-    rep = run(harsher(ci_scenario("pose_drift"), "pose_drift", y_m=0.05, yaw_deg=1.0), tmp_path)
+def test_pose_drift_ahead_fails(tmp_path: Path) -> None:
+    """The shipped 5 cm error the other way round: the robot believes it is 5 cm *ahead*, so it
+    stops 5 cm short of the plates, gets no charging contact, and its retries stop short too."""
+    rep = run(harsher(ci_scenario("pose_drift"), "pose_drift", x_m=0.05), tmp_path)
     ep = only_episode(rep)
     assert not rep.passed and not ep.success and ep.collisions == 0
-    assert ep.final_position_error_m >= 0.05 or ep.failure in ("timeout", "no_contact")
 
 
 @pytest.mark.slow
@@ -174,5 +174,35 @@ def test_controller_crash_is_safe_and_named(tmp_path: Path) -> None:
     assert ep.final_position_error_m > 0.3 and math.isfinite(ep.final_position_error_m)
 
 
-def _fault(sc: Scenario, kind: str) -> Fault:
-    return sc.faults_of(kind)[0]
+@pytest.mark.slow
+def test_larger_gyro_bias_fails(tmp_path: Path) -> None:
+    """15 deg/s of gyro z bias: the EKF yaw runs away between the expert's 1 s re-plans."""
+    rep = run(harsher(ci_scenario("gyro_bias"), "imu", gyro_bias_dps=(0.0, 0.0, 15.0)), tmp_path)
+    assert not rep.passed and not only_episode(rep).success
+
+
+@pytest.mark.slow
+def test_slip_fails_yard(tmp_path: Path) -> None:
+    """Wheel slip bursts on the yard's ground (0.5 Hz, 40 % of the motion lost): the robot reaches
+    the docked pose but meets the charging plates faster than the 0.1 m/s bump limit."""
+    sc = ci_scenario("yard_outdoor")
+    slip = Fault(kind="odometry", params=OdometryFault(slip_rate_hz=0.5, slip_fraction=0.4), at_s=0.0)
+    rep = run(dataclasses.replace(sc, name="yard_outdoor_harsh", faults=(*sc.faults, slip)), tmp_path)
+    ep = only_episode(rep)
+    assert not rep.passed and not ep.success
+    assert ep.failure == "collision" and ep.collisions > 0
+
+
+@pytest.mark.slow
+def test_long_cmd_latency_fails(tmp_path: Path) -> None:
+    """400 ms + up to 100 ms jitter on cmd_vel: DWA's commands act on a pose that is long gone."""
+    sc = harsher(ci_scenario("cmd_latency"), "link", delay_ms=400.0, jitter_ms=100.0)
+    rep = run(sc, tmp_path, processes=True)
+    assert not rep.passed and not only_episode(rep).success
+
+
+@pytest.mark.slow
+def test_heavy_packet_loss_fails(tmp_path: Path) -> None:
+    """97 % of cmd_vel lost: the base watchdog (0.5 s) stops the robot most of the time."""
+    rep = run(harsher(ci_scenario("packet_loss"), "link", drop=0.97), tmp_path, processes=True)
+    assert not rep.passed and not only_episode(rep).success

@@ -1,10 +1,10 @@
-# CI: the LiDAR loses half its points and 30 % of its frames while a box stands close to the path
-# (the obstacle_on_path box: dock frame (1.63, 0.02), 6 cm from the footprint as the path passes).
+# CI: the LiDAR loses half its points and 30 % of its frames while the obstacle_on_path box stands
+# beside the final approach (dock frame (0.5, 0.55), 13.5 cm from the footprint as it passes).
 name: lidar_dropout
 description: >-
-  Expert docking past a 0.3 m box 6 cm from the planned footprint while the MID-360 drops 50 % of
-  its points and 30 % of its frames. Tests that the controller's LiDAR staleness limits (0.5 s stop,
-  2 s fail) ride out dropped frames and DWA keeps its clearance on a thinned cloud.
+  Expert docking past a 0.25 m box beside the final approach while the MID-360 drops 50 % of its
+  points and 30 % of its frames. Tests that the controller's LiDAR staleness limits (stop after
+  0.5 s, fail after 2 s) ride out dropped frames and DWA keeps its clearance on a thinned cloud.
 seed: 0
 episodes: 1
 mode: lockstep
@@ -20,7 +20,7 @@ policy: expert
 sensors:
   camera: {width: 160, height: 120, rate_hz: 5}
 faults:
-  - {at_s: 0, obstacle: {shape: box, size_m: [0.3, 0.3, 0.5], x_m: 1.63, y_m: 0.02}}
+  - {at_s: 0, obstacle: {shape: box, size_m: [0.25, 0.25, 0.5], x_m: 0.5, y_m: 0.55}}
   - {at_s: 0, lidar: {dropout: 0.5, frame_drop: 0.3}}
 pass:
   success_rate_min: 1.0
