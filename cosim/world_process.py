@@ -34,6 +34,8 @@ START_DELAY_S = 0.3  # docking request this long after an episode begins (sensor
 SETTLE_S = 0.5  # after docked/failed, keep simulating this long before scoring
 TRACE_PERIOD_S = 0.1
 ORACLE_PERIOD_S = 0.1
+MISSION_RETRY_S = 1.0  # docking server idle this long after a request: ask again
+MISSION_MAX_RETRIES = 3
 
 
 @dataclass
@@ -174,6 +176,8 @@ class WorldNode(Node):
         self._next_trace = 0.0
         self._next_oracle = 0.0
         self.start_pose = (0.0, 0.0, 0.0)
+        self._start_sent_at = 0.0
+        self._mission_retries = 0
 
     # --- episodes ---
 
@@ -332,12 +336,21 @@ class WorldNode(Node):
                 )
         if not self.started and t_ep >= START_DELAY_S - 1e-9:
             self.started = True
-            io.publish(
-                "dock/start",
-                msgs.make(
-                    msgs.DOCK_COMMAND, header=io.now, command="start", request_id=self.episode.index + 1
-                ),
-            )
+            self._send_start(io, self.episode.index + 1)
+        elif (
+            self.started
+            and self.end_at is None
+            and self.last_status is not None
+            and self.last_status.phase == "idle"
+            and io.now - self._start_sent_at >= MISSION_RETRY_S - 1e-9
+            and self._mission_retries < MISSION_MAX_RETRIES
+        ):
+            # The docking server came back without the goal (e.g. a restarted controller): the
+            # mission layer asks again, as a Nav2 client re-sends an aborted action goal.
+            self._mission_retries += 1
+            rid = self.episode.index + 1 + 1000 * self._mission_retries
+            self.events.append({"t_s": round(t_ep, 3), "kind": "mission", "phase": "retry", "request_id": rid})
+            self._send_start(io, rid)
         w.step(self.tick_dt_s)
         self._publish_state(io, t_ep)
         if self.end_at is None and t_ep >= self.episode.timeout_s:
@@ -432,6 +445,13 @@ class WorldNode(Node):
                 if (ox, oy, oyaw) != (0.0, 0.0, 0.0):
                     rel = to_robot_frame(rel, (ox, oy, oyaw))
             io.publish("oracle/dock_pose", msgs.pose_stamped(now, *rel, frame_id="base_link"))
+
+    def _send_start(self, io: NodeIO, request_id: int) -> None:
+        self._start_sent_at = io.now
+        io.publish(
+            "dock/start",
+            msgs.make(msgs.DOCK_COMMAND, header=io.now, command="start", request_id=request_id),
+        )
 
     def stop(self, io: NodeIO) -> None:
         if self.world is not None:

@@ -89,8 +89,12 @@ class MarkerConfig:
     depth_min_valid_frac: float = 0.3
     filter_coef: float = 0.3
     filter_timeout_s: float = 1.0
-    replan_shift_m: float = 0.03
-    replan_yaw_rad: float = math.radians(2.0)
+    # Re-plan only on a real change of the filtered dock pose, and not more often than every
+    # `replan_min_interval_s`: every re-plan restarts the plan's segments (turns included), and
+    # a re-plan per frame kept the robot turning on the spot.
+    replan_shift_m: float = 0.08
+    replan_yaw_rad: float = math.radians(4.0)
+    replan_min_interval_s: float = 2.0
     freeze_distance_m: float = 1.0
     standoff_m: float = 0.6
     step_m: float = 0.02
@@ -305,11 +309,13 @@ class MarkerPolicy:
         self.filter = PoseFilter(self.config.filter_coef, self.config.filter_timeout_s)
         self._planned_for: tuple[float, float, float] | None = None
         self._dock_odom: tuple[float, float, float] | None = None
+        self._planned_at: float | None = None
 
     def reset(self) -> None:
         self.filter = PoseFilter(self.config.filter_coef, self.config.filter_timeout_s)
         self._planned_for = None
         self._dock_odom = None
+        self._planned_at = None
 
     def step(
         self,
@@ -339,8 +345,10 @@ class MarkerPolicy:
             > cfg.replan_yaw_rad
         )
         xy = yaw = None
-        if det is not None and changed and not near:
+        recent = self._planned_at is not None and now - self._planned_at < cfg.replan_min_interval_s
+        if det is not None and changed and not near and not (recent and self._planned_for is not None):
             params = VpgParams(standoff_m=cfg.standoff_m, step_m=cfg.step_m, step_rad=cfg.step_rad)
             xy, yaw = plan_vpg((0.0, 0.0, 0.0), dock_base, cfg.contact_offset_m, params)
             self._planned_for = self._dock_odom
+            self._planned_at = now
         return MarkerStep(xy, yaw, self._dock_odom, det is not None, fail.value if fail else None, det)

@@ -156,18 +156,21 @@ def test_blocking_obstacle_fails(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_controller_crash_is_safe_and_named(tmp_path: Path) -> None:
-    """The stack does not recover from a controller restart (the restarted controller never sees
-    the start request again), so what must hold is safety and diagnosis: the base stops on its
-    watchdog, nothing is hit, and the report names the dead node."""
+def test_controller_crash_without_restart_fails_safely_and_named(tmp_path: Path) -> None:
+    """The shipped case restarts the controller and docks; killed for good, the run must fail, say
+    why (node_died:controller), hit nothing, and the base must stop on its watchdog."""
+    import dataclasses
+
     sc = ci_scenario("controller_crash")
+    kill = sc.faults_of("node")[0]
+    no_restart = dataclasses.replace(kill, params=dataclasses.replace(kill.params, restart=False))
+    sc = dataclasses.replace(sc, faults=(no_restart,), pass_=dataclasses.replace(sc.pass_, timeout_s=12.0))
     rep = run(sc, tmp_path, processes=True)
     ep = only_episode(rep)
-    assert rep.passed  # the shipped criteria (success_rate_min 0) accept a failed episode...
-    assert not ep.success and ep.failure == "node_died:controller"  # ...that says why
+    assert not rep.passed
+    assert not ep.success and ep.failure == "node_died:controller"
     assert ep.collisions == 0
-    kill_at = sc.faults_of("node")[0].at_s
-    assert ep.sim_time_s >= kill_at
+    assert ep.sim_time_s >= kill.at_s
     # With the controller gone the base stops within its 0.5 s watchdog: the robot covers far
     # less ground than the path to the dock (about 1.7 m) over the rest of the episode.
     assert ep.path_length_m < 1.0, ep.path_length_m

@@ -286,7 +286,8 @@ class DockingStateMachine:
         if elapsed > timeout:
             self._fail(now, Failure.TIMEOUT, f"{self.phase.value} exceeded {timeout:.0f} s", pose)
             return 0.0, 0.0
-        if inp.dock_visible is False:
+        # The camera loses the tag in the last decimetres (too close): only the approach needs it.
+        if inp.dock_visible is False and self.phase == Phase.APPROACH:
             self._lost_since = now if self._lost_since is None else self._lost_since
             if now - self._lost_since > p.lost_dock_s:
                 why = f" ({inp.policy_failure})" if inp.policy_failure else ""

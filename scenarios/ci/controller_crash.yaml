@@ -1,21 +1,13 @@
 # CI: the controller process is SIGKILLed 4 s into the approach and restarted by the launcher.
-#
-# The current stack cannot recover (measured, see docs/ci_suite.md): the restarted controller
-# starts idle and never sees the docking start request again (the world publishes
-# scout/dock/start once, 0.3 s into the episode; ControllerNode only starts on a new request_id),
-# so the robot stays where the base watchdog stopped it (0.5 s after the last cmd_vel) until the
-# timeout. The pass format has no way to say "must fail safely with node_died:controller", so the
-# suite case accepts a failed episode (success_rate_min: 0) and only proves that the run with a
-# kill and a restart completes and is scored; tests/test_ci_harsh.py
-# (test_controller_crash_is_safe_and_named) asserts what must hold: failure
-# node_died:controller, no collision, the base stopped (path length well short of the dock).
-# The recovery this should reach is known_failing/controller_crash_recovery.yaml.
+# The base stops on its 0.5 s watchdog; the restarted controller comes up idle (a fresh docking
+# server without the goal), the mission layer (world) sees the idle status and re-sends the
+# docking request (as a Nav2 client re-sends an aborted goal), and docking completes.
+# Harsher version (tests/test_ci_harsh.py): the same kill without a restart fails with
+# node_died:controller, safely (no collision, base stopped).
 name: controller_crash
 description: >-
-  Controller killed (SIGKILL) 4 s into an expert approach and restarted 0.5 s later. The stack
-  does not resume docking after the restart, so this case passes on a safe, diagnosed failure:
-  the report must name node_died:controller, with no collision (checked by
-  tests/test_ci_harsh.py; success_rate_min is 0 because the pass format cannot express it).
+  Controller killed (SIGKILL) 4 s into an expert approach and restarted 0.5 s later; the mission
+  re-requests docking and the robot must still dock.
 seed: 0
 episodes: 1
 mode: lockstep
@@ -33,7 +25,7 @@ sensors:
 faults:
   - {at_s: 4.0, node: {kill: controller, restart: true, restart_delay_s: 0.5}}
 pass:
-  success_rate_min: 0.0
+  success_rate_min: 1.0
   final_position_error_m: 0.05
   final_heading_error_deg: 5
-  timeout_s: 12
+  timeout_s: 40

@@ -1,4 +1,4 @@
-# Known failing (measured 2026-xx on the stack of commit f431c94, see docs/ci_suite.md): the
+# Known failing (measured on the stack of commit f431c94 plus the working tree at the time, see docs/ci_suite.md): the
 # `marker` policy does not dock even without any fault, so no camera-fault scenario can pass yet.
 # marker_nominal.yaml (this folder, no faults) from 1.79 m, bearing ~7 deg, heading ~5 deg:
 #   480x360 @ 10 Hz: timeout after 40 s, 181 plans, stuck 1.1-1.2 m from the dock mouth
