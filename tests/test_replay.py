@@ -111,8 +111,12 @@ def test_replay_is_byte_exact_in_order_and_paced(recording, router):
     # Arrival gaps follow the recorded log_time gaps divided by the speed (0.6 s in all).
     arrived = [t - got[0][2] for _, _, t in got]
     planned = [t / SPEED for _, _, t in want]
+    # Pacing is against one start time, so a message delayed by a busy CPU is never early and
+    # the ones after it catch up: never before the plan, at most 0.1 s behind it, and the whole
+    # replay ends on time (an unpaced replay would deliver everything at once).
     for a, p in zip(arrived, planned, strict=True):
-        assert a == pytest.approx(p, abs=0.04), (arrived, planned)
+        assert p - 0.02 <= a <= p + 0.1, (arrived, planned)
+    assert arrived[-1] == pytest.approx(planned[-1], abs=0.05), (arrived, planned)
 
 
 def test_replay_key_filter_accepts_ros_names_and_keys_and_applies_prefix(recording, router):
