@@ -209,3 +209,31 @@ def test_heavy_packet_loss_fails(tmp_path: Path) -> None:
     """97 % of cmd_vel lost: the base watchdog (0.5 s) stops the robot most of the time."""
     rep = run(harsher(ci_scenario("packet_loss"), "link", drop=0.97), tmp_path, processes=True)
     assert not rep.passed and not only_episode(rep).success
+
+
+# ---- camera faults under the marker (AprilTag) baseline ---------------------------------------
+
+
+@pytest.mark.slow
+def test_darker_room_fails_low_light(tmp_path: Path) -> None:
+    """At 2 % of the scene's light the tag is no longer found: no plan, or the dock is lost."""
+    rep = run(harsher(ci_scenario("low_light"), "lighting", intensity=0.02), tmp_path, processes=True)
+    assert not rep.passed and not only_episode(rep).success
+
+
+@pytest.mark.slow
+def test_full_tint_with_heavy_dropout_fails_ir_interference(tmp_path: Path) -> None:
+    """Full infrared tint plus 60 % depth dropouts: detection and the depth refinement degrade."""
+    sc = harsher(ci_scenario("ir_interference"), "lighting", ir_tint=1.0)
+    sc = harsher(sc, "depth", dropout=0.6)
+    rep = run(sc, tmp_path, processes=True)
+    assert not rep.passed and not only_episode(rep).success
+
+
+@pytest.mark.slow
+def test_stronger_depth_noise_fails_depth_noise(tmp_path: Path) -> None:
+    """Depth noise x3 with 5 % dropouts: measured 4.7 cm off the dock axis, one plate open."""
+    rep = run(
+        harsher(ci_scenario("depth_noise"), "depth", noise_scale=3.0, dropout=0.05), tmp_path, processes=True
+    )
+    assert not rep.passed and not only_episode(rep).success
