@@ -1,15 +1,9 @@
-# Known failing (measured on the stack of commit f431c94 plus the working tree at the time, see docs/ci_suite.md): the
-# `marker` policy does not dock even without any fault, so no camera-fault scenario can pass yet.
-# marker_nominal.yaml (this folder, no faults) from 1.79 m, bearing ~7 deg, heading ~5 deg:
-#   480x360 @ 10 Hz: timeout after 40 s, 181 plans, stuck 1.1-1.2 m from the dock mouth
-#     (re-plans whenever the filtered tag pose moves > 3 cm / 2 deg; each re-plan restarts the
-#     tracking), then final_alignment -> lost_dock ("dock not seen for 3 s"), final error 0.82 m;
-#   424x240 @ 10 Hz: timeout, 300 plans, robot moved 0.45 m in 40 s;
-#   320x240: tag (16 px) never detected, no_plan after 10 s;
-#   480x360 with policy_args {freeze_distance_m: 3.0} (one plan): reaches 4 cm short of the docked
-#     pose with 6 deg heading error, then lost_dock in final_alignment (the tag leaves the
-#     D455's view in the last decimetres), twice, failed lost_dock.
-# Move it to scenarios/ci/ once marker_nominal passes.
+# Known failing (measured): the occluder stands in the docking corridor, 0.4 m in front of the
+# dock; the LiDAR sees it and the DWA refuses to drive through it (final_alignment timeout, then
+# back-off), with covers 0.25 (lost_dock, 45 deg off) and with covers 0.12 (timeout, 0.68 m short).
+# An occluder that hides the tag from the start view but leaves the corridor free needs the
+# occlusion fault to place it off the corridor (cosim/faults.py), or a policy that re-detects
+# after passing it. Not in CI until then.
 name: occluded_dock
 description: >-
   Marker docking with the left 25 % of the dock face hidden by an occluder 0.4 m in front of it
