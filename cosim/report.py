@@ -363,7 +363,14 @@ def plot_episode(path: Path, trace: EpisodeTrace, result: EpisodeResult | None =
                 ax.plot(p[:, 0], p[:, 1], "--", color="tab:blue", lw=1.2, label="planned" if i == 0 else None)
         if trace.executed is not None and len(trace.executed):
             e = np.asarray(trace.executed, dtype=float)
-            ax.plot(e[:, 0], e[:, 1], "-", color="tab:orange", lw=1.2, label="wheel odometry (from the true start)")
+            ax.plot(
+                e[:, 0],
+                e[:, 1],
+                "-",
+                color="tab:orange",
+                lw=1.2,
+                label="wheel odometry (from the true start)",
+            )
         gt = np.asarray(trace.ground_truth, dtype=float)
         if len(gt):
             ax.plot(gt[:, 0], gt[:, 1], "-", color="tab:green", lw=2.0, label="ground truth")

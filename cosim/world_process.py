@@ -349,7 +349,9 @@ class WorldNode(Node):
             # mission layer asks again, as a Nav2 client re-sends an aborted action goal.
             self._mission_retries += 1
             rid = self.episode.index + 1 + 1000 * self._mission_retries
-            self.events.append({"t_s": round(t_ep, 3), "kind": "mission", "phase": "retry", "request_id": rid})
+            self.events.append(
+                {"t_s": round(t_ep, 3), "kind": "mission", "phase": "retry", "request_id": rid}
+            )
             self._send_start(io, rid)
         w.step(self.tick_dt_s)
         self._publish_state(io, t_ep)
