@@ -172,8 +172,8 @@ def cmd_eval(argv: list[str]) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="cosim",
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Sim-to-real co-simulation harness for visual docking (SCOUT Mini, D455, MID-360, DVDP).",
+        epilog="Exit status: 0 pass, 1 criteria not met, 2 bad input. Docs: README.md and docs/.",
     )
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging and node logs on stderr")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
