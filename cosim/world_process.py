@@ -205,17 +205,7 @@ class WorldNode(Node):
             "docked_pose": list(self.world.build.docked_pose()),
             "t0": io.now,
         }
-        io.publish(
-            "/sim/episode",
-            msgs.make(
-                msgs.EPISODE_CONTROL,
-                header=io.now,
-                command="begin",
-                episode=spec.index,
-                seed=spec.seed,
-                config_json=json.dumps(desc),
-            ),
-        )
+        self._publish_episode(io, "begin", spec, desc)
         log.info(
             "episode %d: scene %s seed %d start %s",
             spec.index,
@@ -276,16 +266,8 @@ class WorldNode(Node):
             "room": list(w.build.room),
         }
         self.results.append(result)
-        io.publish(
-            "/sim/episode",
-            msgs.make(
-                msgs.EPISODE_CONTROL,
-                header=io.now,
-                command="end",
-                episode=spec.index,
-                seed=spec.seed,
-                config_json=json.dumps({k: v for k, v in result.items() if k not in ("trace", "plans")}),
-            ),
+        self._publish_episode(
+            io, "end", spec, {k: v for k, v in result.items() if k not in ("trace", "plans")}
         )
         log.info(
             "episode %d done: success=%s failure=%s err=%.3f m %.1f deg",
@@ -447,6 +429,20 @@ class WorldNode(Node):
                 if (ox, oy, oyaw) != (0.0, 0.0, 0.0):
                     rel = to_robot_frame(rel, (ox, oy, oyaw))
             io.publish("oracle/dock_pose", msgs.pose_stamped(now, *rel, frame_id="base_link"))
+
+    def _publish_episode(self, io: NodeIO, command: str, spec: EpisodeSpec, payload: dict[str, Any]) -> None:
+        """``sim/episode`` begin/end: the episode as JSON text (never pickle)."""
+        io.publish(
+            "/sim/episode",
+            msgs.make(
+                msgs.EPISODE_CONTROL,
+                header=io.now,
+                command=command,
+                episode=spec.index,
+                seed=spec.seed,
+                config_json=json.dumps(payload),
+            ),
+        )
 
     def _send_start(self, io: NodeIO, request_id: int) -> None:
         self._start_sent_at = io.now
