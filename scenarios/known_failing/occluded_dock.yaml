@@ -4,6 +4,9 @@
 # An occluder that hides the tag from the start view but leaves the corridor free needs the
 # occlusion fault to place it off the corridor (cosim/faults.py), or a policy that re-detects
 # after passing it. Not in CI until then.
+# Also tried off the corridor (start bearing 25-35 deg, occluder 1.1 m out along the camera's
+# ray, left or right): lost_dock - turning toward the virtual point takes the tag out of view
+# for more than 3 s, the marker baseline's wide-bearing limit.
 name: occluded_dock
 description: >-
   Marker docking with the left 25 % of the dock face hidden by an occluder 0.4 m in front of it
