@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from dvdp_tiny import TINY, one_torch_thread  # noqa: F401 (autouse fixture)
 
 from policies.dvdp import build_model, get_config, synthetic_batch
 from policies.dvdp.export import SplitOnnxPolicy, export_onnx_split
@@ -24,32 +25,6 @@ from policies.dvdp.modeling_dvdp import (
     generate_pair,
     inference_copy,
 )
-
-TINY = dict(
-    input_size=64,
-    dla_channels=(4, 8, 16, 16, 32, 32),
-    fap_dim=64,
-    z_dim=64,
-    depth_stride=8,
-    fps_points=48,
-    sa_npoints=(24, 12),
-    sa_nsamples=(8, 8),
-    sa_mlps=((16, 16), (32, 32)),
-    d_model=32,
-    score_hidden=16,
-    dec_layers=2,
-    dec_heads=2,
-    dec_ff=64,
-    num_points=8,
-)
-
-
-@pytest.fixture(autouse=True)
-def _threads():
-    prev = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(prev)
 
 
 def _tiny(**kw):
