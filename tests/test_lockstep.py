@@ -39,35 +39,39 @@ def run_three_processes(tmp_path, seed: int) -> dict[str, list[bytes]]:
 
         sub = tap.declare_subscriber("**", on_sample)
         launcher.wait_alive(30)
-        master = Launcher(
-            [
-                NodeSpec(
-                    name="source",
-                    module="cosim.clock",
-                    args=[
-                        "--master",
-                        "bridge.demo_nodes:DemoSource",
-                        "--participants",
-                        "relay_a,relay_b",
-                        "--ticks",
-                        str(TICKS),
-                        "--dt",
-                        "0.01",
-                        "--report",
-                        str(report),
-                    ],
-                )
+        master_spec = NodeSpec(
+            name="source",
+            module="cosim.clock",
+            args=[
+                "--master",
+                "bridge.demo_nodes:DemoSource",
+                "--participants",
+                "relay_a,relay_b",
+                "--ticks",
+                str(TICKS),
+                "--dt",
+                "0.01",
+                "--report",
+                str(report),
             ],
-            seed=seed,
-            echo_logs=False,
         )
-        # The master joins the same router as the relays.
-        master.endpoint = launcher.endpoint
-        master.session = launcher.session
-        master._spawn(master.specs[0])
-        proc = master.procs["source"].popen
-        assert proc.wait(timeout=60) == 0
-        time.sleep(0.3)  # the tap is a passive observer; let its last samples land
+        # The master joins the relays' router; its own launcher cleans it up on every exit path.
+        with Launcher([master_spec], seed=seed, echo_logs=False, router=launcher.endpoint) as master:
+            assert master.procs["source"].popen.wait(timeout=60) == 0
+        # The tap is a passive observer: wait (bounded) until its last samples have landed.
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            with lock:
+                # relay_a steps every 2 ticks, relay_b every 3 (periods 0.02 / 0.03 s at dt 0.01 s)
+                want = {
+                    "sim/clock": TICKS,
+                    "scout/demo/source": TICKS,
+                    "scout/demo/relay_a": -(-TICKS // 2),
+                    "scout/demo/relay_b": -(-TICKS // 3),
+                }
+                if all(len(log[k]) >= n for k, n in want.items()):
+                    break
+            time.sleep(0.01)
         sub.undeclare()
         tap.close()
     assert json.loads(report.read_text())["ticks"] == TICKS
