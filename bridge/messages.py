@@ -510,19 +510,15 @@ def _validate_camera_info(msg: Any) -> None:
         raise MessageError(CAMERA_INFO, "non-positive focal length or size")
 
 
+def _pose_values(p: Any) -> tuple[float, ...]:
+    """The seven numbers of a geometry_msgs/Pose (position, orientation quaternion)."""
+    o = p.orientation
+    return (p.position.x, p.position.y, p.position.z, o.x, o.y, o.z, o.w)
+
+
 def _validate_odometry(msg: Any) -> None:
     p, t = msg.pose.pose, msg.twist.twist
-    _finite(
-        ODOMETRY,
-        "pose",
-        p.position.x,
-        p.position.y,
-        p.position.z,
-        p.orientation.x,
-        p.orientation.y,
-        p.orientation.z,
-        p.orientation.w,
-    )
+    _finite(ODOMETRY, "pose", *_pose_values(p))
     _finite(ODOMETRY, "twist", t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z)
 
 
@@ -549,33 +545,13 @@ def _validate_imu(msg: Any) -> None:
 
 def _validate_path(msg: Any) -> None:
     for i, ps in enumerate(msg.poses):
-        p = ps.pose
-        values = (
-            p.position.x,
-            p.position.y,
-            p.position.z,
-            p.orientation.x,
-            p.orientation.y,
-            p.orientation.z,
-            p.orientation.w,
-        )
-        if not all(math.isfinite(v) for v in values):
+        if not all(math.isfinite(v) for v in _pose_values(ps.pose)):
             raise MessageError(PATH, f"non-finite pose {i}")
 
 
 def _validate_pose_stamped(msg: Any) -> None:
     p = msg.pose
-    _finite(
-        POSE_STAMPED,
-        "pose",
-        p.position.x,
-        p.position.y,
-        p.position.z,
-        p.orientation.x,
-        p.orientation.y,
-        p.orientation.z,
-        p.orientation.w,
-    )
+    _finite(POSE_STAMPED, "pose", *_pose_values(p))
 
 
 def _validate_sim_state(msg: Any) -> None:

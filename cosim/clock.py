@@ -204,14 +204,57 @@ class LockstepMaster:
         self.now = round(self.tick_index * self.dt, 9)
 
 
+class ParticipantsMissing(RuntimeError):
+    pass
+
+
+@contextlib.contextmanager
+def master_process(
+    node,
+    *,
+    connect,
+    prefix: str,
+    participants: list[str],
+    dt: float,
+    deadline_s: float,
+    namespace: str,
+    seed: int,
+    lockstep: bool = True,
+    realtime: bool = False,
+    alive_timeout_s: float = 60.0,
+):
+    """The Zenoh side of a master process: session, runtime, barrier, presence, cleanup on every exit.
+
+    Yields ``(master, stop)``; raises :class:`ParticipantsMissing` naming who never came up.
+    """
+    from bridge.process import ProcessPresence, StopFlag
+    from bridge.transport import ZenohTransport
+
+    stop = StopFlag()
+    stop.install_signal_handlers()
+    transport = ZenohTransport.open(connect, prefix=prefix)
+    runtime = NodeRuntime(node, transport, namespace=namespace, seed=seed, lockstep=lockstep)
+    barrier = ZenohBarrier(transport.session, prefix, participants, deadline_s=deadline_s)
+    presence = ProcessPresence(transport, node.name)
+    try:
+        missing = barrier.wait_alive(alive_timeout_s)
+        if missing:
+            raise ParticipantsMissing(f"participants never came up: {missing}")
+        yield LockstepMaster(runtime, barrier, dt, realtime=realtime), stop
+    finally:
+        runtime.shutdown()
+        barrier.close()
+        presence.close()
+        transport.close()
+
+
 def run_master_process(argv: list[str] | None = None) -> int:
     """A bare master over Zenoh for tests and benchmarks: ``python -m cosim.clock --master ...``."""
     import argparse
     import json
     import sys
 
-    from bridge.process import ProcessPresence, StopFlag, load_node_class
-    from bridge.transport import ZenohTransport
+    from bridge.process import load_node_class
 
     parser = argparse.ArgumentParser(description="Lockstep master running a demo/master node over Zenoh.")
     parser.add_argument("--master", required=True, help="package.module:ClassName of the master node")
@@ -228,35 +271,35 @@ def run_master_process(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level="INFO", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     node = load_node_class(args.master)(**json.loads(args.params))
-    stop = StopFlag()
-    stop.install_signal_handlers()
-    transport = ZenohTransport.open(args.connect, prefix=args.prefix)
-    runtime = NodeRuntime(node, transport, namespace=args.namespace, seed=args.seed, lockstep=True)
     participants = [p for p in args.participants.split(",") if p]
-    barrier = ZenohBarrier(transport.session, args.prefix, participants, deadline_s=args.deadline_s)
-    presence = ProcessPresence(transport, node.name)
-    missing = barrier.wait_alive(30.0)
-    if missing:
-        log.error("participants never came up: %s", missing)
+    try:
+        with master_process(
+            node,
+            connect=args.connect,
+            prefix=args.prefix,
+            participants=participants,
+            dt=args.dt,
+            deadline_s=args.deadline_s,
+            namespace=args.namespace,
+            seed=args.seed,
+            alive_timeout_s=30.0,
+        ) as (master, stop):
+            t0 = time.perf_counter()
+            while master.tick_index < args.ticks and not stop.event.is_set():
+                master.step()
+            wall = time.perf_counter() - t0
+            summary = {
+                "ticks": master.tick_index,
+                "wall_s": wall,
+                "ticks_per_s": master.tick_index / wall if wall else 0.0,
+                "missed": dict(master.barrier.stats.missed),
+            }
+    except ParticipantsMissing as err:
+        log.error("%s", err)
         return 1
-    master = LockstepMaster(runtime, barrier, args.dt)
-    t0 = time.perf_counter()
-    while master.tick_index < args.ticks and not stop.event.is_set():
-        master.step()
-    wall = time.perf_counter() - t0
-    summary = {
-        "ticks": master.tick_index,
-        "wall_s": wall,
-        "ticks_per_s": master.tick_index / wall if wall else 0.0,
-        "missed": dict(barrier.stats.missed),
-    }
     if args.report:
         with open(args.report, "w") as f:
             json.dump(summary, f)
-    runtime.shutdown()
-    barrier.close()
-    presence.close()
-    transport.close()
     return 0
 
 

@@ -461,10 +461,7 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
     import sys
 
-    from bridge.node import NodeRuntime
-    from bridge.process import ProcessPresence, StopFlag
-    from bridge.transport import ZenohTransport
-    from cosim.clock import LockstepMaster, ZenohBarrier
+    from cosim.clock import ParticipantsMissing, master_process
     from cosim.scenario import ScenarioError, load_scenario
 
     parser = argparse.ArgumentParser(description="The world process (lockstep master) of a cosim run.")
@@ -487,39 +484,34 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     specs = [EpisodeSpec.from_scenario(scenario, i) for i in range(args.first_episode, scenario.episodes)]
     node = WorldNode(specs, faults=scenario.faults)
-    stop = StopFlag()
-    stop.install_signal_handlers()
-    transport = ZenohTransport.open(args.connect, prefix=args.prefix)
-    runtime = NodeRuntime(
-        node,
-        transport,
-        namespace=scenario.robot.namespace,
-        seed=scenario.seed,
-        lockstep=scenario.mode == "lockstep",
-    )
     participants = [p for p in args.participants.split(",") if p]
-    barrier = ZenohBarrier(transport.session, args.prefix, participants, deadline_s=args.deadline_s)
-    presence = ProcessPresence(transport, node.name)
-    missing = barrier.wait_alive(60.0)
-    if missing:
-        log.error("participants never came up: %s", missing)
+    try:
+        with master_process(
+            node,
+            connect=args.connect,
+            prefix=args.prefix,
+            participants=participants,
+            dt=TICK_DT_S,
+            deadline_s=args.deadline_s,
+            namespace=scenario.robot.namespace,
+            seed=scenario.seed,
+            lockstep=scenario.mode == "lockstep",
+            realtime=scenario.mode == "realtime",
+        ) as (master, stop):
+            written = 0
+            wall0 = time.perf_counter()
+            with open(args.results, "a") as out:
+                while not node.finished and not stop.event.is_set():
+                    master.step()
+                    while written < len(node.results):
+                        node.results[written]["wall_time_s"] = time.perf_counter() - wall0
+                        out.write(json.dumps(node.results[written]) + "\n")
+                        out.flush()
+                        written += 1
+                        wall0 = time.perf_counter()
+    except ParticipantsMissing as err:
+        log.error("%s", err)
         return 1
-    master = LockstepMaster(runtime, barrier, TICK_DT_S, realtime=scenario.mode == "realtime")
-    written = 0
-    wall0 = time.perf_counter()
-    with open(args.results, "a") as out:
-        while not node.finished and not stop.event.is_set():
-            master.step()
-            while written < len(node.results):
-                node.results[written]["wall_time_s"] = time.perf_counter() - wall0
-                out.write(json.dumps(node.results[written]) + "\n")
-                out.flush()
-                written += 1
-                wall0 = time.perf_counter()
-    runtime.shutdown()
-    barrier.close()
-    presence.close()
-    transport.close()
     return 0
 
 
