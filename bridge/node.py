@@ -157,6 +157,7 @@ class NodeRuntime:
         self._next_due = -math.inf
         self._started = False
         self.step_wall_s = 0.0
+        self._ticks_handled = 0
 
     def key(self, name: str) -> str:
         return resolve_key(name, self.namespace, self.transport.prefix)
@@ -272,7 +273,12 @@ class NodeRuntime:
         self, tick: int, now: float, expected: dict[str, int], publish_tag: int
     ) -> dict[str, int]:
         """Lockstep: wait for tick's inputs, reveal tags <= tick, step if due, return published counts."""
-        short = self.wait_for(tick, expected)
+        # A participant that joins a running co-simulation (a restarted node) subscribed after the
+        # messages its first tick counts were published: it cannot receive them, so waiting for
+        # them would only stall the barrier. From its second tick on it waits as everyone does.
+        joining_late = self._ticks_handled == 0 and tick > 0
+        short = [] if joining_late else self.wait_for(tick, expected)
+        self._ticks_handled += 1
         if short:
             self.log.error("tick %d: inputs never arrived on %s; stepping without them", tick, short)
         self.io.now = now
