@@ -366,6 +366,8 @@ class WorldFaults:
         self._bodies = self._find_bodies()
         self._slot: dict[int, str] = {}
         self._placed: dict[int, dict[str, Any]] = {}
+        self.footprints: list[dict[str, Any]] = []
+        """Every obstacle/occluder this episode placed, where it was placed (the report's plot)."""
         for k, (idx, f) in enumerate(self._items):
             p = f.params
             if f.kind == "odometry":
@@ -730,6 +732,17 @@ class WorldFaults:
             self._slot[k] = slot
             free_at[slot] = f.end_s
 
+    def _footprint(
+        self, kind: str, shape: str, half: Sequence[float], x: float, y: float, yaw: float, t: float
+    ) -> None:
+        fp: dict[str, Any] = {"kind": kind, "center": [float(x), float(y)], "at_s": float(t)}
+        if shape == "cylinder":
+            fp["radius"] = float(half[0])
+        else:
+            fp["size"] = [2.0 * float(half[0]), 2.0 * float(half[1])]
+            fp["yaw"] = float(yaw)
+        self.footprints.append(fp)
+
     def _set_body(
         self, name: str, shape: str, half: Sequence[float], x: float, y: float, z: float, yaw: float
     ) -> None:
@@ -803,6 +816,7 @@ class WorldFaults:
             )
         z = self.world.build.ground_height(x, y) + half[2]
         self._set_body(plan["slot"], p.shape, half, x, y, z, plan["yaw"])
+        self._footprint("obstacle", p.shape, half, x, y, plan["yaw"], t)
         return {"body": plan["slot"], "x": x, "y": y, "z": z, "yaw": plan["yaw"], "moving": v != (0.0, 0.0)}
 
     def _obstacle_xy(self, plan: Mapping[str, Any], dt: float) -> tuple[float, float]:
@@ -884,6 +898,9 @@ class WorldFaults:
         name = self._slot[k]
         z = self.world.build.ground_height(plan["x"], plan["y"]) + plan["half"][2]
         self._set_body(name, "box", plan["half"], plan["x"], plan["y"], z, plan["yaw"])
+        self._footprint(
+            "occlusion", "box", plan["half"], plan["x"], plan["y"], plan["yaw"], self._items[k][1].at_s
+        )
         self._placed[k] = {"slot": name}
         return {
             "body": name,

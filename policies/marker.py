@@ -100,6 +100,8 @@ class MarkerConfig:
     step_m: float = 0.02
     step_rad: float = 0.1
     contact_offset_m: float = 0.35
+    view_margin: float = 0.1
+    """Fraction of the image size inside the edges where the tag counts as "should be seen"."""
 
 
 def _make_detector() -> cv2.aruco.ArucoDetector:
@@ -295,6 +297,9 @@ class MarkerStep:
     visible: bool
     failure: str | None
     detection: TagDetection | None
+    expected_in_view: bool = False
+    """The held dock pose puts the tag inside the image, facing the camera within
+    ``max_view_angle_deg``: only then is a missing detection evidence of a lost dock."""
 
 
 class MarkerPolicy:
@@ -344,6 +349,7 @@ class MarkerPolicy:
             or abs(math.remainder(self._dock_odom[2] - self._planned_for[2], 2 * math.pi))
             > cfg.replan_yaw_rad
         )
+        expected = det is not None or self._tag_expected_in_view(dock_base, T_base_camera, K, rgb.shape)
         xy = yaw = None
         recent = self._planned_at is not None and now - self._planned_at < cfg.replan_min_interval_s
         if det is not None and changed and not near and not (recent and self._planned_for is not None):
@@ -351,4 +357,45 @@ class MarkerPolicy:
             xy, yaw = plan_vpg((0.0, 0.0, 0.0), dock_base, cfg.contact_offset_m, params)
             self._planned_for = self._dock_odom
             self._planned_at = now
-        return MarkerStep(xy, yaw, self._dock_odom, det is not None, fail.value if fail else None, det)
+        return MarkerStep(
+            xy, yaw, self._dock_odom, det is not None, fail.value if fail else None, det, expected
+        )
+
+    def _tag_expected_in_view(
+        self,
+        dock_base: tuple[float, float, float],
+        T_base_camera: np.ndarray,
+        K: np.ndarray,
+        shape: tuple[int, ...],
+    ) -> bool:
+        """Would the tag, at the held dock pose, be inside the image (``view_margin`` of the
+        width/height in from the edges) and face the camera within ``max_view_angle_deg``?
+
+        While a plan turns the robot away from the dock (the first VPG turn from a wide start),
+        the tag is out of view by design; a lost-dock timer must not run then.
+        """
+        cfg = self.config
+        c, s = math.cos(dock_base[2]), math.sin(dock_base[2])
+        tag_base = np.array(
+            [
+                dock_base[0] + c * TAG_FACE_OFFSET_M,
+                dock_base[1] + s * TAG_FACE_OFFSET_M,
+                TAG_CENTER_HEIGHT_M,
+                1.0,
+            ]
+        )
+        normal_base = np.array([c, s, 0.0])  # out of the dock face
+        T_cam_base = np.linalg.inv(T_base_camera)
+        p = (T_cam_base @ tag_base)[:3]
+        if p[2] <= 0.05:
+            return False
+        n = T_cam_base[:3, :3] @ normal_base
+        view = math.acos(min(1.0, max(-1.0, float(-n @ p) / float(np.linalg.norm(p)))))
+        if view > math.radians(cfg.max_view_angle_deg):
+            return False
+        K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+        u = K[0, 0] * p[0] / p[2] + K[0, 2]
+        v = K[1, 1] * p[1] / p[2] + K[1, 2]
+        h, w = shape[0], shape[1]
+        mu, mv = cfg.view_margin * w, cfg.view_margin * h
+        return bool(mu <= u <= w - mu and mv <= v <= h - mv)

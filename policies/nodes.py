@@ -219,7 +219,10 @@ class PolicyNode(Node):
             )
             self._publish_plan(io, stamp, xy, yaw)
             self.planned_for_request = wanted
-        self._event(io, visible=bool(result.visible), failure=result.failure)
+        # visible: true (seen), false (the held dock pose puts the tag in view, yet not seen),
+        # null (not expected in view: turning away on the plan, or no pose yet).
+        seen = True if result.visible else (False if result.expected_in_view else None)
+        self._event(io, visible=seen, failure=result.failure)
 
     def _plan_learned(self, io: NodeIO) -> bool:
         import torch
@@ -432,7 +435,8 @@ class ControllerNode(Node):
         visible = None
         for ev in io.take("dock/policy_event"):
             with contextlib.suppress(ValueError, AttributeError):
-                visible = bool(json.loads(ev.data).get("visible"))
+                seen = json.loads(ev.data).get("visible")
+                visible = None if seen is None else bool(seen)
         battery = io.latest("battery_state")
         contact = (
             None if battery is None else battery.power_supply_status == msgs.POWER_SUPPLY_STATUS_CHARGING

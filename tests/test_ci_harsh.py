@@ -237,3 +237,12 @@ def test_stronger_depth_noise_fails_depth_noise(tmp_path: Path) -> None:
         harsher(ci_scenario("depth_noise"), "depth", noise_scale=3.0, dropout=0.05), tmp_path, processes=True
     )
     assert not rep.passed and not only_episode(rep).success
+
+
+@pytest.mark.slow
+def test_fully_hidden_face_fails_occluded_dock(tmp_path: Path) -> None:
+    """The occluder widened to hide the whole dock face (tag included) from the start: no plan."""
+    rep = run(harsher(ci_scenario("occluded_dock"), "occlusion", covers=1.0), tmp_path, processes=True)
+    ep = only_episode(rep)
+    assert not rep.passed and not ep.success
+    assert ep.failure == "no_plan", ep.failure

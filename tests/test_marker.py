@@ -152,3 +152,24 @@ def test_pose_filter_exponential_and_slerp() -> None:
     assert abs(abs(g.update(0.1, (0, 0, -math.pi + 0.1))[2]) - math.pi) < 1e-6
     # After a timeout the filter restarts on the new measurement.
     assert g.update(5.0, (3.0, 3.0, 0.2)) == pytest.approx((3.0, 3.0, 0.2))
+
+
+def test_missing_tag_counts_as_lost_only_where_the_held_pose_puts_it_in_view() -> None:
+    """After one detection the dock pose is held in odom. A blank frame while the robot still faces
+    the dock is a lost tag (expected_in_view); the same blank frame after the robot turned 90 deg
+    away (the first VPG turn from a wide start) is not, nor is one after it drove past the dock."""
+    rng = np.random.default_rng(8)
+    truth = (1.8, 0.1, math.pi)
+    pol = MarkerPolicy(MarkerConfig(use_depth=False))
+    seen = pol.step(0.0, render_tag(truth, rng), K, None, T_BASE_CAM, (0.0, 0.0, 0.0))
+    assert seen.visible and seen.expected_in_view
+    blank = np.full((H, W, 3), 150, np.uint8)
+    facing = pol.step(0.1, blank, K, None, T_BASE_CAM, (0.0, 0.0, 0.0))
+    assert not facing.visible and facing.expected_in_view
+    turned = pol.step(0.2, blank, K, None, T_BASE_CAM, (0.0, 0.0, math.pi / 2))
+    assert not turned.visible and not turned.expected_in_view
+    past = pol.step(0.3, blank, K, None, T_BASE_CAM, (2.5, 0.1, 0.0))  # dock behind the camera
+    assert not past.visible and not past.expected_in_view
+    # Tag near the image edge (inside view_margin) is not "should be seen" either.
+    edge = pol.step(0.4, blank, K, None, T_BASE_CAM, (0.0, 0.0, math.radians(-35.0)))
+    assert not edge.expected_in_view
