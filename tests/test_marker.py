@@ -170,6 +170,6 @@ def test_missing_tag_counts_as_lost_only_where_the_held_pose_puts_it_in_view() -
     assert not turned.visible and not turned.expected_in_view
     past = pol.step(0.3, blank, K, None, T_BASE_CAM, (2.5, 0.1, 0.0))  # dock behind the camera
     assert not past.visible and not past.expected_in_view
-    # Tag near the image edge (inside view_margin) is not "should be seen" either.
-    edge = pol.step(0.4, blank, K, None, T_BASE_CAM, (0.0, 0.0, math.radians(-35.0)))
+    # Tag ~30 px from the image edge (inside view_margin): not "should be seen" either.
+    edge = pol.step(0.4, blank, K, None, T_BASE_CAM, (0.0, 0.0, math.radians(-30.0)))
     assert not edge.expected_in_view
