@@ -206,3 +206,23 @@ def test_bad_config_names_the_field():
         Mid360Config.from_dict({"rate": 10})
     with pytest.raises(ValueError, match="min_range_m"):
         Mid360Config(min_range_m=50)
+
+
+def test_a_sweep_cast_in_slices_equals_one_cast_when_the_robot_stands_still():
+    """Noise on: directions, tilts and range noise are drawn per sweep, so how the world ticks
+    slice the sweep (1, 10 or 37 slices) changes nothing while the pose is fixed; two sweeps
+    check that the per-sweep state restarts cleanly."""
+
+    def two_sweeps(slices: int) -> list[np.ndarray]:
+        _, _, lidar = make(seed=3)
+        out = []
+        for sweep in range(2):
+            for s in range(slices):
+                lidar.scan_slice(0.1 * (sweep + s / slices), 0.1 * (sweep + (s + 1) / slices))
+            out.append(lidar.frame())
+        return out
+
+    one, ten, many = two_sweeps(1), two_sweeps(10), two_sweeps(37)
+    for a, b, c in zip(one, ten, many, strict=True):
+        assert len(a) > 10_000 and np.array_equal(a, b) and np.array_equal(a, c)
+    assert not np.array_equal(one[0][:1000], one[1][:1000])  # consecutive sweeps differ

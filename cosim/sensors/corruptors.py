@@ -20,6 +20,7 @@ Frame-dependent inputs (focal length, baseline, camera motion) come in a ``Frame
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -482,14 +483,28 @@ class AngularNoise(Corruptor):
         self.sigma_deg = float(sigma_deg)
         self._bank: NoiseBank | None = None
 
-    def apply(self, x, ctx):
+    @property
+    def sigma_rad(self) -> float:
+        """The tilt's sigma now (0 when switched off): what :meth:`tangent` is multiplied by."""
+        return math.radians(self.sigma_deg * self.scale) if self.active else 0.0
+
+    def tangent(self, x: np.ndarray) -> np.ndarray:
+        """Unit-sigma tilts for unit directions ``x`` (N x 3): ``x + sigma_rad * tangent(x)`` is
+        :meth:`apply`. Split out so a sensor can draw a whole sweep's tilts at once and apply
+        the current scale per slice."""
         # isotropic 3-D noise with its radial part removed = a tilt with sigma per tangent axis;
         # the length stays 1 to O(sigma^2) (< 4e-6 at 0.15 deg, 0.15 mm at 40 m): no renormalising
+        # float32: the tilt is scaled by sigma (~3e-3 rad) before it meets the float64 direction
         if self._bank is None:
             self._bank = NoiseBank(self.rng, max(x.size, 60_000))
-        n = self._bank.draw(x.size).reshape(x.shape).astype(np.float64)
-        n -= np.einsum("ij,ij->i", n, x)[:, None] * x
-        n *= np.radians(self.sigma_deg * self.scale)
+        n = self._bank.draw(x.size).reshape(x.shape).copy()
+        x32 = x.astype(np.float32)
+        n -= np.einsum("ij,ij->i", n, x32)[:, None] * x32
+        return n
+
+    def apply(self, x, ctx):
+        n = self.tangent(x)
+        n *= self.sigma_rad
         n += x
         return n
 

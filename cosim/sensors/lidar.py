@@ -178,11 +178,14 @@ class ScanPattern:
     def directions(self, k0: int, n: int) -> np.ndarray:
         """Unit beam directions (n x 3, float64) in livox_frame for firings ``k0 .. k0 + n - 1``."""
         c, s, el = self._raw(k0, n)
-        ce = np.cos(el)
+        # float32 trig is ~8x faster than float64 here and off by < 1e-7 (4 um at 40 m); the
+        # phases above stay float64, where precision does matter at long sim times
+        el32 = el.astype(np.float32)
         out = np.empty((n, 3))
+        ce = np.cos(el32)
         np.multiply(ce, c, out=out[:, 0])
         np.multiply(ce, s, out=out[:, 1])
-        np.sin(el, out=out[:, 2])
+        out[:, 2] = np.sin(el32)
         return out
 
 
@@ -283,15 +286,20 @@ class Mid360:
             self.chain_dir.set_enabled(False)
             self.chain_range.set_enabled(False)
         self.pattern = ScanPattern(cfg)
+        # One sweep's worth of beam directions (and their unit tilts) computed at once: a slice
+        # per world tick is ~2,000 rays, where numpy's per-call cost is most of the work.
+        self._block_k = 0
+        self._block_dirs = np.empty((0, 3))
+        self._block_tilt: np.ndarray | None = None
+        self._cast_buf = np.empty((0, 3))
         self._next_k = 0  # global firing index of the next point
         self._frame_start_k = 0
-        n = cfg.points_per_frame
         self._not_self = ~self._self_geom
-        self._buf = np.empty((n, 4), np.float32)  # the sweep being accumulated
-        self._tbuf = np.empty(n, np.float64)  # its firing times
+        # The sweep being accumulated, one row per ray cast: nominal direction, range (-1: no
+        # hit), geom id, firing index. Range noise, the filters and the conversion to points run
+        # once per sweep in frame() (they do not depend on the pose a slice was cast from).
         self._count = 0
-        self._geomid = np.empty(n, np.int32)
-        self._dist = np.empty(n, np.float64)
+        self._alloc_sweep(cfg.points_per_frame)
         self.last_frame_times: np.ndarray = np.zeros(0)
 
     def _reflectivity_table(self) -> np.ndarray:
@@ -310,15 +318,11 @@ class Mid360:
             3, 3
         ).copy()
 
-    def _cast(self, dirs_local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Ranges (-1 for no hit) and geom ids for unit directions in livox_frame."""
+    def _cast(self, dirs_local: np.ndarray, dist: np.ndarray, gid: np.ndarray) -> None:
+        """Ranges (-1 for no hit) and geom ids into ``dist`` / ``gid`` for unit directions in livox_frame."""
         n = len(dirs_local)
-        if n > len(self._dist):
-            self._geomid = np.empty(n, np.int32)
-            self._dist = np.empty(n, np.float64)
         pos, R = self.sensor_pose()
-        vec = np.ascontiguousarray(dirs_local @ R.T).ravel()
-        gid, dist = self._geomid[:n], self._dist[:n]
+        vec = np.matmul(dirs_local, R.T).ravel()
         mujoco.mj_multiRay(
             self.model,
             self.data,
@@ -333,13 +337,12 @@ class Mid360:
             n,
             self.config.max_range_m,
         )
-        return dist, gid
 
     def scan_slice(self, t0: float, t1: float) -> int:
-        """Cast the points fired in sim time ``[t0, t1)`` from the current pose; returns the count.
+        """Cast the rays fired in sim time ``[t0, t1)`` from the current pose; returns how many.
 
-        Kept points are written straight into the frame's preallocated buffers (no per-slice
-        chunk lists, no concatenation at the end of the sweep).
+        Rays go straight into the sweep's preallocated buffers; which become points (range
+        noise, dropouts, blind zone, self hits) is decided per sweep in :meth:`frame`.
         """
         cfg = self.config
         k0 = max(self._next_k, int(math.ceil(t0 * cfg.point_rate_hz - 1e-9)))
@@ -349,51 +352,82 @@ class Mid360:
         if cfg.run_kinematics:
             mujoco.mj_kinematics(self.model, self.data)
         self._next_k = k1
-        dirs = self.pattern.directions(k0, k1 - k0)
-        cast_dirs = self.chain_dir(dirs)  # beam pointing error: the beam goes here ...
-        dist, gid = self._cast(cast_dirs)
-        hit = dist >= 0
-        rng_m = self.chain_range(dist, None)
-        # keep: a hit, within the range limits, not on the robot itself (no-hit gid -1 -> False)
-        keep = rng_m >= cfg.min_range_m
-        keep &= rng_m <= cfg.max_range_m
-        keep &= hit
-        keep &= self._not_self[gid]
-        idx = np.flatnonzero(keep)
-        m = len(idx)
-        if not m:
-            return 0
+        n = k1 - k0
         c = self._count
-        if c + m > len(self._buf):
-            self._grow_frame(c + m)
-        out = self._buf[c : c + m]
-        # ... and is reported along the nominal direction (float64 product, stored as float32)
-        np.multiply(dirs[idx], rng_m[idx, None], out=out[:, :3])
-        np.take(self.reflectivity, gid[idx], out=out[:, 3])
-        np.multiply(idx + k0, 1.0 / cfg.point_rate_hz, out=self._tbuf[c : c + m])
-        self._count = c + m
-        return m
+        if c + n > len(self._dist):
+            self._alloc_sweep(max(c + n, 2 * len(self._dist)), keep=c)
+        dirs, cast_dirs = self._beams(k0, k1)  # beam pointing error: the beam goes along cast_dirs ...
+        self._cast(cast_dirs, self._dist[c : c + n], self._gid[c : c + n])
+        self._dirs[c : c + n] = dirs  # ... and is reported along the nominal direction
+        self._k[c : c + n] = np.arange(k0, k1)
+        self._count = c + n
+        return n
 
-    def _grow_frame(self, need: int) -> None:
-        cap = max(need, 2 * len(self._buf), self.config.points_per_frame)
-        buf = np.empty((cap, 4), np.float32)
-        tbuf = np.empty(cap, np.float64)
-        buf[: self._count] = self._buf[: self._count]
-        tbuf[: self._count] = self._tbuf[: self._count]
-        self._buf, self._tbuf = buf, tbuf
+    def _alloc_sweep(self, cap: int, keep: int = 0) -> None:
+        old = (self._dirs, self._dist, self._gid, self._k) if keep else None
+        self._dirs = np.empty((cap, 3))
+        self._dist = np.empty(cap)
+        self._gid = np.empty(cap, np.int32)
+        self._k = np.empty(cap, np.int64)
+        if old is not None:
+            for new, o in zip((self._dirs, self._dist, self._gid, self._k), old, strict=True):
+                new[:keep] = o[:keep]
+
+    def _beams(self, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Nominal and cast (tilted) unit directions of firings ``k0 .. k1 - 1``.
+
+        Directions come from a block of one sweep of firings computed at once; the tilts are
+        drawn once per block too, and scaled by the angular corruptor's sigma *now*, so a
+        fault that changes it acts from the next slice. Equals ``pattern.directions`` and
+        ``chain_dir`` applied per slice up to which noise samples each ray gets.
+        """
+        n = k1 - k0
+        lo = k0 - self._block_k
+        if lo < 0 or k1 - self._block_k > len(self._block_dirs):
+            size = max(n, self.config.points_per_frame)
+            self._block_k, lo = k0, 0
+            self._block_dirs = self.pattern.directions(k0, size)
+            self._block_tilt = None
+        dirs = self._block_dirs[lo : lo + n]
+        if self.chain_dir.names() != ["angular"]:  # a corruptor this fast path does not know
+            return dirs, self.chain_dir(dirs)
+        ang = self.chain_dir["angular"]
+        sigma = ang.sigma_rad
+        if sigma == 0.0:
+            return dirs, dirs
+        if self._block_tilt is None:
+            self._block_tilt = ang.tangent(self._block_dirs)
+        if len(self._cast_buf) < n:
+            self._cast_buf = np.empty((max(n, self.config.points_per_frame), 3))
+        cast = self._cast_buf[:n]
+        np.multiply(self._block_tilt[lo : lo + n], sigma, out=cast)
+        cast += dirs
+        return dirs, cast
 
     def frame(self) -> np.ndarray:
         """The accumulated sweep as N x 4 float32 (x, y, z, intensity) in livox_frame; resets it.
 
         Per-point firing times (sim seconds) are left in ``last_frame_times``. The returned
-        array owns its memory (the next sweep writes into fresh buffers).
+        array owns its memory. Range noise and dropouts take the corruptors' settings at this
+        call: a fault that changes them acts from the sweep that ends after it.
         """
+        cfg = self.config
         n = self._count
-        out = self._buf[:n]
-        self.last_frame_times = self._tbuf[:n]
-        cap = max(self.config.points_per_frame, n)
-        self._buf = np.empty((cap, 4), np.float32)
-        self._tbuf = np.empty(cap, np.float64)
+        dist, gid = self._dist[:n], self._gid[:n]
+        rng_m = self.chain_range(dist, None)
+        # keep: a hit, within the range limits, not on the robot itself (no-hit gid -1 -> False)
+        keep = rng_m >= cfg.min_range_m
+        keep &= rng_m <= cfg.max_range_m
+        keep &= dist >= 0
+        keep &= self._not_self[gid]
+        # compress, not fancy indexing (4x faster for N x 3); the product in float64, stored
+        # per column (a strided N x 3 float32 write into the 16-byte records is slower)
+        xyz = np.compress(keep, self._dirs[:n], axis=0)
+        xyz *= np.compress(keep, rng_m)[:, None]
+        out = np.empty((len(xyz), 4), np.float32)
+        out[:, 0], out[:, 1], out[:, 2] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+        np.take(self.reflectivity, np.compress(keep, gid), out=out[:, 3])
+        self.last_frame_times = np.compress(keep, self._k[:n]) * (1.0 / cfg.point_rate_hz)
         self._count = 0
         self._frame_start_k = self._next_k
         return out
