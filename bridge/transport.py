@@ -189,13 +189,25 @@ class LocalBus:
     def transport(self, prefix: str = "") -> LocalTransport:
         return LocalTransport(self, prefix)
 
+    _routes: dict[str, list[RawCallback]] = field(default_factory=dict)
+
+    def subscribe(self, key: str, callback: RawCallback) -> None:
+        self.subscribers[key].append(callback)
+        self._routes.clear()
+
     def deliver(self, key: str, payload: bytes, tag: int) -> None:
         for fn in self.tap:
             fn(key, payload, tag)
-        for pattern, callbacks in list(self.subscribers.items()):
-            if key_matches(pattern, key):
-                for cb in list(callbacks):
-                    cb(key, payload, tag)
+        route = self._routes.get(key)
+        if route is None:
+            # every pattern matching the key, cached until a subscription is added (matching
+            # each publish against every pattern was 7 % of an in-process episode)
+            route = [
+                cb for pattern, cbs in self.subscribers.items() if key_matches(pattern, key) for cb in cbs
+            ]
+            self._routes[key] = route
+        for cb in route:
+            cb(key, payload, tag)
 
 
 class LocalTransport(Transport):
@@ -210,7 +222,7 @@ class LocalTransport(Transport):
         return put
 
     def subscribe(self, key: str, callback: RawCallback) -> None:
-        self.bus.subscribers[key].append(callback)
+        self.bus.subscribe(key, callback)
 
 
 def key_matches(pattern: str, key: str) -> bool:

@@ -105,6 +105,9 @@ class GenSettings:
     p_shadows: float = 0.5
     sensor_noise: bool = True  # randomise the D455 imperfections per sample
     num_points: int = DEFAULT_NUM_POINTS
+    # The LiDAR only feeds the expert's DWA here (its clouds are not part of a sample): a
+    # sparser cloud of the same pattern, still ~2,000 points a frame in the DWA's height band.
+    lidar_points_per_s: float = 50_000.0
     max_attempts: int = 12  # per sample, before it is given up (reported, not written)
     chunk_size: int = 16  # samples per shard
     rgb_codec: str = "png"
@@ -178,6 +181,7 @@ class AttemptPlan:
                 }
             },
             "policy": "expert",
+            "sensors": {"lidar": {"points_per_s": float(s.lidar_points_per_s)}},
             "faults": [],
             "pass": {"timeout_s": float(s.timeout_s)},
         }
@@ -202,6 +206,10 @@ def plan_attempt(seed: int, sample_id: int, attempt: int, scenes: list[str], s: 
     d455: dict[str, Any] = {
         "width": int(s.width),
         "height": int(s.height),
+        # One frame when the episode begins and the next on the docking-start tick, the one
+        # the sample takes (FrameTap); at the default 15 Hz six frames were rendered, one used.
+        "color_rate_hz": 1.0 / START_DELAY_S,
+        "depth_rate_hz": 1.0 / START_DELAY_S,
         "quality": {"shadows": q.shadows, "shadow_size": q.shadow_size},
     }
     if s.sensor_noise:

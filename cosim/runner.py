@@ -8,6 +8,7 @@ launches every box as its own OS process over Zenoh.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass, field
@@ -38,7 +39,13 @@ def contact_offset_m(scenario: Scenario) -> float:
 
 
 def camera_extrinsic() -> list[list[float]]:
-    """T_base_camera of the simulated mount, for the policy node's parameters."""
+    """T_base_camera of the simulated mount, for the policy node's parameters (a fresh copy)."""
+    return [list(row) for row in _camera_extrinsic()]
+
+
+@functools.cache
+def _camera_extrinsic() -> tuple[tuple[float, ...], ...]:
+    # Built once per process: it compiles a scene and opens a renderer (0.2 s per dataset sample).
     from cosim.scenes import build_scene
     from cosim.sensors.d455 import D455
     from cosim.world import World
@@ -47,7 +54,7 @@ def camera_extrinsic() -> list[list[float]]:
     w.reset((0.0, 0.0, 0.0))
     cam = D455(w.model, w.data)
     try:
-        return cam.T_base_camera().round(6).tolist()
+        return tuple(tuple(row) for row in cam.T_base_camera().round(6).tolist())
     finally:
         cam.close()
 
@@ -64,7 +71,7 @@ class GraphSpec:
 
     def node_params(self) -> dict[str, dict[str, Any]]:
         off = contact_offset_m(self.scenario)
-        cam = self.scenario.sensors.camera
+        cam, lid = self.scenario.sensors.camera, self.scenario.sensors.lidar
         d455 = {
             "width": cam.width,
             "height": cam.height,
@@ -74,7 +81,10 @@ class GraphSpec:
         }
         return {
             "camera": {"scenario": self.scenario_path, "d455": d455},
-            "lidar": {"scenario": self.scenario_path},
+            "lidar": {
+                "scenario": self.scenario_path,
+                "mid360": {"rate_hz": lid.rate_hz, "point_rate_hz": lid.points_per_s},
+            },
             "policy": {
                 "policy": self.policy,
                 "contact_offset_m": off,
@@ -112,7 +122,7 @@ def run_in_process(
         cam = CameraNode(None, params["camera"]["d455"])
         cam._fault_list = scenario.faults
         parts.append(cam)
-    lid = LidarNode(None)
+    lid = LidarNode(None, params["lidar"]["mid360"])
     lid._fault_list = scenario.faults
     parts.append(lid)
     parts.append(PolicyNode(**params["policy"]))

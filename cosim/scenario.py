@@ -173,10 +173,25 @@ class CameraSpec:
 
 
 @dataclass(frozen=True)
+class LidarSpec:
+    """MID-360 settings (an extension of ARCHITECTURE.md's format; defaults = the device's)."""
+
+    rate_hz: float = param(10.0, kind="float", lo=0.0, hi=50.0, lo_open=True, doc="frame (sweep) rate")
+    points_per_s: float = param(
+        200_000.0,
+        kind="float",
+        lo=1_000.0,
+        hi=400_000.0,
+        doc="firings per second (fewer: a sparser cloud at the same pattern, cheaper to cast)",
+    )
+
+
+@dataclass(frozen=True)
 class SensorsSpec:
     """Sensor settings of the run."""
 
     camera: CameraSpec = param(kind="nested", nested=CameraSpec, doc="RealSense D455")
+    lidar: LidarSpec = param(kind="nested", nested=LidarSpec, doc="Livox MID-360")
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,8 @@ so sensor processes rebuild the same scene) and a docking start request on
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import json
 import logging
 import math
@@ -113,10 +115,36 @@ def unpack_render_state(msg: Any, template: dict[str, np.ndarray]) -> dict[str, 
 
 
 def build_world(spec_scene: str, seed: int, randomize: dict[str, Any]):
-    from cosim.scenes import build_scene
+    """A fresh :class:`~cosim.world.World` of the scene draw ``(scene, seed, randomize)``.
+
+    In one process the world, camera and LiDAR nodes of an in-process run each need the same
+    draw (0.3 s a compile, a third of a dataset sample's wall time before this cache): it is
+    compiled once and every caller gets its own copy of the model (``copy.copy`` of an
+    ``MjModel`` is a bit-exact deep copy, < 1 ms), so faults that edit one node's model leave
+    the others' alone.
+    """
     from cosim.world import World
 
-    return World(build_scene(spec_scene, seed, randomize))
+    key = (spec_scene, int(seed), json.dumps(randomize, sort_keys=True, default=str))
+    pristine = _SCENE_CACHE.pop(key, None)
+    if pristine is None:
+        from cosim.scenes import build_scene
+
+        pristine = build_scene(spec_scene, seed, randomize)
+    _SCENE_CACHE[key] = pristine  # most recent last
+    while len(_SCENE_CACHE) > _SCENE_CACHE_SIZE:
+        _SCENE_CACHE.pop(next(iter(_SCENE_CACHE)))
+    build = dataclasses.replace(
+        pristine,
+        model=copy.copy(pristine.model),
+        obstacles=list(pristine.obstacles),
+        info=copy.deepcopy(pristine.info),
+    )
+    return World(build)
+
+
+_SCENE_CACHE: dict[tuple[str, int, str], Any] = {}
+_SCENE_CACHE_SIZE = 2
 
 
 def to_robot_frame(pose_xyyaw: tuple[float, float, float], ref: tuple[float, float, float]):

@@ -6,7 +6,9 @@ Parameters live in ``params.yaml`` beside this file; every entry has a ``value``
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -111,7 +113,16 @@ class ScoutMiniParams:
 
 
 def load_params_raw(path: Path | str = PARAMS_PATH) -> dict[str, dict[str, dict[str, Any]]]:
-    """The YAML with sources, for reports that must cite where a number came from."""
+    """The YAML with sources, for reports that must cite where a number came from (a fresh copy)."""
+    p = Path(path)
+    st = p.stat()
+    return copy.deepcopy(_parse_params(str(p.resolve()), st.st_mtime_ns, st.st_size))
+
+
+@functools.lru_cache(maxsize=8)
+def _parse_params(path: str, _mtime_ns: int, _size: int) -> dict[str, dict[str, dict[str, Any]]]:
+    # Parsed once per file version: every node of an in-process episode loads the parameters,
+    # and YAML parsing was 3 % of a dataset sample.
     with open(path, encoding="utf-8") as f:
         data = yaml.safe_load(f)
     if not isinstance(data, dict):
