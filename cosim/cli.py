@@ -46,6 +46,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ScenarioError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if args.live is not None:
+        if args.in_process:
+            print(
+                "error: --live needs the multi-process run (the recorder serves it), not --in-process",
+                file=sys.stderr,
+            )
+            return 2
+        from bridge.live import import_foxglove
+
+        try:
+            import_foxglove()
+        except RuntimeError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
     out = Path(args.out or f"runs/{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     report = run_scenario(
         sc,
@@ -54,6 +68,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         in_process=args.in_process,
         record=not args.no_record,
         echo_logs=args.verbose,
+        live_port=args.live,
     )
     d = report.to_dict()
     print(
@@ -189,6 +204,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print report.json as the last line")
     r.add_argument("--in-process", action="store_true", help="all nodes in this process (no Zenoh), faster")
     r.add_argument("--no-record", action="store_true", help="no MCAP recording")
+    r.add_argument(
+        "--live",
+        nargs="?",
+        type=int,
+        const=8765,
+        default=None,
+        metavar="PORT",
+        help="live view for Foxglove: ws://127.0.0.1:PORT (default 8765; needs the 'live' extra)",
+    )
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("suite", help="run every scenario in DIR; pass/fail per scenario")

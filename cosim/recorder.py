@@ -14,11 +14,15 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bridge import messages as msgs
 from bridge.process import ProcessPresence, StopFlag
 from bridge.record import McapRecorder
 from bridge.transport import ZenohTransport
+
+if TYPE_CHECKING:
+    from bridge.live import FoxgloveLive
 
 log = logging.getLogger(__name__)
 
@@ -56,8 +60,18 @@ def topic_types(namespace: str) -> dict[str, str]:
 
 
 class EpisodeRecorder:
-    def __init__(self, out_dir: Path, namespace: str = "scout", prefix: str = "", skip: tuple[str, ...] = ()):
+    """One MCAP per episode (``out_dir`` None: none) and, optionally, the same messages live."""
+
+    def __init__(
+        self,
+        out_dir: Path | None,
+        namespace: str = "scout",
+        prefix: str = "",
+        skip: tuple[str, ...] = (),
+        live: FoxgloveLive | None = None,
+    ):
         self.out_dir = out_dir
+        self.live = live
         self.types = topic_types(namespace)
         self.prefix = prefix.strip("/")
         self.skip = set(skip)
@@ -82,13 +96,19 @@ class EpisodeRecorder:
         if msgtype is None or key in self.skip:
             return
         now_ns = time.time_ns()
+        if self.live is not None:
+            try:
+                self.live.forward(key, msgtype, payload, now_ns)
+            except Exception:  # a viewer problem must never cost the recording
+                log.exception("live view: could not forward %s; live view stopped", key)
+                self.live = None
         with self.lock:
             if key == "sim/episode":
                 try:
                     ep = msgs.deserialize(payload, msgtype)
                 except msgs.MessageError:
                     return
-                if ep.command == "begin":
+                if ep.command == "begin" and self.out_dir is not None:
                     self._open(int(ep.episode))
             if self.rec is None:
                 return
@@ -111,12 +131,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", action="append", default=[])
     parser.add_argument("--prefix", default="")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--live-port",
+        type=int,
+        default=None,
+        help="also serve the messages to Foxglove on ws://127.0.0.1:PORT",
+    )
+    parser.add_argument("--no-mcap", action="store_true", help="live view only: write no MCAP")
     args = parser.parse_args(argv)
     logging.basicConfig(level="INFO", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     stop = StopFlag()
     stop.install_signal_handlers()
     transport = ZenohTransport.open(args.connect, prefix=args.prefix)
-    rec = EpisodeRecorder(Path(args.out), args.namespace, args.prefix, tuple(args.skip))
+    live = None
+    if args.live_port is not None:
+        from bridge.live import FoxgloveLive
+
+        live = FoxgloveLive(args.live_port)
+    out = None if args.no_mcap else Path(args.out)
+    rec = EpisodeRecorder(out, args.namespace, args.prefix, tuple(args.skip), live=live)
     sub = transport.session.declare_subscriber(
         f"{args.prefix}/**" if args.prefix else "**",
         lambda s: rec.on_sample(str(s.key_expr), s.payload.to_bytes()),
@@ -125,6 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     stop.event.wait()
     sub.undeclare()
     rec.close()
+    if live is not None:
+        live.close()
     presence.close()
     transport.close()
     log.info("recorder stopped: %s", rec.counts)

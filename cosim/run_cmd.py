@@ -27,7 +27,9 @@ from cosim.scenario import Scenario
 log = logging.getLogger(__name__)
 
 
-def launch_specs(graph: GraphSpec, out_dir: Path, record: bool) -> list[NodeSpec]:
+def launch_specs(
+    graph: GraphSpec, out_dir: Path, record: bool, live_port: int | None = None
+) -> list[NodeSpec]:
     sc = graph.scenario
     params = graph.node_params()
     link_faults = []
@@ -81,14 +83,13 @@ def launch_specs(graph: GraphSpec, out_dir: Path, record: bool) -> list[NodeSpec
             ],
         ),
     ]
-    if record:
-        specs.append(
-            NodeSpec(
-                name="recorder",
-                module="cosim.recorder",
-                args=["--out", str(out_dir / "mcap"), "--namespace", sc.robot.namespace],
-            )
-        )
+    if record or live_port is not None:
+        args = ["--out", str(out_dir / "mcap"), "--namespace", sc.robot.namespace]
+        if live_port is not None:
+            args += ["--live-port", str(int(live_port))]
+        if not record:
+            args.append("--no-mcap")
+        specs.append(NodeSpec(name="recorder", module="cosim.recorder", args=args))
     return specs
 
 
@@ -150,12 +151,13 @@ def run_processes(
     record: bool = True,
     echo_logs: bool = False,
     wall_limit_s: float | None = None,
+    live_port: int | None = None,
 ) -> tuple[list[dict], list[NodeFailure], list[dict]]:
     sc = graph.scenario
     out_dir.mkdir(parents=True, exist_ok=True)
     results_path = out_dir / "episodes.jsonl"
     results_path.unlink(missing_ok=True)
-    specs = launch_specs(graph, out_dir, record)
+    specs = launch_specs(graph, out_dir, record, live_port)
     wall_limit_s = wall_limit_s or sc.episodes * (sc.pass_.timeout_s * 4 + 60) + 120
     launcher = Launcher(
         specs,
@@ -253,7 +255,11 @@ def run_scenario(
     in_process: bool = False,
     record: bool = True,
     echo_logs: bool = False,
+    live_port: int | None = None,
 ) -> RunReport:
+    """Run ``sc`` and write its run folder; ``live_port``: serve the run to Foxglove meanwhile."""
+    if in_process and live_port is not None:
+        raise ValueError("run_scenario: the live view needs the multi-process run (the recorder serves it)")
     policy = policy or sc.policy
     graph = GraphSpec(sc, policy, str(Path(sc.source).resolve()) if sc.source else None)
     t0 = time.perf_counter()
@@ -261,7 +267,7 @@ def run_scenario(
     if in_process:
         results, kills = run_in_process(sc, policy), []
     else:
-        results, failures, kills = run_processes(graph, out_dir, record, echo_logs)
+        results, failures, kills = run_processes(graph, out_dir, record, echo_logs, live_port=live_port)
     wall = time.perf_counter() - t0
     episodes, traces = _episode_objects(sc, results, kills)
     missing = sc.episodes - len(episodes)
