@@ -41,7 +41,8 @@ def test_foxglove_client_gets_schemas_and_the_exact_cdr_bytes():
         rec.on_sample("scout/odom", first)
         rec.on_sample("scout/not_a_topic", b"\x00\x01")
         assert live.topics == ["/scout/odom"]
-        with ws_client.connect(f"ws://127.0.0.1:{live.port}", subprotocols=[SUBPROTOCOL], open_timeout=5) as ws:
+        url = f"ws://127.0.0.1:{live.port}"
+        with ws_client.connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5) as ws:
 
             def advertised(raw):
                 if isinstance(raw, str):
