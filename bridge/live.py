@@ -16,7 +16,7 @@ import logging
 import threading
 from typing import Any
 
-from bridge.record import default_typestore, normalize_msgtype, normalize_topic
+from bridge.record import default_typestore, normalize_msgtype, normalize_topic, ros2msg_text
 
 log = logging.getLogger(__name__)
 
@@ -52,10 +52,7 @@ class FoxgloveLive:
     def _schema(self, msgtype: str) -> Any:
         schema = self._schemas.get(msgtype)
         if schema is None:
-            try:
-                text, _ = self._store.generate_msgdef(msgtype, ros_version=2)
-            except Exception as exc:  # rosbags raises several types for unknown names
-                raise ValueError(f"live view: message type {msgtype!r} is not in the typestore") from exc
+            text = ros2msg_text(self._store, msgtype)
             schema = self._fg.Schema(name=normalize_msgtype(msgtype), encoding="ros2msg", data=text.encode())
             self._schemas[msgtype] = schema
         return schema

@@ -65,6 +65,17 @@ def normalize_topic(topic: str) -> str:
     return "/" + t.lstrip("/")
 
 
+def ros2msg_text(store: Any, msgtype: str) -> str:
+    """The ``ros2msg`` schema text of ``msgtype`` (with its dependencies), as MCAP and Foxglove want it."""
+    try:
+        text, _ = store.generate_msgdef(msgtype, ros_version=2)
+    except Exception as exc:  # rosbags raises several types for unknown names
+        raise ValueError(
+            f"message type {msgtype!r} is not in the typestore (custom types go in bridge/msg/)"
+        ) from exc
+    return text
+
+
 def _register_msg_dir(store: Any, root: Path) -> None:
     """Registers ``root/<pkg>/**/<Name>.msg`` as ``<pkg>/msg/<Name>`` (fallback typestore only)."""
     from rosbags.typesys import get_types_from_msg
@@ -181,12 +192,7 @@ class McapRecorder:
     def _schema_id(self, msgtype: str) -> int:
         sid = self._schemas.get(msgtype)
         if sid is None:
-            try:
-                text, _ = self._store.generate_msgdef(msgtype, ros_version=2)
-            except Exception as exc:  # rosbags raises several types for unknown names
-                raise ValueError(
-                    f"message type {msgtype!r} is not in the typestore (custom types go in bridge/msg/)"
-                ) from exc
+            text = ros2msg_text(self._store, msgtype)
             sid = self._writer.register_schema(name=msgtype, encoding="ros2msg", data=text.encode())
             self._schemas[msgtype] = sid
         return sid
