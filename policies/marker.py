@@ -100,6 +100,8 @@ class MarkerConfig:
     step_m: float = 0.02
     step_rad: float = 0.1
     contact_offset_m: float = 0.35
+    min_frames_to_plan: int = 3
+    """Detections the filter must have fused since it (re)started before a plan is made from it."""
     view_margin: float = 0.1
     """Fraction of the image size inside the edges where the tag counts as "should be seen"."""
 
@@ -249,15 +251,19 @@ class PoseFilter:
         self._t: float | None = None
         self._pos = np.zeros(2)
         self._q = _quat_from_yaw(0.0)
+        self.count = 0
+        """Measurements since the filter last (re)started."""
 
     def update(self, t: float, pose: tuple[float, float, float]) -> tuple[float, float, float]:
         if self._t is None or t - self._t > self.timeout_s:
             self._pos = np.array(pose[:2], dtype=np.float64)
             self._q = _quat_from_yaw(pose[2])
+            self.count = 0
         else:
             self._pos = self._pos + self.coef * (np.asarray(pose[:2]) - self._pos)
             self._q = slerp(self._q, _quat_from_yaw(pose[2]), self.coef)
         self._t = t
+        self.count += 1
         return self.pose
 
     @property
@@ -352,7 +358,16 @@ class MarkerPolicy:
         expected = det is not None or self._tag_expected_in_view(dock_base, T_base_camera, K, rgb.shape)
         xy = yaw = None
         recent = self._planned_at is not None and now - self._planned_at < cfg.replan_min_interval_s
-        if det is not None and changed and not near and not (recent and self._planned_for is not None):
+        # A (re)started filter holds one frame's pose: at an oblique view IPPE's wrong solution is
+        # 10-15 deg off, and a plan from it is followed to the end (measured in depth_noise).
+        settled = self.filter.count >= cfg.min_frames_to_plan
+        if (
+            det is not None
+            and settled
+            and changed
+            and not near
+            and not (recent and self._planned_for is not None)
+        ):
             params = VpgParams(standoff_m=cfg.standoff_m, step_m=cfg.step_m, step_rad=cfg.step_rad)
             xy, yaw = plan_vpg((0.0, 0.0, 0.0), dock_base, cfg.contact_offset_m, params)
             self._planned_for = self._dock_odom

@@ -116,6 +116,8 @@ class PolicyNode(Node):
         self.planned_for_request: tuple[int, int] | None = None
         self.odom_history: deque = deque(maxlen=200)
         self.plan_count = 0
+        self._marker_stamp: float | None = None
+        self._marker_event: dict[str, Any] | None = None
 
     def _event(self, io: NodeIO, **info: Any) -> None:
         io.publish("dock/policy_event", msgs.string(json.dumps(info)))
@@ -130,6 +132,7 @@ class PolicyNode(Node):
                 self.planned_for_request = None
                 if self.policy == "marker":
                     self.marker.reset()
+                    self._marker_stamp = self._marker_event = None
             elif cmd.command == "cancel":
                 self.request_id = None
         if self.request_id is None:
@@ -194,6 +197,14 @@ class PolicyNode(Node):
             return
         color, info, depth = frames
         stamp = msgs.stamp_s(color.header)
+        if stamp == self._marker_stamp:
+            # The node steps at 25 Hz, the camera sends 10 frames/s: fusing a frame again would
+            # weigh it twice or three times in the filter (and run the detector again). The
+            # controller still hears what that frame showed on every step.
+            if self._marker_event is not None:
+                self._event(io, **self._marker_event)
+            return
+        self._marker_stamp = stamp
         odom = _pose_at(self.odom_history, stamp) or (0.0, 0.0, 0.0)
         K = np.asarray(info.k).reshape(3, 3)
         depth_m = None
@@ -222,7 +233,8 @@ class PolicyNode(Node):
         # visible: true (seen), false (the held dock pose puts the tag in view, yet not seen),
         # null (not expected in view: turning away on the plan, or no pose yet).
         seen = True if result.visible else (False if result.expected_in_view else None)
-        self._event(io, visible=seen, failure=result.failure)
+        self._marker_event = {"visible": seen, "failure": result.failure}
+        self._event(io, **self._marker_event)
 
     def _plan_learned(self, io: NodeIO) -> bool:
         import torch

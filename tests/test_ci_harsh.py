@@ -223,9 +223,12 @@ def test_darker_room_fails_low_light(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_full_tint_with_heavy_dropout_fails_ir_interference(tmp_path: Path) -> None:
-    """Full infrared tint plus 60 % depth dropouts: detection and the depth refinement degrade."""
+    """Full infrared tint, 60 % depth dropouts and stereo matching gone wild (noise x50): the
+    depth the marker uses to pick the IPPE solution and refine the range is garbage; it ends
+    0.59 m off (timeout). Tint 1.0 with every depth pixel dropped still docks (3 mm): without
+    depth the marker falls back to the colour-only pose, so dropouts alone cannot fail it."""
     sc = harsher(ci_scenario("ir_interference"), "lighting", ir_tint=1.0)
-    sc = harsher(sc, "depth", dropout=0.6)
+    sc = harsher(sc, "depth", dropout=0.6, noise_scale=50.0)
     rep = run(sc, tmp_path, processes=True)
     assert not rep.passed and not only_episode(rep).success
 

@@ -114,6 +114,10 @@ def test_policy_plans_from_estimate_and_freezes_near_dock() -> None:
     truth = (1.9, 0.15, math.pi - 0.1)
     pol = MarkerPolicy(MarkerConfig(use_depth=True, contact_offset_m=0.35))
     depth = render_depth(truth)
+    # no plan from a filter that has fused fewer than min_frames_to_plan (3) frames
+    for k in range(2):
+        early = pol.step(0.1 * k - 0.2, render_tag(truth, rng), K, None, T_BASE_CAM, (0.0, 0.0, 0.0), depth)
+        assert early.visible and early.plan_xy is None
     step = pol.step(0.0, render_tag(truth, rng), K, None, T_BASE_CAM, (0.0, 0.0, 0.0), depth)
     assert step.visible and step.plan_xy is not None
     # Plan ends at the docked pose of the estimate: 0.35 m in front of the mouth, facing it.
