@@ -5,8 +5,10 @@
 # in the robot's way; that version, 0.4 m in front of the face, makes the DWA stop).
 # Measured (multi-process, 6 seeds, timeout 60 s): 4/6 docked with the occluder, 4/6 without it
 # from the same starts; the failures are the marker's pose error at wide bearings (no_contact,
-# 12-16 cm off) and the post on the way to the virtual point (collision_risk). Seed 0 docks in
-# 17.8 s. Harsher version (tests/test_ci_harsh.py): covers 1.0, the face hidden, no plan.
+# 12-16 cm off) and the post on the way to the virtual point (collision_risk). After the marker
+# fixes (each frame fused once, no plan from fewer than 3 frames): 3/6 (not_docked 0.7 cm off,
+# collision_risk, timeout). Seed 0 docks in 18.0 s. Harsher version (tests/test_ci_harsh.py):
+# covers 1.0, the face hidden, no plan.
 name: occluded_dock
 description: >-
   Marker docking from a wide start with a post between robot and dock hiding the right 25 % of
