@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import struct
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -121,6 +122,133 @@ def _serialize_image(msg: Any) -> bytes:
     data = memoryview(np.ascontiguousarray(msg.data, dtype=np.uint8)).cast("B")
     body += struct.pack("<II", msg.step, data.nbytes)
     return b"".join((_CDR_LE, body, data))
+
+
+# --- lockstep control fast path ----------------------------------------------------------
+# Tick and TickAck go out once per tick per participant. A process that slept through the
+# previous tick runs with cold caches, and rosbags' generic (de)serializers then cost 15-35 us
+# each (vs 2-5 us hot); these struct codecs touch far less code. Byte-identical to rosbags
+# in both directions (tests check it on random inputs); garbage raises MessageError.
+
+_U32 = struct.Struct("<I")
+
+
+@dataclass(frozen=True)
+class TickData:
+    tick: int
+    stamp_s: float
+    dt: float
+    expected: dict[str, int]  # key -> messages tagged with this tick
+
+
+@dataclass(frozen=True)
+class TickAckData:
+    node: str
+    tick: int
+    counts: dict[str, int]  # key -> messages published (tagged tick + 1)
+    step_wall_s: float
+
+
+def _put_str(buf: bytearray, text: str) -> None:
+    raw = text.encode()
+    buf += (-(len(buf) - 4) % 4) * b"\x00"
+    buf += _U32.pack(len(raw) + 1) + raw + b"\x00"
+
+
+def _align(buf: bytearray, n: int) -> None:
+    buf += (-(len(buf) - 4) % n) * b"\x00"
+
+
+def _put_counts(buf: bytearray, counts: dict[str, int]) -> None:
+    _align(buf, 4)
+    buf += _U32.pack(len(counts))
+    for key in counts:
+        _put_str(buf, key)
+    _align(buf, 4)
+    buf += _U32.pack(len(counts))
+    buf += struct.pack(f"<{len(counts)}I", *counts.values())
+
+
+def encode_tick(tick: int, stamp_s: float, dt: float, expected: dict[str, int]) -> bytes:
+    ns = int(round(stamp_s * 1e9))
+    buf = bytearray(_CDR_LE)
+    buf += struct.pack("<QiId", tick, ns // 1_000_000_000, ns % 1_000_000_000, dt)
+    _put_counts(buf, expected)
+    return bytes(buf)
+
+
+def encode_tick_ack(node: str, tick: int, counts: dict[str, int], step_wall_s: float) -> bytes:
+    buf = bytearray(_CDR_LE)
+    _put_str(buf, node)
+    _align(buf, 8)
+    buf += struct.pack("<Q", tick)
+    _put_counts(buf, counts)
+    _align(buf, 8)
+    buf += struct.pack("<d", step_wall_s)
+    return bytes(buf)
+
+
+class _Reader:
+    def __init__(self, data: bytes, msgtype: str):
+        if len(data) < 4 or data[:4] != _CDR_LE:
+            raise MessageError(msgtype, "not little-endian plain CDR")
+        self.data, self.pos, self.msgtype = data, 4, msgtype
+
+    def take(self, fmt: struct.Struct, align: int) -> tuple:
+        self.pos += -(self.pos - 4) % align
+        end = self.pos + fmt.size
+        if end > len(self.data):
+            raise MessageError(self.msgtype, "truncated CDR")
+        out = fmt.unpack_from(self.data, self.pos)
+        self.pos = end
+        return out
+
+    def string(self) -> str:
+        (n,) = self.take(_U32, 4)
+        end = self.pos + n
+        if n == 0 or end > len(self.data) or self.data[end - 1] != 0:
+            raise MessageError(self.msgtype, "bad CDR string")
+        try:
+            text = self.data[self.pos : end - 1].decode()
+        except UnicodeDecodeError:
+            raise MessageError(self.msgtype, "bad CDR string") from None
+        self.pos = end
+        return text
+
+    def counts(self) -> dict[str, int]:
+        (n,) = self.take(_U32, 4)
+        if n > len(self.data):
+            raise MessageError(self.msgtype, "bad sequence length")
+        keys = [self.string() for _ in range(n)]
+        (m,) = self.take(_U32, 4)
+        if m != n:
+            raise MessageError(self.msgtype, f"{n} keys but {m} counts")
+        values = self.take(struct.Struct(f"<{m}I"), 4)
+        return dict(zip(keys, values, strict=True))
+
+
+def decode_tick(data: bytes) -> TickData:
+    r = _Reader(data, TICK)
+    tick, sec, nanosec, dt = r.take(_TICK_HEAD, 8)
+    expected = r.counts()
+    stamp = sec + nanosec * 1e-9
+    if not (math.isfinite(dt) and dt >= 0):
+        raise MessageError(TICK, "non-finite or negative dt")
+    return TickData(tick, stamp, dt, expected)
+
+
+def decode_tick_ack(data: bytes) -> TickAckData:
+    r = _Reader(data, TICK_ACK)
+    node = r.string()
+    (tick,) = r.take(_U64, 8)
+    counts = r.counts()
+    (step_wall_s,) = r.take(_F64, 8)
+    return TickAckData(node, tick, counts, step_wall_s)
+
+
+_TICK_HEAD = struct.Struct("<QiId")
+_U64 = struct.Struct("<Q")
+_F64 = struct.Struct("<d")
 
 
 def deserialize(data: bytes | memoryview, msgtype: str) -> Any:

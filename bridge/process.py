@@ -25,8 +25,6 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-
 from bridge import messages as msgs
 from bridge.link import LinkFault
 from bridge.node import Node, NodeRuntime
@@ -122,7 +120,7 @@ def run_participant(
     """
     prefix = transport.prefix
     session = transport.session
-    ticks: queue.Queue = queue.Queue()
+    ticks: queue.SimpleQueue = queue.SimpleQueue()  # C-level hand-off: fewer wake-up costs a tick
     session_entities: list[Any] = []
     session_entities.append(
         session.declare_subscriber(control_key(SHUTDOWN_KEY, prefix), lambda s: stop.set("shutdown message"))
@@ -146,23 +144,12 @@ def run_participant(
             except queue.Empty:
                 continue
             try:
-                tick = msgs.decode(raw, msgs.TICK)
+                tick = msgs.decode_tick(raw)
             except msgs.MessageError as err:
                 log.error("bad tick message: %s", err)
                 continue
-            expected = dict(zip(tick.keys, (int(c) for c in tick.counts), strict=True))
-            counts = runtime.handle_tick(
-                int(tick.tick), msgs.stamp_s(tick.stamp), expected, int(tick.tick) + 1
-            )
-            ack = msgs.make(
-                msgs.TICK_ACK,
-                node=runtime.node.name,
-                tick=int(tick.tick),
-                keys=list(counts),
-                counts=np.array(list(counts.values()), dtype=np.uint32),
-                step_wall_s=runtime.step_wall_s,
-            )
-            ack_pub.put(msgs.serialize(ack))
+            counts = runtime.handle_tick(tick.tick, tick.stamp_s, tick.expected, tick.tick + 1)
+            ack_pub.put(msgs.encode_tick_ack(runtime.node.name, tick.tick, counts, runtime.step_wall_s))
     else:
         clock_state = {"t": None}
 

@@ -7,6 +7,12 @@ session in **client** mode connected to it, multicast scouting off. Across hosts
 (With zenoh 1.10, peers connected to one hub with gossip off receive nothing from each
 other, which is why we do not use peer mode with a hub.)
 
+Payloads of ``SHM_MIN_BYTES`` or more (images, point clouds) are copied into a buffer of this
+process's own shared-memory pool and put as SHM: local subscribers then map the buffer
+instead of receiving a copy over the socket, and remote ones get the bytes as usual. (Putting
+a fresh ``bytes`` object and leaving the copy into SHM to Zenoh's transport optimization costs
+about 0.9 ms more per 640x480 RGB-D pair on the development box; see docs/transport.md.)
+
 Every put carries an 8-byte attachment: the lockstep *visibility tag* (the tick from which
 a receiver may see the message, see :mod:`bridge.node`). The payload itself is plain CDR,
 so ROS 2 tools bridged with zenoh-bridge-ros2dds read it unchanged and ignore the tag.
@@ -29,6 +35,9 @@ NO_TAG = 0
 
 # A received payload is handed over as (key, payload bytes, visibility tag).
 RawCallback = Callable[[str, bytes, int], None]
+
+SHM_MIN_BYTES = 3 * 1024  # Zenoh's own threshold for its SHM transport optimization
+SHM_POOL_BYTES = 32 * 1024 * 1024  # a publishing process's own pool: ~20 RGB-D pairs in flight
 
 
 @dataclass(frozen=True)
@@ -117,11 +126,39 @@ class Transport:
 class ZenohTransport(Transport):
     """One Zenoh session per process; keys are already resolved (namespace + prefix)."""
 
-    def __init__(self, session, prefix: str = ""):
+    def __init__(self, session, prefix: str = "", shm_pool_bytes: int = SHM_POOL_BYTES):
         self.session = session
         self.prefix = prefix
         self._entities: list = []
         self.publishers: dict[str, object] = {}  # key -> zenoh.Publisher, to inspect QoS
+        self.shm_pool_bytes = shm_pool_bytes
+        self._shm_provider = None  # made on the first large put; None again if SHM is unusable
+        self._shm_usable = shm_pool_bytes > 0
+        self.shm_puts = 0
+        self.shm_fallbacks = 0  # large puts sent as plain bytes (pool full or SHM unavailable)
+
+    def _shm_buffer(self, payload: bytes):
+        """``payload`` copied into a buffer of this process's SHM pool, or None to send it plain."""
+        import zenoh.shm
+
+        if self._shm_provider is None:
+            try:
+                self._shm_provider = zenoh.shm.ShmProvider.default_backend(self.shm_pool_bytes)
+            except Exception as exc:  # no /dev/shm, or too small: plain puts still work
+                self._shm_usable = False
+                log.warning("shared memory unavailable (%s); large payloads go as plain bytes", exc)
+                return None
+        try:
+            # GarbageCollect: reclaim buffers the subscribers have released, then retry once.
+            buf = self._shm_provider.alloc(len(payload), zenoh.shm.GarbageCollect())
+        except Exception:  # pool full (slow subscribers): never block a publisher on it
+            self.shm_fallbacks += 1
+            if self.shm_fallbacks == 1:
+                log.warning("SHM pool of %d bytes full; sending plain bytes", self.shm_pool_bytes)
+            return None
+        buf[0 : len(payload)] = payload if isinstance(payload, bytes | bytearray) else bytes(payload)
+        self.shm_puts += 1
+        return buf
 
     @classmethod
     def open(cls, connect: list[str] | tuple[str, ...], prefix: str = "", mode: str = "client"):
@@ -144,6 +181,11 @@ class ZenohTransport(Transport):
         pack = TAG.pack
 
         def put(payload: bytes, tag: int) -> None:
+            if len(payload) >= SHM_MIN_BYTES and self._shm_usable:
+                buf = self._shm_buffer(payload)
+                if buf is not None:
+                    pub.put(buf, attachment=pack(tag))
+                    return
             pub.put(payload, attachment=pack(tag))
 
         return put

@@ -20,8 +20,6 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from bridge import messages as msgs
 from bridge.node import NodeRuntime
 from bridge.process import TICK_ACK_KEY, TICK_KEY, control_key
@@ -75,6 +73,7 @@ class ZenohBarrier(Barrier):
         self.stats = TickStats()
         self._cond = threading.Condition()
         self._acks: dict[int, dict[str, object]] = defaultdict(dict)
+        self._waiting_tick = -1
         import zenoh
 
         self._tick_pub = session.declare_publisher(
@@ -101,16 +100,23 @@ class ZenohBarrier(Barrier):
 
     def _on_ack(self, sample) -> None:
         try:
-            ack = msgs.decode(sample.payload.to_bytes(), msgs.TICK_ACK)
+            ack = msgs.decode_tick_ack(sample.payload.to_bytes())
         except msgs.MessageError as err:
             log.error("bad tick ack: %s", err)
             return
         with self._cond:
-            self._acks[int(ack.tick)][ack.node] = ack
+            got = self._acks[ack.tick]
+            got[ack.node] = ack
             if ack.node in self.excluded:
                 self.excluded.discard(ack.node)
                 log.info("participant %s is back in the barrier", ack.node)
-            self._cond.notify_all()
+            # Wake the master once per tick, when the last expected ack is in (each wake-up is
+            # a thread switch on a busy core); liveliness changes notify on their own.
+            if ack.tick != self._waiting_tick or not self._still_waiting(got):
+                self._cond.notify_all()
+
+    def _still_waiting(self, got: dict[str, object]) -> bool:
+        return any(p in self.alive and p not in self.excluded and p not in got for p in self.registered)
 
     def wait_alive(self, timeout_s: float) -> list[str]:
         deadline = time.monotonic() + timeout_s
@@ -123,22 +129,16 @@ class ZenohBarrier(Barrier):
 
     def run_tick(self, tick: int, now: float, dt: float, expected: dict[str, int]) -> dict[str, int]:
         t0 = time.perf_counter()
-        msg = msgs.make(
-            msgs.TICK,
-            tick=tick,
-            stamp=msgs.time_msg(now),
-            dt=dt,
-            keys=list(expected),
-            counts=np.array(list(expected.values()), dtype=np.uint32),
-        )
-        self._tick_pub.put(msgs.serialize(msg))
+        payload = msgs.encode_tick(tick, now, dt, expected)
+        with self._cond:
+            self._waiting_tick = tick
+        self._tick_pub.put(payload)
         deadline = time.monotonic() + self.deadline_s
         with self._cond:
             while True:
+                got = self._acks[tick]
                 waiting = [
-                    p
-                    for p in self.registered
-                    if p in self.alive and p not in self.excluded and p not in self._acks[tick]
+                    p for p in self.registered if p in self.alive and p not in self.excluded and p not in got
                 ]
                 if not waiting:
                     break
@@ -159,8 +159,8 @@ class ZenohBarrier(Barrier):
                 self._acks.pop(old)
         total: dict[str, int] = defaultdict(int)
         for ack in acks.values():
-            for k, n in zip(ack.keys, ack.counts, strict=True):
-                total[k] += int(n)
+            for k, n in ack.counts.items():
+                total[k] += n
         self.stats.ticks += 1
         self.stats.barrier_wall_s += time.perf_counter() - t0
         return dict(total)

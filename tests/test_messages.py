@@ -457,3 +457,48 @@ def test_fast_image_encoder_is_byte_identical_to_rosbags(frame_id, encoding, sha
     arr = np.random.default_rng(1).integers(0, 255, shape).astype(dtype)
     msg = msgs.image_from_array(arr, 12.345678901, frame_id, encoding)
     assert msgs.serialize(msg) == bytes(msgs.typestore().serialize_cdr(msg, msgs.IMAGE))
+
+
+def test_tick_codecs_are_byte_identical_to_rosbags_and_refuse_garbage():
+    """The lockstep control fast path (struct codecs) against rosbags, both directions."""
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        counts = {
+            f"k{i}/" + "é" * int(rng.integers(0, 3)) + "x" * int(rng.integers(0, 9)): int(
+                rng.integers(0, 2**32)
+            )
+            for i in range(int(rng.integers(0, 6)))
+        }
+        tick, now, dt = int(rng.integers(0, 2**63)), float(rng.uniform(0, 1e5)), float(rng.uniform(0, 0.1))
+        arr = np.array(list(counts.values()), dtype=np.uint32)
+        ref = msgs.serialize(
+            msgs.make(msgs.TICK, tick=tick, stamp=msgs.time_msg(now), dt=dt, keys=list(counts), counts=arr)
+        )
+        assert msgs.encode_tick(tick, now, dt, counts) == ref
+        slow = msgs.decode(ref, msgs.TICK)
+        fast = msgs.decode_tick(ref)
+        assert (fast.tick, fast.stamp_s, fast.dt, fast.expected) == (
+            tick,
+            msgs.stamp_s(slow.stamp),
+            dt,
+            counts,
+        )
+        node, wall = "node" * int(rng.integers(1, 4)), float(rng.uniform(0, 1))
+        ref = msgs.serialize(
+            msgs.make(msgs.TICK_ACK, node=node, tick=tick, keys=list(counts), counts=arr, step_wall_s=wall)
+        )
+        assert msgs.encode_tick_ack(node, tick, counts, wall) == ref
+        ack = msgs.decode_tick_ack(ref)
+        assert (ack.node, ack.tick, ack.counts, ack.step_wall_s) == (node, tick, counts, wall)
+    good = msgs.encode_tick_ack("world", 3, {"scout/odom": 1}, 0.0)
+    for bad in (
+        b"",
+        b"\x00\x00\x00\x00" + good[4:],
+        good[:-3],
+        good[:12],
+        b"\x00\x01\x00\x00" + b"\xff" * 40,
+    ):
+        with pytest.raises(MessageError):
+            msgs.decode_tick_ack(bad)
+    with pytest.raises(MessageError, match="dt"):
+        msgs.decode_tick(msgs.encode_tick(1, 0.0, math.nan, {}))

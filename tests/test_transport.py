@@ -172,6 +172,33 @@ def test_qos_maps_to_zenoh_congestion_control(net):
     }
 
 
+def test_large_payloads_go_through_our_shm_pool_and_fall_back_to_plain_bytes_when_it_is_full(net):
+    """Images travel as SHM buffers of the publisher's pool; a full pool never blocks or loses one."""
+    client: Client = net["client"]
+    rng = np.random.default_rng(11)
+    depth = rng.integers(0, 10000, (480, 640), dtype=np.uint16)
+    frame = msgs.serialize(msgs.image_from_array(depth, 3.0, "camera_color_optical_frame"))
+    small = msgs.serialize(msgs.twist(0.1, 0.2))
+    sent: dict[str, list[bytes]] = {}
+    for name, pool in (("roomy", 8 * len(frame)), ("tiny", len(frame) // 2)):
+        t = ZenohTransport(
+            zenoh.open(zenoh_config(mode="client", connect=[net["a"].endpoint])), shm_pool_bytes=pool
+        )
+        try:
+            put = t.declare_publisher(f"scout/echo/out/shm_{name}", QOS["sensor"], lockstep=True)
+            sent[name] = [frame, small, frame[::-1]]
+            for raw in sent[name]:
+                put(raw, 7)
+            client.wait(f"shm_{name}", lambda r, n=name: len(r.get(f"scout/echo/out/shm_{n}", [])) >= 3)
+        finally:
+            t.close()
+        assert client.received[f"scout/echo/out/shm_{name}"] == sent[name], name
+        if name == "roomy":
+            assert (t.shm_puts, t.shm_fallbacks) == (2, 0)  # the Twist is below SHM_MIN_BYTES
+        else:
+            assert (t.shm_puts, t.shm_fallbacks) == (0, 2)
+
+
 def test_every_message_type_crosses_a_process_hop_byte_exact(net):
     client: Client = net["client"]
     rng = np.random.default_rng(5)
