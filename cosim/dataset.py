@@ -206,10 +206,11 @@ def plan_attempt(seed: int, sample_id: int, attempt: int, scenes: list[str], s: 
     d455: dict[str, Any] = {
         "width": int(s.width),
         "height": int(s.height),
-        # One frame when the episode begins and the next on the docking-start tick, the one
-        # the sample takes (FrameTap); at the default 15 Hz six frames were rendered, one used.
+        # One frame, on the docking-start tick: the one the sample takes (FrameTap). At the
+        # default 15 Hz six frames were rendered and one used.
         "color_rate_hz": 1.0 / START_DELAY_S,
         "depth_rate_hz": 1.0 / START_DELAY_S,
+        "first_frame_after_s": START_DELAY_S,
         "quality": {"shadows": q.shadows, "shadow_size": q.shadow_size},
     }
     if s.sensor_noise:

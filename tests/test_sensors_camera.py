@@ -265,6 +265,13 @@ def test_streams_render_at_their_own_sim_rate_and_not_when_disabled(monkeypatch)
     assert calls["d"] == 10
 
 
+def test_no_frame_before_first_frame_after_s_then_the_rate_grid_from_there():
+    _, _, cam = make(imperfections=only(), color_rate_hz=10.0, depth_rate_hz=10.0, first_frame_after_s=0.3)
+    stamps = [t for k in range(100) if cam.step(t := 0.02 + k * 0.01)]  # first step at 0.02 s
+    assert stamps[:3] == pytest.approx([0.32, 0.42, 0.52])
+    assert len(stamps) == 7  # 0.32 .. 0.92 s, nothing rendered before
+
+
 def test_bad_input_names_what_and_where():
     model = mujoco.MjModel.from_xml_string(scene_xml())
     data = mujoco.MjData(model)

@@ -131,6 +131,9 @@ class D455Config:
     height: int = 480
     color_rate_hz: float = 15.0
     depth_rate_hz: float = 15.0
+    # No frame before this long after the sensor's first step (its episode start): dataset
+    # generation wants only the frame on the docking-start tick, not one at t = 0 as well.
+    first_frame_after_s: float = 0.0
     enable_color: bool = True
     enable_depth: bool = True
     color_hfov_deg: float = 90.0
@@ -158,6 +161,10 @@ class D455Config:
             r = getattr(self, name)
             if not 0 < r <= 90:
                 raise ValueError(f"D455Config.{name}: must be in (0, 90] Hz, got {r}")
+        if not (math.isfinite(self.first_frame_after_s) and self.first_frame_after_s >= 0):
+            raise ValueError(
+                f"D455Config.first_frame_after_s: must be finite and >= 0, got {self.first_frame_after_s!r}"
+            )
         if len(self.distortion) != 5:
             raise ValueError(
                 f"D455Config.distortion: 5 plumb_bob coefficients expected, got {self.distortion!r}"
@@ -188,11 +195,14 @@ def _from_dict(cls, d: dict[str, Any], where: str):
 class _Gate:
     """Fires at a fixed sim-time rate; skips missed slots instead of bursting to catch up."""
 
-    def __init__(self, rate_hz: float):
+    def __init__(self, rate_hz: float, first_after_s: float = 0.0):
         self.period = 1.0 / rate_hz
+        self.first_after_s = first_after_s
         self.next_t: float | None = None
 
     def due(self, now: float) -> bool:
+        if self.next_t is None and self.first_after_s > 0:
+            self.next_t = now + self.first_after_s
         if self.next_t is None or now >= self.next_t - 1e-9:
             base = now if self.next_t is None or now - self.next_t >= self.period else self.next_t
             self.next_t = base + self.period
@@ -244,7 +254,9 @@ class D455:
             model.cam_sensorsize[self.cam_id] = 0.0
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.W)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.H)
-        model.vis.quality.shadowsize = int(cfg.quality.shadow_size)
+        # Without shadows the shadow map is never drawn, but MjrContext still allocates it (a 2048^2
+        # map costs ~25 ms a renderer on llvmpipe): keep it minimal then.
+        model.vis.quality.shadowsize = int(cfg.quality.shadow_size) if cfg.quality.shadows else 64
         self._renderer: mujoco.Renderer | None = None
         self.left_offset_m = self._depth_site_offset()
         self.ctx = C.FrameContext(
@@ -257,7 +269,10 @@ class D455:
         )
         self.depth_chain, self.color_chain, self.depth_drop, self.color_drop = self._make_chains(rng)
         self._maps = self._distortion_maps() if np.any(self.D != 0) else None
-        self._gates = {"color": _Gate(cfg.color_rate_hz), "depth": _Gate(cfg.depth_rate_hz)}
+        self._gates = {
+            "color": _Gate(cfg.color_rate_hz, cfg.first_frame_after_s),
+            "depth": _Gate(cfg.depth_rate_hz, cfg.first_frame_after_s),
+        }
         self._last_pose: tuple[float, np.ndarray] | None = None
         self._far = 0.0
 
@@ -375,7 +390,10 @@ class D455:
     @property
     def renderer(self) -> mujoco.Renderer:
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, self.H, self.W)
+            # The scene buffer for the model's geoms and decor, not mujoco's default 10,000 (whose
+            # allocation is ~25 ms of every episode's renderer).
+            max_geom = max(1000, 2 * self.model.ngeom + 500)
+            self._renderer = mujoco.Renderer(self.model, self.H, self.W, max_geom=max_geom)
             log.info(
                 "D455 renderer %dx%d, GL backend: %s, shadows=%s size=%d",
                 self.W,
