@@ -758,8 +758,9 @@ def bench_sensors_section(quick: bool = False) -> dict[str, Any]:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from cosim.bench_sensors import bench_camera, bench_lidar
 
-    cam = bench_camera(frames=3 if quick else 10, warmup=1 if quick else 2)
-    lid = bench_lidar(frames=3 if quick else 10)
+    # 40 interleaved frames: with 10 the medians of two ~30 ms llvmpipe renders swing by 10 %
+    cam = bench_camera(frames=3 if quick else 40, warmup=1 if quick else 2)
+    lid = bench_lidar(frames=3 if quick else 80)
     g = GOALS["sensor_ratio"]
     figures = [
         figure(

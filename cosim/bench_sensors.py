@@ -180,7 +180,11 @@ def bench_lidar(
     seed: int = 0,
     reference: str | None = None,
 ) -> dict[str, Any]:
-    """MID-360 frame (``slices`` slices per sweep, as a 100 Hz world gives) vs bare mj_multiRay."""
+    """MID-360 frame (``slices`` slices per sweep) vs bare mj_multiRay.
+
+    The world ticks at 50 Hz, so a run casts 5 slices a sweep; the default 10 (a 100 Hz world)
+    is the stricter setting: every slice adds a cast call and its bookkeeping.
+    """
     model, data = _model(model)
     cfg = config or Mid360Config()
     lidar = Mid360(model, data, cfg, rng=np.random.default_rng(seed))

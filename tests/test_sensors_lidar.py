@@ -226,3 +226,28 @@ def test_a_sweep_cast_in_slices_equals_one_cast_when_the_robot_stands_still():
     for a, b, c in zip(one, ten, many, strict=True):
         assert len(a) > 10_000 and np.array_equal(a, b) and np.array_equal(a, c)
     assert not np.array_equal(one[0][:1000], one[1][:1000])  # consecutive sweeps differ
+
+
+def test_beam_pointing_error_is_isotropic_in_the_tangent_plane_with_the_configured_sigma():
+    """The sensor's fast tilt (per-beam angle basis) and the generic projected 3-D noise agree."""
+    from cosim.sensors.corruptors import AngularNoise
+
+    cfg = Mid360Config()
+    n = cfg.points_per_frame
+    pattern = ScanPattern(cfg)
+    c, s, ce, se = pattern.trig(0, n)
+    dirs = pattern.directions_from_trig(c, s, ce, se)
+    e_az = np.c_[-s, c, np.zeros(n)]
+    e_el = np.c_[-se * c, -se * s, ce]
+    ang = AngularNoise(np.random.default_rng(3), sigma_deg=0.15)
+    for tilt in (ang.tangent_from_trig(c, s, ce, se), ang.tangent(dirs)):
+        t = tilt.astype(np.float64)
+        assert np.abs(np.einsum("ij,ij->i", t, dirs)).max() < 1e-5  # no radial part
+        a, b = np.einsum("ij,ij->i", t, e_az), np.einsum("ij,ij->i", t, e_el)
+        assert abs(a.std() - 1) < 0.03 and abs(b.std() - 1) < 0.03 and abs(np.corrcoef(a, b)[0, 1]) < 0.03
+    # what the sensor casts: tilted from the reported (nominal) beam by sigma per tangent axis
+    _, _, lidar = make(seed=2)
+    nominal, cast = lidar._beams(0, n)
+    off = np.arccos(np.clip(np.einsum("ij,ij->i", nominal, cast) / np.linalg.norm(cast, axis=1), -1, 1))
+    sigma = np.radians(lidar.config.imperfections.angular_sigma_deg)
+    assert np.sqrt(np.mean(off**2) / 2) == pytest.approx(sigma, rel=0.03)

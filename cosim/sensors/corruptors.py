@@ -421,14 +421,33 @@ class ShotReadNoise(Corruptor):
         self.shot = float(shot)
         self.read = float(read)
         self._bank: NoiseBank | None = None
+        self._lut_key: tuple[float, float, float] | None = None
+        self._lut = np.empty(0, np.float32)
+
+    def sigma_table(self) -> np.ndarray:
+        """sigma (float32) for each uint8 level at the current settings."""
+        key = (self.shot, self.read, self.scale)
+        if self._lut_key != key:
+            s = self.scale
+            levels = np.arange(256, dtype=np.float32)
+            self._lut = np.sqrt(levels * np.float32(self.shot * s * s) + np.float32((self.read * s) ** 2))
+            self._lut_key = key
+        return self._lut
 
     def apply(self, x, ctx):
         if self._bank is None:
             self._bank = NoiseBank(self.rng, x.size)
-        img = x.astype(np.float32)
-        s = self.scale
-        sigma = np.sqrt(img * np.float32(self.shot * s * s) + np.float32((self.read * s) ** 2))
-        img += sigma * self._bank.draw(x.size).reshape(x.shape)
+        if x.dtype != np.uint8:
+            img = x.astype(np.float32)
+            s = self.scale
+            sigma = np.sqrt(img * np.float32(self.shot * s * s) + np.float32((self.read * s) ** 2))
+            img += sigma * self._bank.draw(x.size).reshape(x.shape)
+            return np.clip(img, 0, 255, out=img).astype(np.uint8)
+        # uint8 frames: sigma from a 256-entry table (the same float32 arithmetic per level, so
+        # bit-identical to computing it per pixel) saves four full-frame float passes.
+        img = cv2.LUT(x, self.sigma_table())  # float32 table -> float32 frame, ~7x np.take
+        img *= self._bank.draw(x.size).reshape(x.shape)
+        img += x
         return np.clip(img, 0, 255, out=img).astype(np.uint8)
 
 
@@ -501,6 +520,30 @@ class AngularNoise(Corruptor):
         x32 = x.astype(np.float32)
         n -= np.einsum("ij,ij->i", n, x32)[:, None] * x32
         return n
+
+    def tangent_from_trig(self, c: np.ndarray, s: np.ndarray, ce: np.ndarray, se: np.ndarray) -> np.ndarray:
+        """:meth:`tangent`'s distribution for beams given by their angles' cos/sin, ~4x cheaper.
+
+        The beam (ce c, ce s, se) has the orthonormal tangent basis e_az = (-s, c, 0) and
+        e_el = (-se c, -se s, ce); a N(0, 1) coefficient on each is exactly the isotropic
+        tangent-plane noise that :meth:`tangent` gets by projecting 3-D noise. float32.
+        """
+        n = len(c)
+        if self._bank is None:
+            self._bank = NoiseBank(self.rng, max(3 * n, 60_000))
+        ab = self._bank.draw(2 * n)
+        a, b = ab[:n], ab[n:]
+        c32, s32 = c.astype(np.float32), s.astype(np.float32)
+        bse = b * se
+        out = np.empty((n, 3), np.float32)
+        tmp = a * s32
+        tmp += bse * c32
+        np.negative(tmp, out=out[:, 0])
+        tmp = a * c32
+        tmp -= bse * s32
+        out[:, 1] = tmp
+        np.multiply(b, ce, out=out[:, 2])
+        return out
 
     def apply(self, x, ctx):
         n = self.tangent(x)

@@ -175,18 +175,25 @@ class ScanPattern:
             np.clip(el, lo, hi, out=el)
         return az.real, az.imag, el
 
-    def directions(self, k0: int, n: int) -> np.ndarray:
-        """Unit beam directions (n x 3, float64) in livox_frame for firings ``k0 .. k0 + n - 1``."""
+    def trig(self, k0: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(cos az, sin az) float64 and (cos el, sin el) float32 of firings ``k0 .. k0 + n - 1``."""
         c, s, el = self._raw(k0, n)
         # float32 trig is ~8x faster than float64 here and off by < 1e-7 (4 um at 40 m); the
         # phases above stay float64, where precision does matter at long sim times
         el32 = el.astype(np.float32)
-        out = np.empty((n, 3))
-        ce = np.cos(el32)
+        return c, s, np.cos(el32), np.sin(el32)
+
+    @staticmethod
+    def directions_from_trig(c: np.ndarray, s: np.ndarray, ce: np.ndarray, se: np.ndarray) -> np.ndarray:
+        out = np.empty((len(c), 3))
         np.multiply(ce, c, out=out[:, 0])
         np.multiply(ce, s, out=out[:, 1])
-        out[:, 2] = np.sin(el32)
+        out[:, 2] = se
         return out
+
+    def directions(self, k0: int, n: int) -> np.ndarray:
+        """Unit beam directions (n x 3, float64) in livox_frame for firings ``k0 .. k0 + n - 1``."""
+        return self.directions_from_trig(*self.trig(k0, n))
 
 
 def scan_angles(k0: int, n: int, cfg: Mid360Config) -> tuple[np.ndarray, np.ndarray]:
@@ -290,17 +297,23 @@ class Mid360:
         # per world tick is ~2,000 rays, where numpy's per-call cost is most of the work.
         self._block_k = 0
         self._block_dirs = np.empty((0, 3))
+        self._block_trig: tuple[np.ndarray, ...] = ()
         self._block_tilt: np.ndarray | None = None
-        self._cast_buf = np.empty((0, 3))
+        # the block's cast (tilted) directions for the angular sigma they were made with
+        self._block_cast: np.ndarray | None = None
+        self._block_cast_sigma = math.nan
         self._next_k = 0  # global firing index of the next point
         self._frame_start_k = 0
         self._not_self = ~self._self_geom
         # The sweep being accumulated, one row per ray cast: nominal direction, range (-1: no
-        # hit), geom id, firing index. Range noise, the filters and the conversion to points run
-        # once per sweep in frame() (they do not depend on the pose a slice was cast from).
+        # hit), geom id; and per slice (first row, first firing index, rays). Range noise, the
+        # filters and the conversion to points run once per sweep in frame() (they do not
+        # depend on the pose a slice was cast from).
         self._count = 0
+        self._segments: list[tuple[int, int, int]] = []
         self._alloc_sweep(cfg.points_per_frame)
-        self.last_frame_times: np.ndarray = np.zeros(0)
+        self._last_keep = np.zeros(0, bool)
+        self._last_segments: list[tuple[int, int, int]] = []
 
     def _reflectivity_table(self) -> np.ndarray:
         """Per-geom Livox reflectivity (0-150 diffuse) from material or geom colour luminance."""
@@ -359,18 +372,17 @@ class Mid360:
         dirs, cast_dirs = self._beams(k0, k1)  # beam pointing error: the beam goes along cast_dirs ...
         self._cast(cast_dirs, self._dist[c : c + n], self._gid[c : c + n])
         self._dirs[c : c + n] = dirs  # ... and is reported along the nominal direction
-        self._k[c : c + n] = np.arange(k0, k1)
+        self._segments.append((c, k0, n))
         self._count = c + n
         return n
 
     def _alloc_sweep(self, cap: int, keep: int = 0) -> None:
-        old = (self._dirs, self._dist, self._gid, self._k) if keep else None
+        old = (self._dirs, self._dist, self._gid) if keep else None
         self._dirs = np.empty((cap, 3))
         self._dist = np.empty(cap)
         self._gid = np.empty(cap, np.int32)
-        self._k = np.empty(cap, np.int64)
         if old is not None:
-            for new, o in zip((self._dirs, self._dist, self._gid, self._k), old, strict=True):
+            for new, o in zip((self._dirs, self._dist, self._gid), old, strict=True):
                 new[:keep] = o[:keep]
 
     def _beams(self, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
@@ -386,8 +398,10 @@ class Mid360:
         if lo < 0 or k1 - self._block_k > len(self._block_dirs):
             size = max(n, self.config.points_per_frame)
             self._block_k, lo = k0, 0
-            self._block_dirs = self.pattern.directions(k0, size)
+            self._block_trig = self.pattern.trig(k0, size)
+            self._block_dirs = self.pattern.directions_from_trig(*self._block_trig)
             self._block_tilt = None
+            self._block_cast = None
         dirs = self._block_dirs[lo : lo + n]
         if self.chain_dir.names() != ["angular"]:  # a corruptor this fast path does not know
             return dirs, self.chain_dir(dirs)
@@ -396,13 +410,15 @@ class Mid360:
         if sigma == 0.0:
             return dirs, dirs
         if self._block_tilt is None:
-            self._block_tilt = ang.tangent(self._block_dirs)
-        if len(self._cast_buf) < n:
-            self._cast_buf = np.empty((max(n, self.config.points_per_frame), 3))
-        cast = self._cast_buf[:n]
-        np.multiply(self._block_tilt[lo : lo + n], sigma, out=cast)
-        cast += dirs
-        return dirs, cast
+            # the beam's own (azimuth, elevation) tangent basis: no projection of 3-D noise needed
+            self._block_tilt = ang.tangent_from_trig(*self._block_trig)
+        if self._block_cast is None or self._block_cast_sigma != sigma:
+            # the whole block at once (per slice it was two more numpy calls); a new sigma (a
+            # fault) makes it again, so it still acts from the next slice
+            self._block_cast = np.multiply(self._block_tilt, sigma, dtype=np.float64)
+            self._block_cast += self._block_dirs
+            self._block_cast_sigma = sigma
+        return dirs, self._block_cast[lo : lo + n]
 
     def frame(self) -> np.ndarray:
         """The accumulated sweep as N x 4 float32 (x, y, z, intensity) in livox_frame; resets it.
@@ -419,18 +435,27 @@ class Mid360:
         keep = rng_m >= cfg.min_range_m
         keep &= rng_m <= cfg.max_range_m
         keep &= dist >= 0
-        keep &= self._not_self[gid]
-        # compress, not fancy indexing (4x faster for N x 3); the product in float64, stored
-        # per column (a strided N x 3 float32 write into the 16-byte records is slower)
-        xyz = np.compress(keep, self._dirs[:n], axis=0)
-        xyz *= np.compress(keep, rng_m)[:, None]
-        out = np.empty((len(xyz), 4), np.float32)
-        out[:, 0], out[:, 1], out[:, 2] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+        keep &= np.take(self._not_self, gid)
+        # compress, not fancy indexing (4x faster for N x 3); the product in float64 straight
+        # into each float32 column (a broadcast N x 3 product and a block write are slower)
+        dirs = np.compress(keep, self._dirs[:n], axis=0)
+        r = np.compress(keep, rng_m)
+        out = np.empty((len(r), 4), np.float32)
+        for j in range(3):
+            np.multiply(dirs[:, j], r, out=out[:, j])
         np.take(self.reflectivity, np.compress(keep, gid), out=out[:, 3])
-        self.last_frame_times = np.compress(keep, self._k[:n]) * (1.0 / cfg.point_rate_hz)
+        self._last_keep, self._last_segments = keep, self._segments
+        self._segments = []
         self._count = 0
         self._frame_start_k = self._next_k
         return out
+
+    @property
+    def last_frame_times(self) -> np.ndarray:
+        """Firing time (sim seconds) of each point of the last :meth:`frame`, in its order."""
+        segs = self._last_segments
+        k = np.concatenate([np.arange(k0, k0 + n) for _, k0, n in segs]) if segs else np.zeros(0, np.int64)
+        return np.compress(self._last_keep, k) * (1.0 / self.config.point_rate_hz)
 
     def step(self, now: float) -> np.ndarray | None:
         """Advance the sweep to sim time ``now``; return the frame when a 1/rate boundary is crossed.
