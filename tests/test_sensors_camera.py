@@ -293,3 +293,16 @@ def test_T_base_camera_maps_optical_axes_onto_base_frame():
     assert np.allclose(T[:3, 0], [0, -1, 0])  # optical x (right) -> base -y
     assert np.allclose(T[:3, 1], [0, 0, -1])  # optical y (down) -> base -z
     assert cam.left_offset_m == pytest.approx(-0.059)
+
+
+def test_colour_noise_table_path_is_bit_identical_to_the_per_pixel_formula():
+    """ShotReadNoise on uint8 frames (sigma from a 256-level table) vs its float path."""
+    from cosim.sensors.corruptors import ShotReadNoise
+
+    x = np.random.default_rng(1).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    for scale in (1.0, 2.5, 0.3):
+        fast = ShotReadNoise(np.random.default_rng(9), shot=0.4, read=2.0)
+        plain = ShotReadNoise(np.random.default_rng(9), shot=0.4, read=2.0)
+        fast.scale = plain.scale = scale
+        for _ in range(3):  # the table follows a changed scale
+            assert np.array_equal(fast.apply(x, None), plain.apply(x.astype(np.float32), None))
