@@ -300,9 +300,8 @@ def test_colour_noise_table_path_is_bit_identical_to_the_per_pixel_formula():
     from cosim.sensors.corruptors import ShotReadNoise
 
     x = np.random.default_rng(1).integers(0, 256, (48, 64, 3), dtype=np.uint8)
-    for scale in (1.0, 2.5, 0.3):
-        fast = ShotReadNoise(np.random.default_rng(9), shot=0.4, read=2.0)
-        plain = ShotReadNoise(np.random.default_rng(9), shot=0.4, read=2.0)
+    fast = ShotReadNoise(np.random.default_rng(9), shot=0.4, read=2.0)
+    plain = ShotReadNoise(np.random.default_rng(9), shot=0.4, read=2.0)
+    for scale in (1.0, 1.0, 2.5, 0.3):  # the table follows a changed scale (a lighting fault)
         fast.scale = plain.scale = scale
-        for _ in range(3):  # the table follows a changed scale
-            assert np.array_equal(fast.apply(x, None), plain.apply(x.astype(np.float32), None))
+        assert np.array_equal(fast.apply(x, None), plain.apply(x.astype(np.float32), None))
