@@ -105,7 +105,10 @@ def bench_camera(
     model, data = _model(model)
     cfg = config or D455Config()
     cam = D455(model, data, cfg, rng=np.random.default_rng(seed))
-    r = cam.renderer
+    cam.renderer  # noqa: B018 - made before timing, as the baseline's is
+    # The baseline is mujoco's own Renderer on the same model copy (the D455 renders through
+    # cosim.sensors.offscreen, which is checked bit for bit against it).
+    r = mujoco.Renderer(model, cfg.height, cfg.width)
 
     def full(k: int) -> int:
         cam._update_scene()
@@ -147,6 +150,7 @@ def bench_camera(
     }
     out["ratio"] = out["frame_ms"] / out["bare_render_ms"]
     cam.close()
+    r.close()
     return out
 
 

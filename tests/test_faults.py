@@ -53,12 +53,11 @@ class Camera:
 
     def segmentation(self, world: World) -> np.ndarray:
         self.sync(world)
-        r = self.cam.renderer
-        self.cam._update_scene()
-        r.enable_segmentation_rendering()
-        seg = r.render()
-        r.disable_segmentation_rendering()
-        return seg
+        self.cam._update_scene()  # kinematics of the camera's model copy
+        with mujoco.Renderer(self.build.model, self.cam.H, self.cam.W) as r:
+            r.update_scene(self.data, camera=self.cam.cam_id)
+            r.enable_segmentation_rendering()
+            return r.render()
 
 
 def run(world: World, wf: WorldFaults, t_end: float, v: float = 0.0, t0: float = 0.0) -> list[FaultEvent]:

@@ -305,3 +305,46 @@ def test_colour_noise_table_path_is_bit_identical_to_the_per_pixel_formula():
     for scale in (1.0, 1.0, 2.5, 0.3):  # the table follows a changed scale (a lighting fault)
         fast.scale = plain.scale = scale
         assert np.array_equal(fast.apply(x, None), plain.apply(x.astype(np.float32), None))
+
+
+TWO_SCENES = [
+    """<mujoco><visual><global offwidth="160" offheight="120"/></visual>
+    <asset><texture name="t" type="2d" builtin="checker" width="64" height="64" rgb1="1 0 0" rgb2="0 0 1"/>
+    <material name="m" texture="t" texrepeat="4 4"/></asset>
+    <worldbody><light pos="0 0 3"/><geom type="plane" size="4 4 .1" material="m"/>
+    <geom type="box" size=".3 .2 .4" pos="1.5 .2 .4" rgba=".2 .8 .2 1"/>
+    <camera name="c" pos="-1 0 .6" xyaxes="0 -1 0 .3 0 1"/></worldbody></mujoco>""",
+    """<mujoco><visual><global offwidth="160" offheight="120"/></visual>
+    <worldbody><light pos="1 1 2" dir="0 0 -1"/><geom type="plane" size="3 3 .1" rgba=".5 .5 .5 1"/>
+    <geom type="sphere" size=".25" pos="1 -.3 .25" rgba="1 1 0 1"/>
+    <geom type="cylinder" size=".1 .5" pos="2 .5 .5"/>
+    <camera name="c" pos="-.5 0 .4" xyaxes="0 -1 0 .2 0 1"/></worldbody></mujoco>""",
+]
+
+
+def test_pooled_offscreen_renderer_matches_mujoco_renderer_bit_for_bit_across_models():
+    """The D455's renderer (GL contexts reused across models) vs a fresh mujoco.Renderer per model."""
+    from cosim.sensors.offscreen import OffscreenRenderer, pooled_contexts
+
+    for xml in [*TWO_SCENES, TWO_SCENES[0]]:  # the third reuses a context that rendered another model
+        model = mujoco.MjModel.from_xml_string(xml)
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        before = pooled_contexts(160, 120)
+        ours = OffscreenRenderer(model, 120, 160)
+        assert pooled_contexts(160, 120) == max(before - 1, 0)
+        with mujoco.Renderer(model, 120, 160) as ref:
+            for depth in (False, True):
+                for r in (ours, ref):
+                    r.update_scene(data, camera=0)
+                    (r.enable_depth_rendering if depth else r.disable_depth_rendering)()
+                got, want = ours.render(), ref.render()
+                assert got.dtype == want.dtype and np.array_equal(got, want), (
+                    "depth" if depth else "colour",
+                    xml[:40],
+                )
+                assert np.ptp(want) > 0  # something was drawn
+        ours.close()
+        assert pooled_contexts(160, 120) >= 1
+    with pytest.raises(RuntimeError, match="after close"):
+        ours.render()

@@ -40,6 +40,7 @@ import mujoco
 import numpy as np
 
 from cosim.sensors import corruptors as C
+from cosim.sensors.offscreen import OffscreenRenderer
 
 log = logging.getLogger(__name__)
 
@@ -257,7 +258,7 @@ class D455:
         # Without shadows the shadow map is never drawn, but MjrContext still allocates it (a 2048^2
         # map costs ~25 ms a renderer on llvmpipe): keep it minimal then.
         model.vis.quality.shadowsize = int(cfg.quality.shadow_size) if cfg.quality.shadows else 64
-        self._renderer: mujoco.Renderer | None = None
+        self._renderer: OffscreenRenderer | None = None
         self.left_offset_m = self._depth_site_offset()
         self.ctx = C.FrameContext(
             fx=float(self.K[0, 0]),
@@ -388,12 +389,13 @@ class D455:
         return cv2.convertMaps(und[..., 0], und[..., 1], cv2.CV_16SC2)
 
     @property
-    def renderer(self) -> mujoco.Renderer:
+    def renderer(self) -> OffscreenRenderer:
         if self._renderer is None:
             # The scene buffer for the model's geoms and decor, not mujoco's default 10,000 (whose
-            # allocation is ~25 ms of every episode's renderer).
+            # allocation is ~25 ms of every episode's renderer). The GL context comes from the
+            # process's pool: a warm one saves ~0.3 s per new scene on llvmpipe (see offscreen.py).
             max_geom = max(1000, 2 * self.model.ngeom + 500)
-            self._renderer = mujoco.Renderer(self.model, self.H, self.W, max_geom=max_geom)
+            self._renderer = OffscreenRenderer(self.model, self.H, self.W, max_geom=max_geom)
             log.info(
                 "D455 renderer %dx%d, GL backend: %s, shadows=%s size=%d",
                 self.W,
