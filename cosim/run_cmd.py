@@ -265,7 +265,10 @@ def run_scenario(
     t0 = time.perf_counter()
     failures: list[NodeFailure] = []
     if in_process:
-        results, kills = run_in_process(sc, policy), []
+        out_dir.mkdir(parents=True, exist_ok=True)
+        results_path = out_dir / "episodes.jsonl"
+        results_path.unlink(missing_ok=True)
+        results, kills = run_in_process(sc, policy, results_path=results_path), []
     else:
         results, failures, kills = run_processes(graph, out_dir, record, echo_logs, live_port=live_port)
     wall = time.perf_counter() - t0

@@ -9,9 +9,11 @@ launches every box as its own OS process over Zenoh.
 from __future__ import annotations
 
 import functools
+import json
 import logging
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from bridge.node import NodeRuntime
@@ -103,8 +105,13 @@ def run_in_process(
     with_camera: bool = True,
     bus: LocalBus | None = None,
     on_tick=None,
+    results_path: Path | None = None,
 ) -> list[dict[str, Any]]:
-    """Run episodes of ``scenario`` with every node in this process on the in-memory bus."""
+    """Run episodes of ``scenario`` with every node in this process on the in-memory bus.
+
+    ``results_path``: append each finished episode there as one JSON line, as the world process
+    does in a multi-process run (what finished survives a crash of a later episode).
+    """
     from cosim.sensor_nodes import CameraNode, LidarNode
     from policies.nodes import ControllerNode, PolicyNode
 
@@ -140,6 +147,9 @@ def run_in_process(
             while done < len(world.results):
                 world.results[done]["wall_time_s"] = time.perf_counter() - wall0
                 wall0 = time.perf_counter()
+                if results_path is not None:
+                    with open(results_path, "a") as out:
+                        out.write(json.dumps(world.results[done]) + "\n")
                 done += 1
     finally:
         for rt in [master_rt, *part_rts]:

@@ -9,6 +9,7 @@ different start.
 
 from __future__ import annotations
 
+import json
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -89,6 +90,16 @@ def test_lockstep_run_is_a_function_of_scenario_and_seed(tmp_path):
     for topic in COMPARED:
         assert len(pa[topic]) > 0, topic
         assert pa[topic] == pb[topic], f"{topic}: payloads differ between two runs of one seed"
+
+    # In-process through the same command path: the same episode records in episodes.jsonl.
+    c = run_scenario(sc, policy=None, out_dir=tmp_path / "c", in_process=True).to_dict()
+    assert _clean(c) == _clean(a)
+
+    def records(run: str) -> list[dict]:
+        lines = (tmp_path / run / "episodes.jsonl").read_text().splitlines()
+        return [{k: v for k, v in json.loads(x).items() if k != "wall_time_s"} for x in lines]
+
+    assert records("c") == records("a") and len(records("a")) == sc.episodes
 
     # The same episode in-process on the in-memory bus: the same message log, topic by topic.
     bus = LocalBus()
