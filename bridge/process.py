@@ -120,7 +120,9 @@ def run_participant(
     """
     prefix = transport.prefix
     session = transport.session
-    ticks: queue.SimpleQueue = queue.SimpleQueue()  # C-level hand-off: fewer wake-up costs a tick
+    # queue.Queue, not SimpleQueue: in CPython 3.11 SimpleQueue.get(timeout) interrupted by a signal
+    # (SIGTERM here) near its deadline can block forever.
+    ticks: queue.Queue = queue.Queue()
     session_entities: list[Any] = []
     session_entities.append(
         session.declare_subscriber(control_key(SHUTDOWN_KEY, prefix), lambda s: stop.set("shutdown message"))
