@@ -15,6 +15,18 @@ sensor processes of a multi-process run re-read the scenario from its file.
 Every run is a closed-loop episode of 5-50 s of sim time, so all but the cheapest are
 ``slow``; the unmarked ones end within a few seconds of sim time and stay in the default
 selection.
+
+Three scenarios have no harsher version here, because none within the fault ranges fails
+reliably (a harsher run that fails for one noise realisation and docks for the next would be a
+test that passes by luck):
+
+- wide_start: no reachable start wider than the shipped one in its scene.
+- depth_noise and ir_interference (marker policy): where depth is bad the marker falls back to
+  its colour-only tag pose. Measured in the third session (multi-process, seeds 0/1/2): depth
+  noise x8 + 10 % dropouts docks 2 of 3; x50 + 5 % docks 2 of 3; IR tint 1.0 + 60 % dropouts +
+  lights x8 docks 1 of 3; tint 1.0 + 60 % dropouts + noise x50 docked at seed 0 (it had timed out
+  there before the LiDAR's noise stream changed, which is how the earlier harsher tests were
+  found to fail by chance).
 """
 
 from __future__ import annotations
@@ -218,27 +230,6 @@ def test_heavy_packet_loss_fails(tmp_path: Path) -> None:
 def test_darker_room_fails_low_light(tmp_path: Path) -> None:
     """At 2 % of the scene's light the tag is no longer found: no plan, or the dock is lost."""
     rep = run(harsher(ci_scenario("low_light"), "lighting", intensity=0.02), tmp_path, processes=True)
-    assert not rep.passed and not only_episode(rep).success
-
-
-@pytest.mark.slow
-def test_full_tint_with_heavy_dropout_fails_ir_interference(tmp_path: Path) -> None:
-    """Full infrared tint, 60 % depth dropouts and stereo matching gone wild (noise x50): the
-    depth the marker uses to pick the IPPE solution and refine the range is garbage; it ends
-    0.59 m off (timeout). Tint 1.0 with every depth pixel dropped still docks (3 mm): without
-    depth the marker falls back to the colour-only pose, so dropouts alone cannot fail it."""
-    sc = harsher(ci_scenario("ir_interference"), "lighting", ir_tint=1.0)
-    sc = harsher(sc, "depth", dropout=0.6, noise_scale=50.0)
-    rep = run(sc, tmp_path, processes=True)
-    assert not rep.passed and not only_episode(rep).success
-
-
-@pytest.mark.slow
-def test_stronger_depth_noise_fails_depth_noise(tmp_path: Path) -> None:
-    """Depth noise x3 with 5 % dropouts: measured 4.7 cm off the dock axis, one plate open."""
-    rep = run(
-        harsher(ci_scenario("depth_noise"), "depth", noise_scale=3.0, dropout=0.05), tmp_path, processes=True
-    )
     assert not rep.passed and not only_episode(rep).success
 
 

@@ -1,7 +1,7 @@
 # CI: stereo depth noise x2 and 3 % dropouts under the marker baseline (its IPPE disambiguation
-# and range refinement use the depth inside the tag). Measured: docks at x2 / 3 %; at x3 / 5 %
-# it ends 4.7 cm off with one plate open (not docked): that is the harsher version in
-# tests/test_ci_harsh.py.
+# and range refinement use the depth inside the tag). Measured: docks at x2 / 3 %. No harsher
+# depth fault fails it reliably (the marker falls back to the colour-only pose where depth is
+# bad): see the docstring of tests/test_ci_harsh.py.
 name: depth_noise
 description: >-
   Marker docking with 3x the D455 stereo depth noise and 5 % dropout. The marker policy refines the

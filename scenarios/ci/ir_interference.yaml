@@ -1,7 +1,7 @@
 # CI: the paper's purple infrared tint on the colour image plus IR-interference depth dropouts,
-# marker baseline. Measured: docks (1.8 cm). Harsher version (tests/test_ci_harsh.py): full tint,
-# 60 % depth dropout and depth noise x50 (timeout, 0.59 m off); full tint with all depth dropped
-# still docks (the marker falls back to the colour-only pose).
+# marker baseline. Measured: docks (1.8 cm). No harsher version fails it reliably: full tint with
+# all depth dropped still docks (the marker falls back to the colour-only pose); see the
+# docstring of tests/test_ci_harsh.py for what was tried.
 name: ir_interference
 description: >-
   Marker docking with a strong purple infrared tint on the colour imager (sunlight through a
