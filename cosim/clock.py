@@ -112,11 +112,12 @@ class ZenohBarrier(Barrier):
                 log.info("participant %s is back in the barrier", ack.node)
             # Wake the master once per tick, when the last expected ack is in (each wake-up is
             # a thread switch on a busy core); liveliness changes notify on their own.
-            if ack.tick != self._waiting_tick or not self._still_waiting(got):
+            if ack.tick != self._waiting_tick or not self._waiting_for(got):
                 self._cond.notify_all()
 
-    def _still_waiting(self, got: dict[str, object]) -> bool:
-        return any(p in self.alive and p not in self.excluded and p not in got for p in self.registered)
+    def _waiting_for(self, got: dict[str, object]) -> list[str]:
+        """Registered participants, alive and not excluded, whose ack is not in ``got``."""
+        return [p for p in self.registered if p in self.alive and p not in self.excluded and p not in got]
 
     def wait_alive(self, timeout_s: float) -> list[str]:
         deadline = time.monotonic() + timeout_s
@@ -136,10 +137,7 @@ class ZenohBarrier(Barrier):
         deadline = time.monotonic() + self.deadline_s
         with self._cond:
             while True:
-                got = self._acks[tick]
-                waiting = [
-                    p for p in self.registered if p in self.alive and p not in self.excluded and p not in got
-                ]
+                waiting = self._waiting_for(self._acks[tick])
                 if not waiting:
                     break
                 left = deadline - time.monotonic()
