@@ -445,7 +445,8 @@ class ShotReadNoise(Corruptor):
             return np.clip(img, 0, 255, out=img).astype(np.uint8)
         # uint8 frames: sigma from a 256-entry table (the same float32 arithmetic per level, so
         # bit-identical to computing it per pixel) saves four full-frame float passes.
-        img = cv2.LUT(x, self.sigma_table())  # float32 table -> float32 frame, ~7x np.take
+        # float32 table -> float32 frame, ~7x np.take (OpenCV needs positive strides: contiguous)
+        img = cv2.LUT(np.ascontiguousarray(x), self.sigma_table())
         img *= self._bank.draw(x.size).reshape(x.shape)
         img += x
         return np.clip(img, 0, 255, out=img).astype(np.uint8)
