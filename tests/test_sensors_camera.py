@@ -305,6 +305,8 @@ def test_colour_noise_table_path_is_bit_identical_to_the_per_pixel_formula():
     for scale in (1.0, 1.0, 2.5, 0.3):  # the table follows a changed scale (a lighting fault)
         fast.scale = plain.scale = scale
         assert np.array_equal(fast.apply(x, None), plain.apply(x.astype(np.float32), None))
+    flipped = np.flipud(x)  # a negative-stride view, as a flip in a chain would hand over
+    assert np.array_equal(fast.apply(flipped, None), plain.apply(flipped.astype(np.float32), None))
 
 
 TWO_SCENES = [
