@@ -149,43 +149,38 @@ class TickAckData:
     step_wall_s: float
 
 
-def _put_str(buf: bytearray, text: str) -> None:
-    raw = text.encode()
-    buf += (-(len(buf) - 4) % 4) * b"\x00"
-    buf += _U32.pack(len(raw) + 1) + raw + b"\x00"
+def _align(body: bytearray, n: int) -> None:
+    body += (-len(body) % n) * b"\x00"
 
 
-def _align(buf: bytearray, n: int) -> None:
-    buf += (-(len(buf) - 4) % n) * b"\x00"
-
-
-def _put_counts(buf: bytearray, counts: dict[str, int]) -> None:
-    _align(buf, 4)
-    buf += _U32.pack(len(counts))
+def _put_counts(body: bytearray, counts: dict[str, int]) -> None:
+    _align(body, 4)
+    body += _U32.pack(len(counts))
     for key in counts:
-        _put_str(buf, key)
-    _align(buf, 4)
-    buf += _U32.pack(len(counts))
-    buf += struct.pack(f"<{len(counts)}I", *counts.values())
+        _cdr_string(body, key)
+    _align(body, 4)
+    body += _U32.pack(len(counts))
+    body += struct.pack(f"<{len(counts)}I", *counts.values())
 
 
+# Bodies are built without the 4-byte encapsulation header (CDR aligns relative to the body),
+# as _serialize_image does.
 def encode_tick(tick: int, stamp_s: float, dt: float, expected: dict[str, int]) -> bytes:
     ns = int(round(stamp_s * 1e9))
-    buf = bytearray(_CDR_LE)
-    buf += struct.pack("<QiId", tick, ns // 1_000_000_000, ns % 1_000_000_000, dt)
-    _put_counts(buf, expected)
-    return bytes(buf)
+    body = bytearray(struct.pack("<QiId", tick, ns // 1_000_000_000, ns % 1_000_000_000, dt))
+    _put_counts(body, expected)
+    return _CDR_LE + bytes(body)
 
 
 def encode_tick_ack(node: str, tick: int, counts: dict[str, int], step_wall_s: float) -> bytes:
-    buf = bytearray(_CDR_LE)
-    _put_str(buf, node)
-    _align(buf, 8)
-    buf += struct.pack("<Q", tick)
-    _put_counts(buf, counts)
-    _align(buf, 8)
-    buf += struct.pack("<d", step_wall_s)
-    return bytes(buf)
+    body = bytearray()
+    _cdr_string(body, node)
+    _align(body, 8)
+    body += struct.pack("<Q", tick)
+    _put_counts(body, counts)
+    _align(body, 8)
+    body += struct.pack("<d", step_wall_s)
+    return _CDR_LE + bytes(body)
 
 
 class _Reader:
