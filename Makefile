@@ -26,7 +26,13 @@ demo: setup
 lint: setup
 	$(BIN)/ruff check .
 
-unit: setup
+# The tests also cover the Ray path of dataset generation (a local Ray instance), so they install
+# the optional extra; `make demo` does not need it.
+$(VENV)/.installed-ray: $(VENV)/.installed
+	$(BIN)/pip install --quiet -e ".[ray]"
+	touch $@
+
+unit: setup $(VENV)/.installed-ray
 	$(BIN)/pytest -q
 
 suite: setup

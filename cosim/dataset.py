@@ -109,6 +109,11 @@ class GenSettings:
     # sparser cloud of the same pattern, still ~2,000 points a frame in the DWA's height band.
     lidar_points_per_s: float = 50_000.0
     max_attempts: int = 12  # per sample, before it is given up (reported, not written)
+    # An attempt whose robot has stayed within stall_move_m and stall_turn_deg of one pose for
+    # stall_window_s after docking start is ended as "stalled" (0 disables; see StallWatch).
+    stall_window_s: float = 8.0
+    stall_move_m: float = 0.03
+    stall_turn_deg: float = 3.0
     chunk_size: int = 16  # samples per shard
     rgb_codec: str = "png"
     require_success: bool = True  # False keeps failed episodes as samples (meta.success False; debugging)
@@ -136,6 +141,13 @@ class GenSettings:
                 raise ValueError(f"GenSettings.{name}: must be >= {lo}, got {getattr(self, name)!r}")
         if not self.timeout_s > START_DELAY_S:
             raise ValueError(f"GenSettings.timeout_s: must exceed {START_DELAY_S} s, got {self.timeout_s}")
+        if not self.stall_window_s >= 0.0:
+            raise ValueError(
+                f"GenSettings.stall_window_s: must be >= 0 (0 disables), got {self.stall_window_s}"
+            )
+        for name in ("stall_move_m", "stall_turn_deg"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"GenSettings.{name}: must be > 0, got {getattr(self, name)!r}")
         if not 0.0 <= self.p_shadows <= 1.0:
             raise ValueError(f"GenSettings.p_shadows: must be in [0, 1], got {self.p_shadows}")
 
@@ -433,6 +445,37 @@ def _camera_extrinsic() -> np.ndarray:
     return _T_BC
 
 
+class StallWatch:
+    """Says when a robot has stopped making headway: every pose of the last ``window_s`` lies
+    within ``move_m`` and ``turn_rad`` of the current one.
+
+    Why: an expert that creeps against clutter it cannot pass (the DWA's admissible arcs shrink
+    to zero speed) runs to the episode timeout, 60 s of simulation for a rejected attempt, three
+    times a typical successful one. Nothing moves in a dataset scene, so such an attempt does not
+    recover; its slowest legitimate motions (the 0.04 m/s final creep, in-place turns) leave the
+    window's bounds within a second. Poses are sampled every ``period_s``.
+    """
+
+    def __init__(self, window_s: float, move_m: float, turn_rad: float, period_s: float = 0.5):
+        self.window_s, self.move_m, self.turn_rad, self.period_s = window_s, move_m, turn_rad, period_s
+        self._poses: list[tuple[float, float, float, float]] = []  # (t, x, y, yaw), oldest first
+
+    def update(self, t: float, x: float, y: float, yaw: float) -> bool:
+        """Feed the pose at time ``t``; True once the robot has been stalled for the window."""
+        if self._poses and t - self._poses[-1][0] < self.period_s - 1e-9:
+            return False
+        self._poses.append((t, x, y, yaw))
+        while len(self._poses) > 1 and t - self._poses[1][0] >= self.window_s - 1e-9:
+            self._poses.pop(0)
+        if t - self._poses[0][0] < self.window_s - 1e-9:
+            return False
+        return all(
+            math.hypot(px - x, py - y) <= self.move_m
+            and abs(math.remainder(pyaw - yaw, math.tau)) <= self.turn_rad
+            for _, px, py, pyaw in self._poses
+        )
+
+
 def run_attempt(plan: AttemptPlan, s: GenSettings, seed: int) -> tuple[Sample | None, str | None]:
     """Run one expert episode in-process; return (sample, None) or (None, failure reason)."""
     from bridge.transport import LocalBus
@@ -443,10 +486,19 @@ def run_attempt(plan: AttemptPlan, s: GenSettings, seed: int) -> tuple[Sample | 
     tap = FrameTap(scenario.robot.namespace)
     bus.tap.append(lambda key, payload, tag: tap.feed(key, payload))
     state: dict[str, Any] = {"build": None}
+    stall = (
+        StallWatch(s.stall_window_s, s.stall_move_m, math.radians(s.stall_turn_deg))
+        if s.stall_window_s > 0
+        else None
+    )
 
     def on_tick(master, world) -> None:
         if state["build"] is None and world.world is not None:
             state["build"] = world.world.build
+        if stall is not None and world.started and world.end_at is None and world.world is not None:
+            gt = world.world.ground_truth()
+            if stall.update(master.now, gt.x, gt.y, gt.yaw):
+                world.end_episode_early(master.now, "stalled")
         parts = master.barrier.participants
         if tap.complete and tap.cutoff is not None and master.now > tap.cutoff + TICK_DT_S:
             cams = [rt for rt in parts if rt.node.name == "camera"]

@@ -38,6 +38,8 @@ TRACE_PERIOD_S = 0.1
 ORACLE_PERIOD_S = 0.1
 MISSION_RETRY_S = 1.0  # docking server idle this long after a request: ask again
 MISSION_MAX_RETRIES = 3
+#: Failures a supervisor may end an episode with (:meth:`WorldNode.end_episode_early`).
+ABORT_REASONS = ("stalled",)
 
 
 @dataclass
@@ -242,6 +244,19 @@ class WorldNode(Node):
             tuple(round(v, 3) for v in self.start_pose),
         )
 
+    def end_episode_early(self, now: float, reason: str) -> bool:
+        """End the running episode now as a failure ``reason`` (one of :data:`ABORT_REASONS`).
+
+        For a supervisor that sees the episode cannot succeed any more (the dataset generator's
+        stall check). Ignored (False) when no episode runs or it is already ending.
+        """
+        if reason not in ABORT_REASONS:
+            raise ValueError(f"end_episode_early: reason must be one of {ABORT_REASONS}, got {reason!r}")
+        if self.episode is None or self.end_at is not None:
+            return False
+        self.end_at, self.end_reason = now, reason
+        return True
+
     def _finish(self, io: NodeIO) -> None:
         w, spec = self.world, self.episode
         if self.faults is not None:
@@ -251,10 +266,11 @@ class WorldNode(Node):
         collisions = [c.geom for c in w.collisions()]
         status = self.last_status
         failure = None
-        success = bool(ds.success) and not collisions and self.end_reason != "timeout"
+        aborted = self.end_reason in ("timeout", *ABORT_REASONS)
+        success = bool(ds.success) and not collisions and not aborted
         if not success:
-            if self.end_reason == "timeout":
-                failure = "timeout"
+            if aborted:
+                failure = self.end_reason
             elif collisions:
                 failure = "collision"
             elif status is not None and status.result_code not in ("", "success"):

@@ -23,6 +23,7 @@ import pytest
 
 from cosim.dataset import (
     GenSettings,
+    StallWatch,
     generate,
     plan_attempt,
     sample_from_messages,
@@ -134,6 +135,58 @@ def test_trim_keeps_one_final_pose_of_the_stationary_tail():
     assert len(trim_trajectory(p[:1])) == 1
 
 
+def _first_stall(watch: StallWatch, poses) -> float | None:
+    for t, x, y, yaw in poses:
+        if watch.update(t, x, y, yaw):
+            return t
+    return None
+
+
+def test_stall_watch_fires_on_a_stuck_robot_and_never_on_slow_legitimate_motion():
+    dt = 0.02
+    ts = np.arange(0.0, 30.0, dt)
+
+    def watch():
+        return StallWatch(8.0, 0.03, math.radians(3.0))
+
+    # Creeping into clutter and stopping (as a dataset attempt that ran to its timeout did):
+    # speed decays, the pose jitters by a few mm and a fraction of a degree.
+    x = 0.4 * (1.0 - np.exp(-ts / 6.0)) + 0.002 * np.sin(7.0 * ts)
+    yaw = math.radians(-80.0) + math.radians(0.3) * np.sin(3.0 * ts)
+    t_stall = _first_stall(watch(), zip(ts, x, np.zeros_like(ts), yaw, strict=True))
+    # the last 8 s span x(t) - x(t - 8) = 1.12 e^{-t/6} m, under 3 cm (less the jitter) from
+    # t = 21.7-22.6 s
+    assert t_stall is not None and 21.5 <= t_stall <= 23.5, t_stall
+    # The slowest legitimate motions: the 0.04 m/s final creep, a 0.1 rad/s in-place turn.
+    assert _first_stall(watch(), ((t, 0.04 * t, 0.0, 0.0) for t in ts)) is None
+    assert _first_stall(watch(), ((t, 1.0, 2.0, math.remainder(0.1 * t, math.tau)) for t in ts)) is None
+    # Standing still: stalled exactly one window after the first pose, not a sample earlier;
+    # a move just inside the window restarts the count.
+    assert _first_stall(watch(), ((t, 0.0, 0.0, 3.14) for t in ts)) == pytest.approx(8.0)
+    still_then_move = ((t, 0.0 if t < 7.9 else 0.1, 0.0, 0.0) for t in ts)
+    assert _first_stall(watch(), still_then_move) == pytest.approx(7.9 + 8.0, abs=0.51)
+    # heading wraps at +-pi: -3.14 and +3.14 are 0.18 deg apart, not 360
+    assert _first_stall(watch(), ((t, 0.0, 0.0, 3.14 if int(t / 0.5) % 2 else -3.14) for t in ts)) == (
+        pytest.approx(8.0)
+    )
+
+
+def test_a_stalled_attempt_ends_early_and_is_rejected_as_stalled(tmp_path):
+    """The stall check ends the episode (world failure ``stalled``), the generator rejects it."""
+    # a window of 1 s and a 5 m box: every attempt counts as stalled 1 s after docking start
+    loose = dict(stall_window_s=1.0, stall_move_m=5.0, stall_turn_deg=360.0)
+    kept = _gen(tmp_path / "kept", samples=1, **loose)  # require_success=False keeps it: look inside
+    m = DatasetReader(tmp_path / "kept").sample(0).meta
+    assert m["success"] is False and m["failure"] == "stalled"
+    # ended 1 s after the docking request (+ one sampling period, + the tick that ends it), far
+    # from the 5 s timeout
+    assert 0.3 + 1.0 <= m["episode_sim_time_s"] <= 0.3 + 1.0 + 0.5 + 0.1, m["episode_sim_time_s"]
+    assert kept["missing"] == []
+    summary = _gen(tmp_path / "real", samples=1, require_success=True, max_attempts=1, **loose)
+    assert summary["missing"] == [0]
+    assert summary["run"]["rejected_this_run"] == {"stalled": 1}
+
+
 def test_bad_arguments_are_named(tmp_path):
     with pytest.raises(ValueError, match="scenes.*kitchen"):
         generate(tmp_path, 1, scenes=["kitchen"], progress=False)
@@ -141,6 +194,8 @@ def test_bad_arguments_are_named(tmp_path):
         generate(tmp_path, 0, progress=False)
     with pytest.raises(ValueError, match="unknown setting"):
         generate(tmp_path, 1, progress=False, widht=10)
+    with pytest.raises(ValueError, match="stall_window_s"):
+        generate(tmp_path, 1, progress=False, stall_window_s=-1.0)
 
 
 # ---------------------------------------------------------------------------- generated content
