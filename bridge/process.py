@@ -27,6 +27,7 @@ from typing import Any
 
 from bridge import messages as msgs
 from bridge.link import LinkFault
+from bridge.malloc import tune_malloc
 from bridge.node import Node, NodeRuntime
 from bridge.transport import ZenohTransport, resolve_key
 
@@ -187,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    tune_malloc()
     try:
         cls = load_node_class(args.node)
         params = json.loads(args.params)

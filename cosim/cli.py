@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+from bridge.malloc import tune_malloc
+
 log = logging.getLogger("cosim")
 
 
@@ -278,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     os.environ.setdefault("MUJOCO_GL", "egl")
+    tune_malloc()
     if argv and argv[0] in ("train", "eval"):
         _setup_logging(False)
         return cmd_train(argv[1:]) if argv[0] == "train" else cmd_eval(argv[1:])

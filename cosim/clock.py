@@ -252,6 +252,9 @@ def run_master_process(argv: list[str] | None = None) -> int:
     import json
     import sys
 
+    from bridge.malloc import tune_malloc
+
+    tune_malloc()
     from bridge.process import load_node_class
 
     parser = argparse.ArgumentParser(description="Lockstep master running a demo/master node over Zenoh.")

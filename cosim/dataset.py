@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from bridge import messages as msgs
+from bridge.malloc import tune_malloc
 from bridge.transport import resolve_key
 from cosim.scenario import SCENES
 from cosim.world_process import START_DELAY_S, TICK_DT_S, TRACE_PERIOD_S
@@ -581,6 +582,7 @@ def _run_samples(
 
 def generate_ids(out: str, ids: list[int], cfg: dict[str, Any], tag: str) -> list[dict[str, Any]]:
     """Generate ``ids`` into ``out`` and return the events: the task a Ray remote wraps."""
+    tune_malloc()  # a Ray worker process runs many episodes (see bridge.malloc)
     events: list[dict[str, Any]] = []
     _run_samples(Path(out), ids, cfg, tag, events.append)
     return events
@@ -596,6 +598,7 @@ def _exit_with_parent(parent: int) -> None:
 
 def _local_worker(out: str, tasks: Any, events: Any, cfg: dict[str, Any], tag: str, parent: int) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
+    tune_malloc()  # thousands of scenes per worker: see bridge.malloc
     logging.basicConfig(level=cfg.get("log_level", logging.WARNING))
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
     try:

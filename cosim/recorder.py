@@ -124,6 +124,9 @@ class EpisodeRecorder:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from bridge.malloc import tune_malloc
+
+    tune_malloc()
     parser = argparse.ArgumentParser(description="Record every topic of a run into one MCAP per episode.")
     parser.add_argument("--out", required=True)
     parser.add_argument("--namespace", default="scout")

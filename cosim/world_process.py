@@ -507,6 +507,9 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
     import sys
 
+    from bridge.malloc import tune_malloc
+
+    tune_malloc()
     from cosim.clock import ParticipantsMissing, master_process
     from cosim.scenario import ScenarioError, load_scenario
 
