@@ -904,6 +904,9 @@ def _worker_main(argv: list[str]) -> int:
     p.add_argument("--hop", action="store_true")
     a = p.parse_args(argv)
     logging.basicConfig(level="WARNING", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    from bridge.malloc import tune_malloc
+
+    tune_malloc()  # as every node process does, so the receiver measures what a node sees
     if a.role == "receiver":
         return _worker_receiver(a.connect)
     if a.role == "pong":
