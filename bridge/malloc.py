@@ -24,7 +24,6 @@ node process, dataset worker and ``cosim`` command. A user's own ``MALLOC_MMAP_T
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import logging
 import os
 
@@ -53,9 +52,8 @@ def tune_malloc(
     if any(os.environ.get(k) for k in _USER_TUNABLES):
         _applied = False
         return False
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
+    try:  # glibc's soname; find_library would run ldconfig in a subprocess at every start-up
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
     except (OSError, AttributeError):
         _applied = False
         return False
