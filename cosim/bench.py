@@ -837,7 +837,7 @@ def bench_dataset_section(quick: bool = False) -> dict[str, Any]:
         from cosim.bench_dataset import bench_dataset
     except ImportError as err:
         return {"figures": [], "skipped": f"cosim.bench_dataset is not available ({err})"}
-    res = bench_dataset(2 if quick else 8)
+    res = bench_dataset(2 if quick else 8, workers=min(2, os.cpu_count() or 1))
     figures = [
         figure(
             "dataset_wall_per_sim_s",
@@ -857,6 +857,35 @@ def bench_dataset_section(quick: bool = False) -> dict[str, Any]:
             met=res["meets_goal"],
         ),
     ]
+    if res["accepted_samples_per_min_workers"]:
+        one = res["accepted_samples_per_min_1_worker"]
+        figures += [
+            figure(
+                f"dataset_samples_per_min_{res['workers']}_workers",
+                res["accepted_samples_per_min_workers"],
+                "samples/min",
+                one,
+                "one worker in this process (timing wrappers on), the same samples, same run; "
+                "the worker processes' start-up and the unbalanced last samples count against them",
+            ),
+            figure(
+                f"dataset_steady_samples_per_min_{res['workers']}_workers",
+                res["steady_samples_per_min_workers"],
+                "samples/min",
+                one,
+                "one worker in this process, same samples, same run; from the workers' own "
+                "per-sample times (no start-up, no tail)",
+            ),
+            figure(
+                "dataset_projection_10k_on_2_cores_measured",
+                res["projection_10k_on_2_cores_measured_h"],
+                "h",
+                None,
+                f"none (projection from the {res['workers']} workers' steady rate)",
+                goal=f"<= {res['goal_h']} h",
+                met=res["meets_goal_measured"],
+            ),
+        ]
     return {"figures": figures, "detail": res}
 
 

@@ -719,6 +719,8 @@ def generate(
             "generated": stats.samples,
             "wall_s": round(wall, 3),
             "samples_per_min": round(60 * stats.samples / wall, 3) if wall > 0 and stats.samples else None,
+            # per worker, from inside the workers: what the rate is once they run (no start-up, no tail)
+            "worker_s_per_sample": round(stats.sample_wall_s / stats.samples, 3) if stats.samples else None,
             "workers": workers,
             "ray": ray_address,
             "rejected_this_run": dict(stats.rejected),
@@ -731,6 +733,7 @@ def generate(
 class _Stats:
     def __init__(self) -> None:
         self.samples = 0
+        self.sample_wall_s = 0.0  # worker wall time spent on the samples made (their attempts included)
         self.rejected: Counter[str] = Counter()
         self.gave_up: list[int] = []
         self.errors: list[str] = []
@@ -743,6 +746,7 @@ class _Stats:
         kind = ev["event"]
         if kind == "sample":
             self.samples += 1
+            self.sample_wall_s += float(ev.get("wall_s", 0.0))
         elif kind == "rejected":
             self.rejected[ev["failure"]] += 1
         elif kind == "gave_up":

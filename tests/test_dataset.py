@@ -274,7 +274,9 @@ def test_expert_samples_end_docked(tmp_path):
 
 def test_same_seed_same_bytes_with_two_workers(reference, tmp_path):
     root, _ = reference
-    _gen(tmp_path, workers=2)
+    run = _gen(tmp_path, workers=2)["run"]
+    # the workers' own time per sample (what `cosim bench dataset` projects from) fits in the run
+    assert 0 < run["worker_s_per_sample"] * run["generated"] <= 2 * run["wall_s"]
     ref, two = _samples(root), _samples(tmp_path)
     assert sorted(two) == sorted(ref)
     for i in ref:
