@@ -461,9 +461,13 @@ class StallWatch:
         self.window_s, self.move_m, self.turn_rad, self.period_s = window_s, move_m, turn_rad, period_s
         self._poses: list[tuple[float, float, float, float]] = []  # (t, x, y, yaw), oldest first
 
+    def due(self, t: float) -> bool:
+        """Whether :meth:`update` would take a pose at ``t`` (callers skip computing it otherwise)."""
+        return not self._poses or t - self._poses[-1][0] >= self.period_s - 1e-9
+
     def update(self, t: float, x: float, y: float, yaw: float) -> bool:
         """Feed the pose at time ``t``; True once the robot has been stalled for the window."""
-        if self._poses and t - self._poses[-1][0] < self.period_s - 1e-9:
+        if not self.due(t):
             return False
         self._poses.append((t, x, y, yaw))
         while len(self._poses) > 1 and t - self._poses[1][0] >= self.window_s - 1e-9:
@@ -496,7 +500,13 @@ def run_attempt(plan: AttemptPlan, s: GenSettings, seed: int) -> tuple[Sample | 
     def on_tick(master, world) -> None:
         if state["build"] is None and world.world is not None:
             state["build"] = world.world.build
-        if stall is not None and world.started and world.end_at is None and world.world is not None:
+        if (
+            stall is not None
+            and world.started
+            and world.end_at is None
+            and world.world is not None
+            and stall.due(master.now)
+        ):  # ground truth only every stall.period_s, not every tick
             gt = world.world.ground_truth()
             if stall.update(master.now, gt.x, gt.y, gt.yaw):
                 world.end_episode_early(master.now, "stalled")
