@@ -19,7 +19,9 @@ New benchmarks here (the others call the modules that own them):
   blocks so load from other processes hits both alike. (c) the lockstep tick rate with 5
   no-op participant processes (launched by :class:`~cosim.launcher.Launcher`) and a no-op
   master process, vs a raw zenoh ping-pong: one master process publishes 8 bytes, 5
-  responder processes answer from their callbacks, the master waits for all 5.
+  responder processes answer from their callbacks, the master waits for all 5. Beside the
+  rates, the CPU a tick costs all processes together (``/proc`` on Linux) vs a raw round, and
+  that CPU over the cores: with more busy processes than cores, the least a tick can take.
 * ``run``: one nominal episode with every process (``cosim.run_cmd.run_scenario``), with
   and without the recorder, same call: wall time, realtime factor, recorder overhead.
 
@@ -228,6 +230,21 @@ def _stop_procs(procs: list[subprocess.Popen], grace_s: float = 3.0) -> None:
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait(timeout=2.0)
+
+
+def _proc_cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` (all its threads) from /proc; None off Linux."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _own_cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
 
 
 def _wait_liveliness(session, key: str, n: int, timeout_s: float) -> None:
@@ -513,37 +530,77 @@ def _worker_ping(connect: str, n: int, rounds: int, report: str) -> int:
     pub = session.declare_publisher(PING_KEY, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
     _wait_liveliness(session, "bench_ping/ready/*", n, 60.0)
     warm = max(10, rounds // 20)
-    t0 = 0.0
+    t0 = cpu0 = 0.0
     for r in range(warm + rounds):
         if r == warm:
-            t0 = time.perf_counter()
+            t0, cpu0 = time.perf_counter(), time.process_time()
         pub.put(struct.pack("<Q", r))
         with cond:
             if not cond.wait_for(lambda r=r: got.get(r, 0) >= n, timeout=10.0):
                 raise TimeoutError(f"ping round {r}: only {got.get(r, 0)}/{n} answers")
             got.pop(r, None)
-    wall = time.perf_counter() - t0
-    Path(report).write_text(json.dumps({"rounds": rounds, "wall_s": wall, "rounds_per_s": rounds / wall}))
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    Path(report).write_text(
+        json.dumps({"rounds": rounds, "wall_s": wall, "rounds_per_s": rounds / wall, "cpu_s": cpu})
+    )
     sub.undeclare()
     session.close()
     return 0
 
 
-def _raw_pingpong(ep: str, participants: int, rounds: int, hop: bool, tmp: Path) -> dict[str, Any]:
+def _raw_pingpong(
+    router_session, ep: str, participants: int, rounds: int, hop: bool, tmp: Path
+) -> dict[str, Any]:
+    """Rounds/s of the raw ping-pong, and the CPU it costs: the pinger's over its timed rounds,
+    the responders' and the router's (this process) over the pinger's whole life (warm-up
+    rounds included, so a slight over-estimate)."""
     report = tmp / f"ping_{'hop' if hop else 'cb'}.json"
     extra = ["--hop"] if hop else []
     pongs = [_spawn_worker("pong", "--connect", ep, "--id", f"p{i}", *extra) for i in range(participants)]
-    ping = _spawn_worker(
-        "ping", "--connect", ep, "--n", str(participants), "--rounds", str(rounds), "--report", str(report)
-    )
     try:
-        if ping.wait(timeout=180) != 0:
-            raise RuntimeError("bench: raw ping-pong worker failed")
+        _wait_liveliness(router_session, "bench_ping/ready/*", participants, 60.0)
+        pong_cpu0 = [_proc_cpu_s(p.pid) for p in pongs]
+        router_cpu0 = _own_cpu_s()
+        ping = _spawn_worker(
+            "ping",
+            "--connect",
+            ep,
+            "--n",
+            str(participants),
+            "--rounds",
+            str(rounds),
+            "--report",
+            str(report),
+        )
+        try:
+            if ping.wait(timeout=180) != 0:
+                raise RuntimeError("bench: raw ping-pong worker failed")
+        finally:
+            _stop_procs([ping])
+        router_cpu = _own_cpu_s() - router_cpu0
+        pong_cpu1 = [_proc_cpu_s(p.pid) for p in pongs]
     finally:
         for p in pongs:
             p.terminate()
-        _stop_procs([*pongs, ping])
-    return json.loads(report.read_text())
+        _stop_procs(pongs)
+    out = json.loads(report.read_text())
+    out["cpu_s"] = _cpu_split(out.pop("cpu_s"), pong_cpu0, pong_cpu1, router_cpu, "pinger", "responders")
+    return out
+
+
+def _cpu_split(
+    master_s: float,
+    before: list[float | None],
+    after: list[float | None],
+    router_s: float,
+    master: str,
+    parts: str,
+) -> dict[str, Any] | None:
+    """CPU seconds by process role; None where /proc cannot be read."""
+    if any(v is None for v in (*before, *after)):
+        return None
+    each = [b - a for a, b in zip(before, after, strict=True)]  # type: ignore[operator]
+    return {master: master_s, parts: sum(each), f"{parts}_each": each, "router": router_s}
 
 
 def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]:
@@ -559,8 +616,8 @@ def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]
         ep = launcher.endpoint
         # Raw floors first, on the same router: answers from the callback, and after a hand-off
         # to the main thread (the thread structure of bridge.process, without our messages).
-        raw = _raw_pingpong(ep, participants, ticks, hop=False, tmp=tmp)
-        raw_hop = _raw_pingpong(ep, participants, ticks, hop=True, tmp=tmp)
+        raw = _raw_pingpong(launcher.session, ep, participants, ticks, hop=False, tmp=tmp)
+        raw_hop = _raw_pingpong(launcher.session, ep, participants, ticks, hop=True, tmp=tmp)
         launcher.session.put("bench_ctl/stop", b"")
         master_cmd = [
             sys.executable,
@@ -581,6 +638,9 @@ def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]
             "--report",
             str(tmp / "lockstep.json"),
         ]
+        part_pids = [launcher.pids()[n] for n in names]
+        part_cpu0 = [_proc_cpu_s(pid) for pid in part_pids]
+        router_cpu0 = _own_cpu_s()
         master = subprocess.Popen(
             master_cmd, stdin=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
         )
@@ -589,7 +649,10 @@ def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]
                 raise RuntimeError("bench: lockstep master failed")
         finally:
             _stop_procs([master])
+        router_cpu = _own_cpu_s() - router_cpu0
+        part_cpu1 = [_proc_cpu_s(pid) for pid in part_pids]
     ours = json.loads((tmp / "lockstep.json").read_text())
+    ours["cpu_s"] = _cpu_split(ours.pop("cpu_s"), part_cpu0, part_cpu1, router_cpu, "master", "participants")
     tps, rps = ours["ticks_per_s"], raw["rounds_per_s"]
     goal = GOALS["lockstep_ticks_per_s"]
     figures = [
@@ -611,6 +674,7 @@ def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]
             goal="<= 1.0",
             met=1e3 / tps <= 1.0,
         ),
+        *_cpu_figures(ours, raw, participants),
         figure(
             "lockstep_ticks_per_s_vs_handoff",
             tps,
@@ -631,6 +695,37 @@ def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]
             "note": "master and participants are no-ops: a tick is barrier only",
         },
     }
+
+
+def _cpu_figures(ours: dict[str, Any], raw: dict[str, Any], participants: int) -> list[dict[str, Any]]:
+    """CPU a tick costs all processes together, vs a raw round: on a box with fewer cores than
+    processes this, divided by the cores, is a floor under the wall time of a tick."""
+    if not ours.get("cpu_s") or not raw.get("cpu_s"):
+        return []
+    cores = os.cpu_count() or 1
+
+    def total_ms(r: dict[str, Any], n: int, a: str, b: str) -> float:
+        c = r["cpu_s"]
+        return 1e3 * (c[a] + c[b] + c["router"]) / n
+
+    ours_ms = total_ms(ours, ours["ticks"], "master", "participants")
+    raw_ms = total_ms(raw, raw["rounds"], "pinger", "responders")
+    return [
+        figure(
+            "lockstep_cpu_ms_per_tick",
+            ours_ms,
+            "ms",
+            raw_ms,
+            f"raw ping-pong round, CPU of all {participants + 2} processes (router included)",
+        ),
+        figure(
+            "lockstep_cpu_floor_ms_per_tick",
+            ours_ms / cores,
+            "ms",
+            1e3 / ours["ticks_per_s"],
+            f"measured wall ms a tick ({cores} cores: CPU / cores is the least a tick can take)",
+        ),
+    ]
 
 
 def bench_transport(quick: bool = False) -> dict[str, Any]:

@@ -285,13 +285,14 @@ def run_master_process(argv: list[str] | None = None) -> int:
             seed=args.seed,
             alive_timeout_s=30.0,
         ) as (master, stop):
-            t0 = time.perf_counter()
+            t0, cpu0 = time.perf_counter(), time.process_time()
             while master.tick_index < args.ticks and not stop.event.is_set():
                 master.step()
             wall = time.perf_counter() - t0
             summary = {
                 "ticks": master.tick_index,
                 "wall_s": wall,
+                "cpu_s": time.process_time() - cpu0,
                 "ticks_per_s": master.tick_index / wall if wall else 0.0,
                 "missed": dict(master.barrier.stats.missed),
             }

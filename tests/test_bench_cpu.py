@@ -1,0 +1,47 @@
+"""The CPU accounting of ``cosim bench transport``: per-process CPU read from /proc is right."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from cosim.bench import _cpu_split, _proc_cpu_s
+
+BURN_S = 0.4
+
+# Burns BURN_S of its own CPU, says so, then blocks (no CPU) until stdin closes.
+BURNER = f"""
+import sys, time
+while time.process_time() < {BURN_S}:
+    pass
+print(time.process_time(), flush=True)
+sys.stdin.read()
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux only")
+def test_proc_cpu_reads_what_a_process_burned_and_nothing_while_it_blocks():
+    proc = subprocess.Popen(
+        [sys.executable, "-c", BURNER], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        own = float(proc.stdout.readline())  # the child's own process_time at the end of the burn
+        first = _proc_cpu_s(proc.pid)
+        second = _proc_cpu_s(proc.pid)
+        assert first is not None and second is not None
+        # /proc counts in clock ticks (10 ms) and also holds the interpreter's start-up; the
+        # child's own count is the floor.
+        assert own - 0.02 <= first <= own + 0.5
+        assert second - first < 0.05  # blocked on stdin: no CPU
+    finally:
+        proc.stdin.close()
+        proc.wait(timeout=10)
+    assert _proc_cpu_s(proc.pid) is None  # gone: reported as unknown, not as zero
+
+
+def test_cpu_split_sums_the_deltas_and_refuses_unknown_readings():
+    split = _cpu_split(1.5, [1.0, 2.0], [1.25, 2.5], 0.75, "master", "participants")
+    assert split == {"master": 1.5, "participants": 0.75, "participants_each": [0.25, 0.5], "router": 0.75}
+    assert _cpu_split(1.5, [1.0, None], [1.25, 2.5], 0.75, "master", "participants") is None
