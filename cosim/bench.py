@@ -43,6 +43,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -559,33 +560,44 @@ def _raw_pingpong(
     pongs = [_spawn_worker("pong", "--connect", ep, "--id", f"p{i}", *extra) for i in range(participants)]
     try:
         _wait_liveliness(router_session, "bench_ping/ready/*", participants, 60.0)
-        pong_cpu0 = [_proc_cpu_s(p.pid) for p in pongs]
-        router_cpu0 = _own_cpu_s()
-        ping = _spawn_worker(
-            "ping",
-            "--connect",
-            ep,
-            "--n",
-            str(participants),
-            "--rounds",
-            str(rounds),
-            "--report",
-            str(report),
+        cpu = _cpu_while(
+            [p.pid for p in pongs],
+            lambda: _spawn_worker(
+                "ping",
+                "--connect",
+                ep,
+                "--n",
+                str(participants),
+                "--rounds",
+                str(rounds),
+                "--report",
+                str(report),
+            ),
+            180.0,
+            "raw ping-pong worker",
         )
-        try:
-            if ping.wait(timeout=180) != 0:
-                raise RuntimeError("bench: raw ping-pong worker failed")
-        finally:
-            _stop_procs([ping])
-        router_cpu = _own_cpu_s() - router_cpu0
-        pong_cpu1 = [_proc_cpu_s(p.pid) for p in pongs]
     finally:
         for p in pongs:
             p.terminate()
         _stop_procs(pongs)
     out = json.loads(report.read_text())
-    out["cpu_s"] = _cpu_split(out.pop("cpu_s"), pong_cpu0, pong_cpu1, router_cpu, "pinger", "responders")
+    out["cpu_s"] = _cpu_split(out.pop("cpu_s"), *cpu, "pinger", "responders")
     return out
+
+
+def _cpu_while(
+    pids: list[int], spawn: Callable[[], subprocess.Popen], timeout_s: float, what: str
+) -> tuple[list[float | None], list[float | None], float]:
+    """Run ``spawn()`` to a clean exit; the CPU of ``pids`` before and after, and this process's
+    (the router's) CPU over that time."""
+    before, own0 = [_proc_cpu_s(pid) for pid in pids], _own_cpu_s()
+    proc = spawn()
+    try:
+        if proc.wait(timeout=timeout_s) != 0:
+            raise RuntimeError(f"bench: {what} failed")
+    finally:
+        _stop_procs([proc])
+    return before, [_proc_cpu_s(pid) for pid in pids], _own_cpu_s() - own0
 
 
 def _cpu_split(
@@ -638,21 +650,16 @@ def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]
             "--report",
             str(tmp / "lockstep.json"),
         ]
-        part_pids = [launcher.pids()[n] for n in names]
-        part_cpu0 = [_proc_cpu_s(pid) for pid in part_pids]
-        router_cpu0 = _own_cpu_s()
-        master = subprocess.Popen(
-            master_cmd, stdin=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        cpu = _cpu_while(
+            [launcher.pids()[n] for n in names],
+            lambda: subprocess.Popen(
+                master_cmd, stdin=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+            ),
+            300.0,
+            "lockstep master",
         )
-        try:
-            if master.wait(timeout=300) != 0:
-                raise RuntimeError("bench: lockstep master failed")
-        finally:
-            _stop_procs([master])
-        router_cpu = _own_cpu_s() - router_cpu0
-        part_cpu1 = [_proc_cpu_s(pid) for pid in part_pids]
     ours = json.loads((tmp / "lockstep.json").read_text())
-    ours["cpu_s"] = _cpu_split(ours.pop("cpu_s"), part_cpu0, part_cpu1, router_cpu, "master", "participants")
+    ours["cpu_s"] = _cpu_split(ours.pop("cpu_s"), *cpu, "master", "participants")
     tps, rps = ours["ticks_per_s"], raw["rounds_per_s"]
     goal = GOALS["lockstep_ticks_per_s"]
     figures = [
