@@ -166,11 +166,30 @@ def cmd_dataset(args: argparse.Namespace) -> int:
             split=args.split,
             progress=not args.no_progress,
             ray_address=args.ray,
+            expert=args.expert,
         )
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_compare_experts(args: argparse.Namespace) -> int:
+    from cosim.expert_compare import compare_experts
+
+    try:
+        summary = compare_experts(
+            args.plans,
+            seed=args.seed,
+            workers=args.workers,
+            out=Path(args.out),
+            progress=not args.no_progress,
+        )
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(json.dumps({k: v for k, v in summary.items() if k != "worst"}, indent=2))
     return 0
 
 
@@ -256,13 +275,22 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("dataset", help="expert rollouts -> docking dataset")
     ds = d.add_subparsers(dest="dataset_command", required=True)
     g = ds.add_parser("generate", help="generate (or resume) a dataset")
-    g.add_argument("--out", required=True)
-    g.add_argument("--samples", type=int, required=True)
-    g.add_argument("--workers", type=int, default=1)
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--scenes", nargs="*")
-    g.add_argument("--split", type=float, default=0.8)
-    g.add_argument("--no-progress", action="store_true")
+    g.add_argument("--out", required=True, help="dataset folder (created; rerun the same command to resume)")
+    g.add_argument("--samples", type=int, required=True, help="number of samples N (ids 0 .. N-1)")
+    g.add_argument("--workers", type=int, default=1, help="worker processes (one core each)")
+    g.add_argument("--seed", type=int, default=0, help="dataset seed: sample i is a function of (seed, i)")
+    g.add_argument(
+        "--scenes", nargs="*", help="scene types to draw from, round-robin by id (default: all six)"
+    )
+    g.add_argument("--split", type=float, default=0.8, help="fraction of ids in the train split (rest: eval)")
+    g.add_argument(
+        "--expert",
+        choices=("privileged", "sensors"),
+        default="privileged",
+        help="privileged: ground-truth pose and scene outlines feed the controller (fast; default); "
+        "sensors: the robot's own odometry + IMU + LiDAR stack (docs/dataset_format.md)",
+    )
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument(
         "--ray",
         metavar="ADDRESS",
@@ -271,6 +299,16 @@ def build_parser() -> argparse.ArgumentParser:
         "needs the optional extra [ray] and --out on a shared filesystem",
     )
     g.set_defaults(func=cmd_dataset)
+    ce = ds.add_parser(
+        "compare-experts",
+        help="run the same attempt plans with the privileged and the sensor expert; compare labels",
+    )
+    ce.add_argument("--plans", type=int, default=100, help="attempt plans (sample ids 0 .. N-1, attempt 0)")
+    ce.add_argument("--seed", type=int, default=0, help="dataset seed the plans are drawn with")
+    ce.add_argument("--workers", type=int, default=2, help="worker processes")
+    ce.add_argument("--out", required=True, help="folder for compare_experts.json and the per-episode rows")
+    ce.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ce.set_defaults(func=cmd_compare_experts)
 
     sub.add_parser("train", help="train a registered policy (see `cosim train --help`)", add_help=False)
     sub.add_parser("eval", help="the paper's offline metrics table (see `cosim eval --help`)", add_help=False)

@@ -78,6 +78,10 @@ MAP_RESOLUTION_M = 0.05
 #: Border of free-space context around the room in the start-frame map (all occupied).
 MAP_BORDER_M = 0.25
 SUMMARY_FILE = "summary.json"
+#: Who drives the episodes: ``privileged`` reads the simulator's pose and obstacle geometry
+#: (:mod:`cosim.privileged`), ``sensors`` is the robot's own stack (wheel odometry + IMU through
+#: the EKF, DWA on the simulated MID-360 cloud). Both plan with VPG on the true dock pose.
+EXPERTS = ("privileged", "sensors")
 
 
 # --------------------------------------------------------------------------------------------
@@ -109,6 +113,9 @@ class GenSettings:
     # The LiDAR only feeds the expert's DWA here (its clouds are not part of a sample): a
     # sparser cloud of the same pattern, still ~2,000 points a frame in the DWA's height band.
     lidar_points_per_s: float = 50_000.0
+    # privileged: ground-truth pose + scene obstacle outlines for the controller (no LiDAR, no
+    # EKF); sensors: the full sensor stack. docs/dataset_format.md has the comparison.
+    expert: str = "privileged"
     max_attempts: int = 12  # per sample, before it is given up (reported, not written)
     # An attempt whose robot has stayed within stall_move_m and stall_turn_deg of one pose for
     # stall_window_s after docking start is ended as "stalled" (0 disables; see StallWatch).
@@ -149,6 +156,8 @@ class GenSettings:
         for name in ("stall_move_m", "stall_turn_deg"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"GenSettings.{name}: must be > 0, got {getattr(self, name)!r}")
+        if self.expert not in EXPERTS:
+            raise ValueError(f"GenSettings.expert: expected one of {EXPERTS}, got {self.expert!r}")
         if not 0.0 <= self.p_shadows <= 1.0:
             raise ValueError(f"GenSettings.p_shadows: must be in [0, 1], got {self.p_shadows}")
 
@@ -516,9 +525,17 @@ def run_attempt(plan: AttemptPlan, s: GenSettings, seed: int) -> tuple[Sample | 
             for rt in cams:  # start frame captured: nobody else reads the camera, stop rendering
                 parts.remove(rt)
                 rt.shutdown()
+            if privileged:  # no sensor process is left to read the render state
+                world.publish_sim_state = False
 
+    privileged = s.expert == "privileged"
+    extra: dict[str, Any] = {}
+    if privileged:
+        from cosim.privileged import PrivilegedControllerNode
+
+        extra = {"with_lidar": False, "controller_factory": PrivilegedControllerNode}
     try:
-        (result,) = run_in_process(scenario, camera=plan.d455, bus=bus, on_tick=on_tick)
+        (result,) = run_in_process(scenario, camera=plan.d455, bus=bus, on_tick=on_tick, **extra)
     except ValueError as err:
         if "sample_start" in str(err):  # no free, reachable start pose in this scene draw
             return None, "no_start_pose"

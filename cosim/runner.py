@@ -12,11 +12,12 @@ import functools
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bridge.node import NodeRuntime
+from bridge.node import Node, NodeRuntime
 from bridge.transport import LocalBus
 from cosim.clock import LocalBarrier, LockstepMaster
 from cosim.scenario import Scenario
@@ -106,11 +107,16 @@ def run_in_process(
     bus: LocalBus | None = None,
     on_tick=None,
     results_path: Path | None = None,
+    with_lidar: bool = True,
+    controller_factory: Callable[..., Node] | None = None,
 ) -> list[dict[str, Any]]:
     """Run episodes of ``scenario`` with every node in this process on the in-memory bus.
 
     ``results_path``: append each finished episode there as one JSON line, as the world process
     does in a multi-process run (what finished survives a crash of a later episode).
+    ``controller_factory(world_node, **controller_params)`` replaces the robot's controller node
+    (the dataset's privileged expert: :class:`cosim.privileged.PrivilegedControllerNode`);
+    ``with_lidar=False`` leaves the LiDAR node out (for a controller that does not read it).
     """
     from cosim.sensor_nodes import CameraNode, LidarNode
     from policies.nodes import ControllerNode, PolicyNode
@@ -129,11 +135,15 @@ def run_in_process(
         cam = CameraNode(None, params["camera"]["d455"])
         cam._fault_list = scenario.faults
         parts.append(cam)
-    lid = LidarNode(None, params["lidar"]["mid360"])
-    lid._fault_list = scenario.faults
-    parts.append(lid)
+    if with_lidar:
+        lid = LidarNode(None, params["lidar"]["mid360"])
+        lid._fault_list = scenario.faults
+        parts.append(lid)
     parts.append(PolicyNode(**params["policy"]))
-    parts.append(ControllerNode(**params["controller"]))
+    if controller_factory is None:
+        parts.append(ControllerNode(**params["controller"]))
+    else:
+        parts.append(controller_factory(world, **params["controller"]))
     master_rt = NodeRuntime(world, bus.transport(), namespace=ns, seed=seed)
     part_rts = [NodeRuntime(n, bus.transport(), namespace=ns, seed=seed) for n in parts]
     master = LockstepMaster(master_rt, LocalBarrier(part_rts), TICK_DT_S)

@@ -190,6 +190,9 @@ class WorldNode(Node):
         self.results: list[dict[str, Any]] = []
         self.finished = False
         self.faults = None
+        # /sim/state (render state + IMU samples) only feeds the simulated camera and LiDAR; a
+        # supervisor that knows none of them runs any more turns it off (dataset generation).
+        self.publish_sim_state = True
         self._reset_episode_state()
 
     def _reset_episode_state(self) -> None:
@@ -405,33 +408,8 @@ class WorldNode(Node):
                 twist_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 4e-3),
             ),
         )
-        packed = pack_render_state(full_render_state(w))
-        t_imu, gyro, acc = w.imu_samples()
-        imu = (
-            np.concatenate(
-                [
-                    np.asarray(t_imu).reshape(-1, 1) + (io.now - w.time + self.tick_dt_s)
-                    if len(t_imu)
-                    else np.zeros((0, 1)),
-                    np.asarray(gyro).reshape(-1, 3),
-                    np.asarray(acc).reshape(-1, 3),
-                ],
-                axis=1,
-            )
-            if len(t_imu)
-            else np.zeros((0, 7))
-        )
-        io.publish(
-            "/sim/state",
-            msgs.make(
-                msgs.SIM_STATE,
-                header=msgs.header(now, "world"),
-                tick=io.tick,
-                episode=self.episode.index,
-                imu_samples=imu.reshape(-1),
-                **packed,
-            ),
-        )
+        if self.publish_sim_state:
+            self._publish_sim_state(io, now)
         gt = w.ground_truth()
         ds = w.docking_state()
         if self._last_xy is not None:
@@ -475,6 +453,35 @@ class WorldNode(Node):
                 if (ox, oy, oyaw) != (0.0, 0.0, 0.0):
                     rel = to_robot_frame(rel, (ox, oy, oyaw))
             io.publish("oracle/dock_pose", msgs.pose_stamped(now, *rel, frame_id="base_link"))
+
+    def _publish_sim_state(self, io: NodeIO, now: float) -> None:
+        """``/sim/state``: what the sensor processes render and sample (poses, lights, IMU samples)."""
+        w = self.world
+        packed = pack_render_state(full_render_state(w))
+        t_imu, gyro, acc = w.imu_samples()
+        imu = (
+            np.concatenate(
+                [
+                    np.asarray(t_imu).reshape(-1, 1) + (io.now - w.time + self.tick_dt_s),
+                    np.asarray(gyro).reshape(-1, 3),
+                    np.asarray(acc).reshape(-1, 3),
+                ],
+                axis=1,
+            )
+            if len(t_imu)
+            else np.zeros((0, 7))
+        )
+        io.publish(
+            "/sim/state",
+            msgs.make(
+                msgs.SIM_STATE,
+                header=msgs.header(now, "world"),
+                tick=io.tick,
+                episode=self.episode.index,
+                imu_samples=imu.reshape(-1),
+                **packed,
+            ),
+        )
 
     def _publish_episode(self, io: NodeIO, command: str, spec: EpisodeSpec, payload: dict[str, Any]) -> None:
         """``sim/episode`` begin/end: the episode as JSON text (never pickle)."""

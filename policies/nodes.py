@@ -417,26 +417,10 @@ class ControllerNode(Node):
                 start = True
             elif cmd.command == "cancel":
                 cancel = True
-        self._fuse(io)
-        fresh = io.latest("odom") is not None and self.ekf_initialised
-        pose = self.pose() if fresh else None
-        velocity = self.ekf.velocity if fresh else None
+        pose, velocity = self._estimate(io)
         if pose is not None:
             io.publish("odometry/filtered", msgs.odometry(io.now, *pose, *velocity))
-        cloud = io.latest("livox/lidar")
-        obstacles = None
-        if cloud is not None and cloud is self._cloud_msg:
-            # A 10 Hz cloud serves 2-3 control cycles: decode and filter it once, and hand the
-            # controller the same array (its per-frame cache then hits as well).
-            obstacles = self._cloud_obstacles
-        elif cloud is not None:
-            pts = msgs.pointcloud_to_array(cloud)
-            # Points between 5 cm above the floor and the robot's height are obstacles.
-            z = pts[:, 2] + self.lidar_mount[2]
-            keep = (z > 0.05) & (z < 0.6)
-            obstacles = pts[keep, :2].astype(np.float64) + self.lidar_mount[:2]
-            obstacles.flags.writeable = False  # shared by the cycles of this frame
-            self._cloud_msg, self._cloud_obstacles = cloud, obstacles
+        obstacles = self._obstacles(io)
         plan = None
         for p in io.take("dock/plan"):
             xy, yaw = msgs.path_to_arrays(p)
@@ -478,6 +462,31 @@ class ControllerNode(Node):
                 plan_request=status.plan_request,
             ),
         )
+
+    def _estimate(self, io: NodeIO) -> tuple[tuple[float, float, float] | None, tuple[float, float] | None]:
+        """(pose, velocity) in the odometry frame from wheel odometry + gyro, or (None, None) if stale."""
+        self._fuse(io)
+        if io.latest("odom") is None or not self.ekf_initialised:
+            return None, None
+        return self.pose(), self.ekf.velocity
+
+    def _obstacles(self, io: NodeIO) -> np.ndarray | None:
+        """Obstacle points (N, 2) in ``base_link`` from the newest LiDAR cloud, or None if stale."""
+        cloud = io.latest("livox/lidar")
+        if cloud is None:
+            return None
+        if cloud is self._cloud_msg:
+            # A 10 Hz cloud serves 2-3 control cycles: decode and filter it once, and hand the
+            # controller the same array (its per-frame cache then hits as well).
+            return self._cloud_obstacles
+        pts = msgs.pointcloud_to_array(cloud)
+        # Points between 5 cm above the floor and the robot's height are obstacles.
+        z = pts[:, 2] + self.lidar_mount[2]
+        keep = (z > 0.05) & (z < 0.6)
+        obstacles = pts[keep, :2].astype(np.float64) + self.lidar_mount[:2]
+        obstacles.flags.writeable = False  # shared by the cycles of this frame
+        self._cloud_msg, self._cloud_obstacles = cloud, obstacles
+        return obstacles
 
     def stop(self, io: NodeIO) -> None:
         # Zero velocity on every exit path; the base watchdog stops it anyway after 0.5 s.
