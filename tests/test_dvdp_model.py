@@ -18,6 +18,7 @@ from policies.dvdp import (
 )
 from policies.dvdp.modeling_dvdp import (
     BackProjector,
+    SetAbstraction,
     ball_query,
     farthest_point_sample,
     point_covariance,
@@ -115,6 +116,38 @@ def test_uncertainty_matches_finite_differences_and_cache():
     assert bp.builds == builds
     bp(depth, scale, K * torch.tensor([[1.01], [1.0], [1.0]]))
     assert bp.builds == builds + 1
+
+
+def test_uncertainty_pooling_weights_far_points_below_near_ones():
+    """Two neighbourhoods of the same shape, one at 1 m and one at 4 m: the far one is damped."""
+    cfg = get_config("dvdp", depth_stride=1)
+    bp = BackProjector(cfg)
+    H, W = 8, 16
+    depth = torch.full((1, H, W), 1000.0)
+    depth[0, :, W // 2 :] = 4000.0  # right half 4 m away
+    K = torch.tensor([[[8.0, 0.0, W / 2 - 0.5], [0.0, 8.0, H / 2 - 0.5], [0.0, 0.0, 1.0]]])
+    out = bp(depth, torch.tensor([1000.0]), K)
+    w_near, w_far = out["w"][0].reshape(H, W)[:, : W // 2], out["w"][0].reshape(H, W)[:, W // 2 :]
+    assert w_near.min() > 0.9 and w_far.max() < 0.5  # sigma_d(4 m) = 8.1 cm vs 6 mm at 1 m
+    # Two balls, one of near points and one of far ones (each with its depth's mean weight):
+    # pooling the same ReLU features must scale each ball's feature by its own weight, so the far
+    # ball comes out damped against the near one (max_j w h_j = w max_j h_j for a constant w >= 0).
+    near_pts = out["pts"][:, : H * W // 2]
+    n = near_pts.shape[1]
+    pts = torch.cat([near_pts, near_pts + torch.tensor([3.0, 0.0, 0.0])], 1)
+    wn, wf = float(w_near.mean()), float(w_far.mean())
+    w = torch.cat([torch.full((1, n), wn), torch.full((1, n), wf)], 1)
+    pc = {"pts": pts, "valid": torch.ones(1, 2 * n, dtype=torch.bool), "w": w}
+    torch.manual_seed(0)
+    sa = SetAbstraction(2, 1.0, n, 0, (8, 8), weighted=True).eval()
+    with torch.no_grad():
+        weighted = sa(pc)
+        sa.weighted = False
+        plain = sa(pc)
+    for i in range(2):
+        far = bool(weighted["pts"][0, i, 0] > near_pts[0, :, 0].max() + 1.0)
+        assert plain["feat"][0, i].abs().sum() > 0
+        torch.testing.assert_close(weighted["feat"][0, i], plain["feat"][0, i] * (wf if far else wn))
 
 
 def test_invalid_depth_masked_and_never_sampled():

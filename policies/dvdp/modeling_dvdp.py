@@ -35,8 +35,9 @@ Choices the paper leaves open (all documented where they are made):
 * Depth points: pixels at offsets s//2 + s*i (block centres); depth outside [min, max] or 0 is
   masked.  Without T_base_camera the optical->body rotation (z fwd -> x fwd) is applied with zero
   translation so every encoder sees a body-like frame.  Uncertainty-aware pooling: the SA max-pool
-  runs over w~_j * h_j with w~ = w / max_ball(w), so the most certain neighbour keeps its feature
-  and uncertain (far) points are damped; with ReLU features this stays a symmetric function.
+  runs over w_j * h_j with the raw weights w = 1 / (1 + tr(Sigma) / sigma_ref^2) in (0, 1], so
+  uncertain (far) neighbourhoods are damped against near ones; with ReLU features this stays a
+  symmetric function.
 * Ball query takes the k nearest neighbours inside the radius (vectorised top-k), padding with the
   nearest one, instead of the reference CUDA kernel's "first k in index order".
 * Decoder: pre-LN transformer decoder layers (self-attention, cross-attention to memory, FFN);
@@ -626,8 +627,10 @@ class SetAbstraction(nn.Module):
         g = rel if pc.get("feat") is None else torch.cat([rel, gather_points(pc["feat"], nbr)], -1)
         h = self.mlp(g.permute(0, 3, 1, 2))  # (B,C,S,k)
         if self.weighted:
+            # Raw weights in (0, 1]: a neighbourhood of far, uncertain points is damped as a whole.
+            # (Dividing by the neighbourhood's largest weight would undo that: every ball's most
+            # certain point would get weight 1, however far the ball.)
             gw = gather_points(w, nbr)  # (B,S,k)
-            gw = gw / gw.amax(-1, keepdim=True).clamp_min(1e-6)
             h = h * gw[:, None]
         feat = h.amax(-1).transpose(1, 2)  # (B,S,C)
         new["feat"] = feat * new["valid"][..., None].to(feat.dtype)
