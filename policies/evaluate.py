@@ -41,6 +41,9 @@ DISPLAY_NAMES = {
 }
 
 
+EXPERT_ROW_NAME = "Expert labels (sanity)"
+
+
 class CheckpointError(ValueError):
     """A checkpoint cannot be used with this code; the message says which file and why."""
 
@@ -376,6 +379,9 @@ def evaluate(
             plot_ds = ds
     result["n_samples"] = result["methods"][0]["n"]
     result["expert_check"] = {k: gt_rows[k] for k in ("collision_free_pct", "plausible_pct")}
+    # The labels scored against themselves: errors 0 by construction, SR = the share of labels that
+    # pass the collision and plausibility rules (a check of the data and of the rules, not a method).
+    result["expert_row"] = {"name": EXPERT_ROW_NAME, "ckpt": None, "model": "expert", "loss": 0.0, **gt_rows}
     result["rules"] = {
         "fdpe_threshold_m": M.FDPE_THRESHOLD_M,
         "fdoe_threshold_deg": M.FDOE_THRESHOLD_DEG,
@@ -383,7 +389,7 @@ def evaluate(
         "collision_margin_m": margin_m,
         "plausibility": limits.__dict__,
     }
-    table = format_table(result["methods"])
+    table = format_table([*result["methods"], result["expert_row"]])
     if print_table:
         print(f"Offline metrics on split '{split}' of {data_dir} ({result['n_samples']} samples)")
         print(table)
@@ -399,7 +405,7 @@ def evaluate(
         md = [
             f"# Offline evaluation: split `{split}` of `{data_dir}` ({result['n_samples']} samples)",
             "",
-            format_table(result["methods"], markdown=True),
+            format_table([*result["methods"], result["expert_row"]], markdown=True),
             "",
             "SR = FDPE < 0.05 m and FDOE < 5° and collision-free and kinematically plausible "
             "(rules in `policies/metrics.py`). Share of samples meeting each rule:",

@@ -3,8 +3,10 @@
 Output directory layout:
 
 - ``config.json``: the model config (``config_to_dict``) and the training arguments.
-- ``last.safetensors`` / ``best.safetensors``: model weights after the latest epoch / with the
-  lowest validation loss; the config JSON is in the safetensors metadata, so
+- ``last.safetensors`` / ``best.safetensors``: model weights after the latest epoch / of the
+  epoch with the best autoregressive validation metrics (:func:`selection_key`: highest SR, then
+  lowest FDPE / 5 cm + FDOE / 5 deg; ``select_by="loss"`` picks the lowest teacher-forced
+  validation loss instead); the config JSON is in the safetensors metadata, so
   ``policies.evaluate.load_checkpoint`` rebuilds the model from the file alone.
 - ``resume.safetensors``: weights + Adam state + RNG state + progress (epoch, batch within the
   epoch), one file written atomically every ``checkpoint_every`` steps and at each epoch end.
@@ -13,7 +15,15 @@ Output directory layout:
 - ``history.jsonl``: one line per epoch (train loss, validation loss and metrics).
 
 Validation uses the dataset's ``val`` split when present, else every ``round(1/val_fraction)``-th
-train sample (by id) is held out; the ``eval`` split is never used during training.
+train sample (by id) is held out; the ``eval`` split is never used during training. Validation
+decodes autoregressively, as the policy does (``model.predict``), and scores the paths with the
+paper's metrics against each sample's obstacle map: the teacher-forced loss says little about how
+the greedy decoder's errors accumulate over 32 steps.
+
+Learning rate: ``lr_schedule="cosine"`` (default) warms up linearly over the first
+``warmup_fraction`` of all steps, then follows a half cosine down to ``min_lr_ratio * lr`` at the
+last step; ``"constant"`` keeps ``lr``. The rate is a pure function of the global step, so a
+resumed run follows the same schedule.
 """
 
 from __future__ import annotations
@@ -202,6 +212,35 @@ def _validate(model, ds, batch_size, device) -> dict:
     return {"val_loss": pred["loss"], **{f"val_{k}": v for k, v in agg.items() if k != "n"}}
 
 
+LR_SCHEDULES = ("cosine", "constant")
+SELECT_BY = ("sr", "loss")
+
+
+def learning_rate(
+    step: int, total_steps: int, lr: float, schedule: str, warmup_fraction: float, min_lr_ratio: float
+) -> float:
+    """Rate for optimiser step ``step`` (0-based) of ``total_steps``: warm-up, then a half cosine."""
+    if schedule == "constant":
+        return lr
+    warmup = int(warmup_fraction * total_steps)
+    if step < warmup:
+        return lr * (step + 1) / warmup
+    span = max(1, total_steps - warmup - 1)
+    progress = min(1.0, (step - warmup) / span)
+    return lr * (min_lr_ratio + (1.0 - min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress)))
+
+
+def selection_key(row: dict, select_by: str = "sr") -> tuple[float, float]:
+    """Smaller is better. ``sr``: highest validation SR, ties broken by FDPE / 5 cm + FDOE / 5 deg
+    (the SR thresholds); ``loss``: the teacher-forced validation loss. Without validation: train loss."""
+    if "val_loss" not in row:
+        return (row["train_loss"], 0.0)
+    if select_by == "loss":
+        return (row["val_loss"], 0.0)
+    final = row["val_fdpe_m"] / M.FDPE_THRESHOLD_M + row["val_fdoe_deg"] / M.FDOE_THRESHOLD_DEG
+    return (-row["val_sr_pct"], final)
+
+
 def train(
     data_dir: str | Path,
     policy: str,
@@ -221,6 +260,10 @@ def train(
     overrides: dict | None = None,
     progress: bool = True,
     grad_clip: float | None = 1.0,
+    lr_schedule: str = "cosine",
+    warmup_fraction: float = 0.03,
+    min_lr_ratio: float = 0.05,
+    select_by: str = "sr",
 ) -> dict:
     """Train ``policy`` on ``data_dir`` into ``out_dir``; returns a summary dict.
 
@@ -235,6 +278,15 @@ def train(
     dev = resolve_device(device)
     if batch_size < 1 or epochs < 0:
         raise TrainError(f"batch_size must be >= 1 and epochs >= 0, got {batch_size}, {epochs}")
+    if lr_schedule not in LR_SCHEDULES:
+        raise TrainError(f"lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
+    if select_by not in SELECT_BY:
+        raise TrainError(f"select_by must be one of {SELECT_BY}, got {select_by!r}")
+    if not (0.0 <= warmup_fraction < 1.0 and 0.0 <= min_lr_ratio <= 1.0 and lr > 0):
+        raise TrainError(
+            f"need lr > 0, 0 <= warmup_fraction < 1, 0 <= min_lr_ratio <= 1; "
+            f"got {lr}, {warmup_fraction}, {min_lr_ratio}"
+        )
     api = dvdp_api()
     cfg = resolve_config(policy, config_file, overrides)
     cfg_dict = api.config_to_dict(cfg)
@@ -244,6 +296,10 @@ def train(
     val_ds = DockingDataset(data_dir, None, ids=val_ids, num_points=q) if val_ids else None
     out.mkdir(parents=True, exist_ok=True)
     steps_per_epoch = math.ceil(len(train_ds) / batch_size)
+    total_steps = steps_per_epoch * epochs
+
+    def rate(step: int) -> float:
+        return learning_rate(step, total_steps, lr, lr_schedule, warmup_fraction, min_lr_ratio)
 
     fork_devices = [dev.index or 0] if dev.type == "cuda" else []
     with torch.random.fork_rng(devices=fork_devices):
@@ -269,6 +325,10 @@ def train(
                 "seed": seed,
                 "optimizer": "Adam",
                 "grad_clip": grad_clip,
+                "lr_schedule": lr_schedule,
+                "warmup_fraction": warmup_fraction,
+                "min_lr_ratio": min_lr_ratio,
+                "select_by": select_by,
                 "n_train": len(train_ds),
                 "n_val": len(val_ds) if val_ds else 0,
             },
@@ -276,8 +336,19 @@ def train(
         atomic_write_bytes(out / "config.json", json.dumps(meta, indent=2, sort_keys=True).encode())
         stopped = False
         t0 = time.monotonic()
+        # One bar for the whole run, so its ETA is the run's; samples/s over this process's steps.
+        bar = tqdm(
+            total=total_steps,
+            initial=state["global_step"],
+            unit="step",
+            disable=not progress,
+            dynamic_ncols=True,
+            file=sys.stderr,
+        )
+        seen, t_seen = 0, time.monotonic()
         while state["epoch"] < epochs and not stopped:
             ep = state["epoch"]
+            bar.set_description(f"epoch {ep + 1}/{epochs}")
             loader = make_loader(
                 train_ds,
                 batch_size,
@@ -287,18 +358,13 @@ def train(
                 start_sample=state["step_in_epoch"] * batch_size,
                 num_workers=num_workers,
             )
-            bar = tqdm(
-                total=steps_per_epoch,
-                initial=state["step_in_epoch"],
-                desc=f"epoch {ep + 1}/{epochs}",
-                disable=not progress,
-                dynamic_ncols=True,
-                file=sys.stderr,
-            )
             ep_loss = state.setdefault("epoch_loss_sum", 0.0)
             ep_n = state.setdefault("epoch_loss_n", 0)
             model.train()
             for batch in loader:
+                step_lr = rate(state["global_step"])
+                for group in opt.param_groups:
+                    group["lr"] = step_lr
                 loss, parts = model.loss(_to(batch, dev))
                 lv = float(loss.detach())
                 if not math.isfinite(lv):
@@ -316,20 +382,32 @@ def train(
                 ep_loss += lv * len(batch["sample_id"])
                 ep_n += len(batch["sample_id"])
                 state["epoch_loss_sum"], state["epoch_loss_n"] = ep_loss, ep_n
+                seen += len(batch["sample_id"])
                 bar.update(1)
-                bar.set_postfix(loss=f"{lv:.4f}", avg=f"{ep_loss / ep_n:.4f}", refresh=False)
+                bar.set_postfix(
+                    loss=f"{lv:.4f}",
+                    avg=f"{ep_loss / ep_n:.4f}",
+                    lr=f"{step_lr:.2e}",
+                    samples_s=f"{seen / max(time.monotonic() - t_seen, 1e-9):.1f}",
+                    refresh=False,
+                )
                 if max_steps is not None and state["global_step"] >= max_steps:
                     stopped = True
                 if stopped or state["global_step"] % checkpoint_every == 0:
                     save_resume(out, model, opt, cfg, _progress(state))
                 if stopped:
                     break
-            bar.close()
             if stopped and state["step_in_epoch"] < steps_per_epoch:
                 break
             # epoch complete
-            row = {"epoch": ep + 1, "global_step": state["global_step"], "train_loss": ep_loss / max(ep_n, 1)}
+            row = {
+                "epoch": ep + 1,
+                "global_step": state["global_step"],
+                "train_loss": ep_loss / max(ep_n, 1),
+                "lr": rate(state["global_step"] - 1),
+            }
             if val_ds is not None:
+                bar.set_description(f"epoch {ep + 1}/{epochs} validating")
                 row.update(_validate(model, val_ds, batch_size, dev))
             row["wall_s"] = time.monotonic() - t0
             state["history"].append(row)
@@ -340,20 +418,27 @@ def train(
                 ep + 1,
                 {k: round(v, 5) if isinstance(v, float) else v for k, v in row.items()},
             )
-            info = {"epoch": ep + 1, "global_step": state["global_step"], "val_loss": row.get("val_loss")}
+            info = {
+                "epoch": ep + 1,
+                "global_step": state["global_step"],
+                **{k: v for k, v in row.items() if k.startswith("val_")},
+            }
             save_checkpoint(out / "last.safetensors", model, cfg, **info)
-            score = row.get("val_loss", row["train_loss"])
-            if state["best_val_loss"] is None or score < state["best_val_loss"]:
-                state["best_val_loss"] = score
-                save_checkpoint(out / "best.safetensors", model, cfg, **info)
+            key = list(selection_key(row, select_by))
+            if state.get("best_key") is None or key < state["best_key"]:
+                state["best_key"], state["best_epoch"] = key, ep + 1
+                state["best_val_loss"] = row.get("val_loss", row["train_loss"])
+                save_checkpoint(out / "best.safetensors", model, cfg, **info, selected_by=select_by)
             state.update(epoch=ep + 1, step_in_epoch=0, epoch_loss_sum=0.0, epoch_loss_n=0)
             save_resume(out, model, opt, cfg, _progress(state))
+        bar.close()
     return {
         "out_dir": str(out),
         "epochs_done": state["epoch"],
         "global_step": state["global_step"],
         "stopped_early": stopped,
         "best_val_loss": state["best_val_loss"],
+        "best_epoch": state.get("best_epoch"),
         "history": state["history"],
         "device": str(dev),
     }
@@ -412,17 +497,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory (checkpoints, history)")
     p.add_argument("--config", default=None, help="JSON/YAML file of config fields overriding the defaults")
     p.add_argument("--init", default=None, help="checkpoint to fine-tune from (sim-then-real)")
-    p.add_argument("--epochs", type=int, default=30)
-    p.add_argument("--batch-size", type=int, default=16)
-    p.add_argument("--lr", type=float, default=1e-4)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--epochs", type=int, default=30, help="passes over the train split")
+    p.add_argument("--batch-size", type=int, default=16, help="samples per optimiser step (paper: 16)")
+    p.add_argument("--lr", type=float, default=1e-4, help="peak Adam learning rate")
+    p.add_argument(
+        "--lr-schedule", choices=LR_SCHEDULES, default="cosine", help="cosine (warm-up + decay) or constant"
+    )
+    p.add_argument(
+        "--warmup-fraction", type=float, default=0.03, help="share of all steps of linear warm-up (cosine)"
+    )
+    p.add_argument("--min-lr-ratio", type=float, default=0.05, help="final rate / --lr of the cosine")
+    p.add_argument(
+        "--select-by",
+        choices=SELECT_BY,
+        default="sr",
+        help="best.safetensors by autoregressive validation SR/FDPE/FDOE (sr) or teacher-forced loss",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the weights and the batch order")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
-    p.add_argument("--val-fraction", type=float, default=0.1)
-    p.add_argument("--max-steps", type=int, default=None)
-    p.add_argument("--checkpoint-every", type=int, default=200)
+    p.add_argument(
+        "--val-fraction", type=float, default=0.1, help="share of train ids held out (without a val split)"
+    )
+    p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
+    p.add_argument("--checkpoint-every", type=int, default=200, help="steps between resume checkpoints")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT holds a resumable run")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as the last line of stdout")
     return p
 
@@ -447,6 +547,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_steps=args.max_steps,
             checkpoint_every=args.checkpoint_every,
             progress=not args.no_progress,
+            lr_schedule=args.lr_schedule,
+            warmup_fraction=args.warmup_fraction,
+            min_lr_ratio=args.min_lr_ratio,
+            select_by=args.select_by,
         )
     except (FileNotFoundError, TrainError, CheckpointError, ValueError) as e:
         print(f"cosim train: error: {e}", file=sys.stderr)

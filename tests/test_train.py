@@ -309,6 +309,9 @@ def test_evaluate_table_json_markdown_and_plot(data_dir, tmp_path, capsys):
     assert shifted["l2_m"] == pytest.approx(0.1 * np.sqrt(2), rel=1e-5) and shifted["sr_pct"] == 0
     assert shifted["final_ok_pct"] == 0
     assert res["expert_check"] == {"collision_free_pct": 100.0, "plausible_pct": 100.0}
+    expert = res["expert_row"]  # the labels scored as a method: the table's sanity row
+    assert expert["l2_m"] == 0 and expert["fdpe_m"] == 0 and expert["sr_pct"] == 100 and expert["n"] == 4
+    assert E.EXPERT_ROW_NAME in text and E.EXPERT_ROW_NAME in (tmp_path / "ev" / "eval.md").read_text()
     assert oracle["name"] != shifted["name"]
     saved = json.loads((tmp_path / "ev" / "eval.json").read_text())
     assert saved["methods"][1]["fdpe_m"] == pytest.approx(shifted["fdpe_m"])
@@ -328,3 +331,47 @@ def test_real_registered_models_round_trip(tmp_path):
     loaded, _ = E.load_checkpoint(tmp_path / "c.safetensors")
     a, b = model.state_dict(), loaded.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_cosine_schedule_warms_up_peaks_and_decays_to_the_floor():
+    total, lr = 1000, 1e-3
+    rates = [T.learning_rate(k, total, lr, "cosine", 0.1, 0.05) for k in range(total)]
+    assert rates[0] == pytest.approx(lr / 100) and rates[99] == pytest.approx(lr)  # 100 warm-up steps
+    assert all(a < b for a, b in zip(rates[:100], rates[1:100], strict=False))
+    assert all(a >= b for a, b in zip(rates[100:], rates[101:], strict=False))  # then never rises
+    assert rates[-1] == pytest.approx(0.05 * lr)
+    assert T.learning_rate(500, total, lr, "constant", 0.1, 0.05) == lr
+
+
+def test_selection_prefers_validation_sr_over_teacher_forced_loss():
+    low_loss = {
+        "train_loss": 0.1,
+        "val_loss": 0.05,
+        "val_sr_pct": 40.0,
+        "val_fdpe_m": 0.03,
+        "val_fdoe_deg": 2.0,
+    }
+    high_sr = {
+        "train_loss": 0.1,
+        "val_loss": 0.08,
+        "val_sr_pct": 60.0,
+        "val_fdpe_m": 0.04,
+        "val_fdoe_deg": 3.0,
+    }
+    assert T.selection_key(high_sr) < T.selection_key(low_loss)
+    assert T.selection_key(low_loss, "loss") < T.selection_key(high_sr, "loss")
+    # equal SR: the final-pose errors (relative to the SR thresholds) decide
+    closer = {**high_sr, "val_fdpe_m": 0.01}
+    assert T.selection_key(closer) < T.selection_key(high_sr)
+
+
+def test_best_checkpoint_is_the_epoch_with_the_best_selection_key(data_dir, tmp_path):
+    out = tmp_path / "run"
+    s = T.train(data_dir, STANDIN, out, **{**KW, "epochs": 4})
+    hist = [json.loads(x) for x in (out / "history.jsonl").read_text().splitlines()]
+    best = min(hist, key=T.selection_key)["epoch"]
+    assert s["best_epoch"] == best
+    with safe_open(str(out / "best.safetensors"), framework="pt") as f:
+        info = json.loads(f.metadata()["info"])
+    assert info["epoch"] == best and info["selected_by"] == "sr"
+    assert [round(h["lr"], 12) for h in hist] == sorted([round(h["lr"], 12) for h in hist], reverse=True)
