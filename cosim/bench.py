@@ -939,55 +939,35 @@ def bench_dataset_section(quick: bool = False) -> dict[str, Any]:
         from cosim.bench_dataset import bench_dataset
     except ImportError as err:
         return {"figures": [], "skipped": f"cosim.bench_dataset is not available ({err})"}
-    res = bench_dataset(2 if quick else 8, workers=min(2, os.cpu_count() or 1))
+    workers = min(2, os.cpu_count() or 1)
+    res = bench_dataset(2 if quick else 8, 8 if quick else 200, workers=workers)
     figures = [
         figure(
-            "dataset_wall_per_sim_s",
-            res["generate_wall_per_sim_s"],
-            "wall s per sim s",
-            res["baseline_bare_wall_per_sim_s"],
-            "bare expert rollout of the same episodes (cosim.bench_dataset)",
-            ratio=res["ratio_generate_over_bare_per_sim_s"],
+            "dataset_samples_per_min_1_worker",
+            res["samples_per_min_1_worker"],
+            "samples/min",
+            res["baseline_sensors_samples_per_min_1_worker"],
+            "the same samples with the full-sensor expert (EKF + MID-360), one worker, same run",
+            ratio=res["ratio_privileged_over_sensors"],
+        ),
+        figure(
+            f"dataset_samples_per_min_{workers}_workers",
+            res["samples_per_min_workers"],
+            "samples/min",
+            res["samples_per_min_1_worker"],
+            f"one worker in this process (timing wrappers on), same run; {res['samples_workers']} "
+            "samples on the workers, start-up and tail included",
         ),
         figure(
             "dataset_projection_10k_on_2_cores",
             res["projection_10k_on_2_cores_h"],
             "h",
             None,
-            "none (projection from accepted samples/min)",
+            f"none (projection from the {workers} workers' measured wall time)",
             goal=f"<= {res['goal_h']} h",
             met=res["meets_goal"],
         ),
     ]
-    if res["accepted_samples_per_min_workers"]:
-        one = res["accepted_samples_per_min_1_worker"]
-        figures += [
-            figure(
-                f"dataset_samples_per_min_{res['workers']}_workers",
-                res["accepted_samples_per_min_workers"],
-                "samples/min",
-                one,
-                "one worker in this process (timing wrappers on), the same samples, same run; "
-                "the worker processes' start-up and the unbalanced last samples count against them",
-            ),
-            figure(
-                f"dataset_steady_samples_per_min_{res['workers']}_workers",
-                res["steady_samples_per_min_workers"],
-                "samples/min",
-                one,
-                "one worker in this process, same samples, same run; from the workers' own "
-                "per-sample times (no start-up, no tail)",
-            ),
-            figure(
-                "dataset_projection_10k_on_2_cores_measured",
-                res["projection_10k_on_2_cores_measured_h"],
-                "h",
-                None,
-                f"none (projection from the {res['workers']} workers' steady rate)",
-                goal=f"<= {res['goal_h']} h",
-                met=res["meets_goal_measured"],
-            ),
-        ]
     return {"figures": figures, "detail": res}
 
 

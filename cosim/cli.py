@@ -48,6 +48,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ScenarioError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    err_text = _policy_preflight(sc)
+    if err_text:
+        print(f"error: {err_text}", file=sys.stderr)
+        return 2
     if args.live is not None:
         if args.in_process:
             print(
@@ -118,6 +122,21 @@ def cmd_suite(args: argparse.Namespace) -> int:
     return 2 if bad_input else (0 if all(c.passed for c in cases) else 1)
 
 
+def _policy_preflight(sc) -> str | None:
+    """What would stop the scenario's policy from starting (its arguments, a learned policy's
+    checkpoint), found before any process is spawned; None when it can start."""
+    if sc.policy != "dvdp":
+        return None
+    from policies.learned import check_learned_policy
+
+    try:
+        check_learned_policy(sc.policy_args)
+    except ValueError as err:  # CheckpointError is one
+        where = f"{sc.source}: " if sc.source else ""
+        return f"{where}policy_args: {err}"
+    return None
+
+
 def cmd_scenario_validate(args: argparse.Namespace) -> int:
     from cosim.scenario import ScenarioError, load_scenario
 
@@ -125,6 +144,10 @@ def cmd_scenario_validate(args: argparse.Namespace) -> int:
         sc = load_scenario(args.file)
     except ScenarioError as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    err_text = _policy_preflight(sc)
+    if err_text:
+        print(f"error: {err_text}", file=sys.stderr)
         return 2
     print(f"{args.file}: ok ({sc.name}, {sc.episodes} episodes, {len(sc.faults)} faults)")
     return 0

@@ -2,21 +2,74 @@
 
 Registered as ``dvdp``; the checkpoint's own config names the network (``dvdp``,
 ``dvdp_compact``, ``centerpose``, ...), so every model trained with ``cosim train`` runs
-through the same policy node. Kept light: torch is imported only when the node loads the
-checkpoint.
+through the same policy node. Without ``ckpt`` the policy uses the checkpoint shipped with the
+project (:data:`SHIPPED_CHECKPOINT`, ``models/README.md`` is its model card).
+
+Planning, the paper's way (``replan_period_s = 0``): one RGB-D frame at the docking request, one
+path, executed to the end. Receding horizon (``replan_period_s > 0``): while the robot approaches
+and is still farther than ``replan_min_remaining_m`` from the end of its current plan, the network
+runs again on the newest frame every ``replan_period_s`` and the new path replaces the old one.
+Each plan is stamped with its frame's time and placed by the controller at the odometry pose of
+that time, so plans compose with odometry; close to the dock the camera sees too little of it
+(and the final straight needs no correction), so the last plan is driven out.
+
+Kept light: torch is imported only when the node loads the checkpoint.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 from policies.registry import register_policy
+
+#: The checkpoint ``--policy dvdp`` uses when the scenario gives no ``policy_args.ckpt``.
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "dvdp_compact.safetensors"
 
 
 @register_policy("dvdp")
 @dataclass(frozen=True)
 class LearnedPolicyConfig:
-    """``ckpt``: a checkpoint file or training folder from ``cosim train`` (required)."""
+    """``ckpt``: a checkpoint file or training folder from ``cosim train`` (default: the shipped one)."""
 
     ckpt: str = ""
     device: str = "cpu"
+    replan_period_s: float = 0.0  # 0: single-shot (the paper); > 0: receding horizon, this often
+    replan_min_remaining_m: float = 0.8  # no re-plan once the current plan ends closer than this
+
+    def checkpoint_path(self) -> Path:
+        """``ckpt``, or the shipped checkpoint; ValueError when neither is given nor shipped."""
+        if self.ckpt:
+            return Path(self.ckpt)
+        if not SHIPPED_CHECKPOINT.is_file():
+            raise ValueError(
+                f"policy dvdp: no policy_args.ckpt and no shipped checkpoint at {SHIPPED_CHECKPOINT}; "
+                "train one with `cosim train --policy dvdp_compact ...` and give policy_args: {ckpt: RUN_DIR}"
+            )
+        return SHIPPED_CHECKPOINT
+
+
+def check_learned_policy(policy_args: dict) -> LearnedPolicyConfig:
+    """Validate ``policy_args`` of ``dvdp`` and load its checkpoint once, before any process starts.
+
+    Raises ``ValueError`` (``CheckpointError`` and ``FileNotFoundError`` included) naming the
+    argument or the file and what is wrong: a missing, corrupt or mismatched checkpoint is an
+    error of the scenario, not a node that dies after the graph came up.
+    """
+    from policies.registry import get_policy_config
+
+    cfg = get_policy_config("dvdp", **dict(policy_args))
+    if not isinstance(cfg.ckpt, str):
+        raise ValueError(f"policy_args.ckpt: expected a path string, got {type(cfg.ckpt).__name__}")
+    for name in ("replan_period_s", "replan_min_remaining_m"):
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
+            raise ValueError(f"policy_args.{name}: expected a number >= 0, got {value!r}")
+    path = cfg.checkpoint_path()
+    from policies.evaluate import load_checkpoint
+
+    try:
+        load_checkpoint(path)
+    except FileNotFoundError as err:
+        raise ValueError(f"policy_args.ckpt: {err}") from err
+    return cfg

@@ -101,17 +101,14 @@ class PolicyNode(Node):
             cfg = get_policy_config("marker", contact_offset_m=self.contact_offset_m, **args)
             self.marker = MarkerPolicy(cfg if isinstance(cfg, MarkerConfig) else MarkerConfig())
         else:
-            ckpt = args.get("ckpt")
-            if not ckpt:
-                raise ValueError(
-                    f"policy {policy!r} needs policy_args.ckpt (a checkpoint from `cosim train`)"
-                )
             from policies.dvdp import inference_copy
             from policies.evaluate import load_checkpoint
 
-            model, self.model_cfg = load_checkpoint(ckpt)
+            self.learned = get_policy_config(policy, **args)
+            model, self.model_cfg = load_checkpoint(self.learned.checkpoint_path())
             # Folded BatchNorm + channels_last: same outputs, faster on CPU (never saved).
             self.model = inference_copy(model.eval())
+        self._plan_end_odom: tuple[float, float] | None = None  # where the newest plan ends (odom)
         self.request_id: int | None = None
         self.planned_for_request: tuple[int, int] | None = None
         self.odom_history: deque = deque(maxlen=200)
@@ -130,6 +127,7 @@ class PolicyNode(Node):
             if cmd.command == "start" and cmd.request_id != self.request_id:
                 self.request_id = int(cmd.request_id)
                 self.planned_for_request = None
+                self._plan_end_odom = None
                 if self.policy == "marker":
                     self.marker.reset()
                     self._marker_stamp = self._marker_event = None
@@ -159,6 +157,22 @@ class PolicyNode(Node):
             # robot really is, so wheel/EKF drift does not decide whether it docks.
             self._last_replan = io.now
             self._plan_expert(io, replan=True)
+        elif self.model is not None and self._receding_due(io, status):
+            # Receding horizon: the network again on the newest frame (see policies.learned).
+            self._last_replan = io.now
+            self._plan_learned(io)
+
+    def _receding_due(self, io: NodeIO, status: Any) -> bool:
+        cfg = self.learned
+        if cfg.replan_period_s <= 0 or status is None or status.phase != "approach":
+            return False
+        if io.now - self._last_replan < cfg.replan_period_s - 1e-9:
+            return False
+        if self._plan_end_odom is None or not self.odom_history:
+            return False
+        x, y, _ = self.odom_history[-1][1]
+        ex, ey = self._plan_end_odom
+        return math.hypot(ex - x, ey - y) > cfg.replan_min_remaining_m
 
     def _publish_plan(self, io: NodeIO, stamp: float, xy: np.ndarray, yaw: np.ndarray) -> None:
         self.plan_count += 1
@@ -262,6 +276,11 @@ class PolicyNode(Node):
         xy = np.concatenate([[[0.0, 0.0]], xy])
         yaw = np.concatenate([[0.0], yaw])
         self._publish_plan(io, stamp, xy, yaw)
+        origin = _pose_at(self.odom_history, stamp)
+        if origin is not None:  # the plan's end in the odometry frame, for the re-plan rule
+            c, s = math.cos(origin[2]), math.sin(origin[2])
+            ex, ey = xy[-1]
+            self._plan_end_odom = (origin[0] + c * ex - s * ey, origin[1] + s * ex + c * ey)
         return True
 
 

@@ -77,8 +77,119 @@ def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
     np.testing.assert_allclose(yaw[1:], np.arctan2(cs[:, 1], cs[:, 0]), atol=1e-5)
 
 
-def test_missing_checkpoint_is_a_clear_error(tmp_path):
+def test_missing_checkpoint_is_a_clear_error(tmp_path, monkeypatch):
+    import policies.learned as L
+
     with pytest.raises(FileNotFoundError, match="nope"):
         PolicyNode(policy="dvdp", policy_args={"ckpt": str(tmp_path / "nope.safetensors")})
-    with pytest.raises(ValueError, match="ckpt"):
+    monkeypatch.setattr(L, "SHIPPED_CHECKPOINT", tmp_path / "models" / "dvdp_compact.safetensors")
+    with pytest.raises(ValueError, match="no policy_args.ckpt and no shipped checkpoint at .*dvdp_compact"):
         PolicyNode(policy="dvdp")
+    with pytest.raises(ValueError, match="unknown field.*replan_every"):
+        PolicyNode(policy="dvdp", policy_args={"ckpt": "x", "replan_every": 1})
+
+
+def _tiny_checkpoint(path):
+    from policies.dvdp import build_model, get_config
+    from policies.train import save_checkpoint
+
+    torch.manual_seed(0)
+    cfg = get_config("dvdp_compact")
+    return save_checkpoint(path, build_model(cfg).eval(), cfg), cfg
+
+
+def test_preflight_refuses_bad_checkpoints_before_any_process(tmp_path, monkeypatch):
+    """`cosim run` / `scenario validate` exit 2 naming the file, and spawn nothing."""
+    import contextlib
+    import io
+
+    import policies.learned as L
+    from cosim import cli
+
+    good, _ = _tiny_checkpoint(tmp_path / "good.safetensors")
+    corrupt = tmp_path / "corrupt.safetensors"
+    corrupt.write_bytes(good.read_bytes()[: len(good.read_bytes()) // 2])
+    not_ckpt = tmp_path / "weights.safetensors"
+    from safetensors.torch import save_file
+
+    save_file({"w": torch.zeros(2)}, str(not_ckpt))
+    monkeypatch.setattr(L, "SHIPPED_CHECKPOINT", tmp_path / "absent.safetensors")
+    spawned = []
+    monkeypatch.setattr("cosim.run_cmd.run_scenario", lambda *a, **k: spawned.append(a))
+
+    def scenario(args: str) -> str:
+        f = tmp_path / f"s{len(list(tmp_path.glob('s*.yaml')))}.yaml"
+        f.write_text(f"name: x\nepisodes: 1\npolicy: dvdp\n{args}")
+        return str(f)
+
+    cases = {
+        "": "no shipped checkpoint",
+        f"policy_args: {{ckpt: {tmp_path / 'missing.safetensors'}}}\n": "does not exist",
+        f"policy_args: {{ckpt: {corrupt}}}\n": "not a readable safetensors",
+        f"policy_args: {{ckpt: {not_ckpt}}}\n": "not a policy checkpoint",
+        f"policy_args: {{ckpt: {good}, replan_period_s: -1}}\n": "replan_period_s",
+    }
+    for args, why in cases.items():
+        path = scenario(args)
+        for argv in (["run", path, "--in-process"], ["scenario", "validate", path]):
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err):
+                assert cli.main(argv) == 2, (argv, args)
+            assert why in err.getvalue() and path in err.getvalue(), (argv, err.getvalue())
+    assert not spawned
+    assert cli.main(["scenario", "validate", scenario(f"policy_args: {{ckpt: {good}}}\n")]) == 0
+
+
+def test_receding_horizon_replans_on_the_newest_frame_while_far_from_the_plan_end(tmp_path):
+    ckpt, cfg = _tiny_checkpoint(tmp_path / "model.safetensors")
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    depth = rng.integers(500, 3000, (48, 64), dtype=np.uint16)
+    K = np.array([[40.0, 0, 31.5], [0, 40.0, 23.5], [0, 0, 1]])
+
+    class Approach(_Feeder):  # the docking server is approaching; odometry stands still at 0
+        outputs = [
+            *_Feeder.outputs,
+            Output("dock/status", msgs.DOCK_STATUS),
+            Output("odometry/filtered", msgs.ODOMETRY),
+        ]
+
+        def step(self, io):
+            super().step(io)
+            phase = "approach" if io.tick >= 2 else "waiting_for_plan"
+            io.publish(
+                "dock/status",
+                msgs.make(
+                    msgs.DOCK_STATUS,
+                    header=io.now,
+                    request_id=1,
+                    phase=phase,
+                    result_code="",
+                    message="",
+                    retries=0,
+                    plan_request=1,
+                ),
+            )
+            io.publish("odometry/filtered", msgs.odometry(io.now, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+    def run(policy_args, ticks=40):
+        bus = LocalBus()
+        feeder = Approach(rgb, depth, K)
+        pol = PolicyNode(policy="dvdp", policy_args={"ckpt": str(ckpt), **policy_args})
+        rts = [NodeRuntime(feeder, bus.transport()), NodeRuntime(pol, bus.transport())]
+        for k in range(ticks):
+            for rt in rts:
+                rt.handle_tick(k, round(k * 0.04, 6), {}, k + 1)
+        return feeder.plans, pol
+
+    single, _ = run({})
+    assert len(single) == 1  # the paper: one frame, one path
+    plans, pol = run({"replan_period_s": 0.4, "replan_min_remaining_m": 0.0})
+    stamps = [msgs.stamp_s(p.header) for p in plans]
+    assert len(plans) >= 3 and all(b - a >= 0.4 - 1e-6 for a, b in zip(stamps, stamps[1:], strict=False))
+    # each plan came from the frame current when it was made
+    assert stamps == sorted(set(stamps))
+    # no re-plan once the plan's end is closer than replan_min_remaining_m (the robot "stands" at 0)
+    end = float(np.hypot(*msgs.path_to_arrays(plans[0])[0][-1]))
+    few, _ = run({"replan_period_s": 0.4, "replan_min_remaining_m": end + 1.0})
+    assert len(few) == 1
