@@ -338,8 +338,9 @@ def test_resume_refuses_other_arguments(reference):
         generate(root, N, seed=SEED + 1, scenes=SCENES, split=SPLIT, progress=False, **SMALL)
 
 
-def test_in_process_sample_equals_the_multi_process_zenoh_run(reference, tmp_path):
-    """The in-process fast path (camera dropped after the start frame) equals the full process graph."""
+def test_in_process_sample_equals_the_multi_process_zenoh_run(tmp_path):
+    """The sensor expert's in-process fast path (camera dropped after the start frame) equals the
+    full process graph over Zenoh: the robot's own processes, as `cosim run` launches them."""
     import yaml
 
     from bridge.record import read_mcap
@@ -347,9 +348,10 @@ def test_in_process_sample_equals_the_multi_process_zenoh_run(reference, tmp_pat
     from cosim.runner import GraphSpec
     from cosim.scenario import load_scenario
 
-    root, _ = reference
+    root = tmp_path / "sensors"
+    _gen(root, samples=1, expert="sensors")
     ref = DatasetReader(root).sample(0)
-    s = GenSettings(**SMALL)
+    s = GenSettings(**{**SMALL, "expert": "sensors"})
     plan = plan_attempt(SEED, 0, ref.meta["attempt"], SCENES, s)
     path = tmp_path / "sample0.yaml"
     path.write_text(yaml.safe_dump(plan.scenario_dict(s)))
