@@ -102,6 +102,12 @@ def cmd_suite(args: argparse.Namespace) -> int:
             cases.append(SuiteCase(name=f.stem, passed=False, error=str(err), file=str(f)))
             print(f"{f.stem}: ERROR {err}", file=sys.stderr)
             continue
+        except Exception as err:  # a parser bug must cost one case, not the rest of the suite
+            log.exception("reading %s failed", f)
+            text = f"{f}: internal error while reading the scenario: {type(err).__name__}: {err}"
+            cases.append(SuiteCase(name=f.stem, passed=False, error=text, file=str(f)))
+            print(f"{f.stem}: ERROR {text}", file=sys.stderr)
+            continue
         report = run_scenario(
             sc, policy=None, out_dir=out_root / sc.name, in_process=args.in_process, record=not args.no_record
         )
@@ -126,7 +132,20 @@ def cmd_scenario_validate(args: argparse.Namespace) -> int:
     except ScenarioError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except Exception as err:  # never a traceback for bad input, even through a parser bug
+        log.debug("reading %s failed", args.file, exc_info=True)
+        print(
+            f"error: {args.file}: internal error while reading: {type(err).__name__}: {err}", file=sys.stderr
+        )
+        return 2
     print(f"{args.file}: ok ({sc.name}, {sc.episodes} episodes, {len(sc.faults)} faults)")
+    return 0
+
+
+def cmd_scenario_reference(args: argparse.Namespace) -> int:
+    from cosim.scenario import format_document
+
+    sys.stdout.write(format_document())
     return 0
 
 
@@ -242,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     v = scs.add_parser("validate", help="check a scenario file; exit 0, or 2 with the reason")
     v.add_argument("file")
     v.set_defaults(func=cmd_scenario_validate)
+    ref = scs.add_parser("reference", help="print the format reference (docs/scenario_format.md)")
+    ref.set_defaults(func=cmd_scenario_reference)
 
     rp = sub.add_parser("replay", help="publish an MCAP recording back onto Zenoh at its recorded timing")
     rp.add_argument("file")

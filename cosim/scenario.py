@@ -14,14 +14,23 @@ its meaning are written down. :func:`format_reference` renders them as a Markdow
 (the documentation of the format is generated from the code, so they cannot drift apart).
 
 Line numbers come from ``yaml.compose`` (node marks), not from a second parse.
+
+Files come from outside, so reading one is bounded before any value is built: the file must
+be a regular file of at most :data:`MAX_FILE_BYTES`, nesting stops at :data:`MAX_DEPTH`, the
+document may hold at most :data:`MAX_VALUES` values counted with every alias expanded (so an
+alias bomb is refused instead of expanding later in a run), only plain YAML types are allowed
+(no dates, binary, sets or custom tags) and every scalar is converted inside the error handling.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import math
+import os
 import re
+import stat
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,8 +43,30 @@ log = logging.getLogger(__name__)
 SCENES = ("bedroom", "living_room", "dining_room", "study", "balcony", "yard")
 MODES = ("lockstep", "realtime")
 KNOWN_POLICIES = ("expert", "marker", "dvdp")
-_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
-_KEY_RE = re.compile(r"^[A-Za-z0-9_\-*$/]+$")
+#: Processes of a run's graph (``cosim/run_cmd.py``); a ``node`` fault kills one of them.
+PROCESS_NAMES = ("world", "camera", "lidar", "policy", "controller", "recorder")
+
+# Limits on what a scenario file may hold (documented in docs/scenario_format.md).
+MAX_FILE_BYTES = 1 << 20
+"""Largest scenario file read (real ones are a few kB; parsing is ~1 MB/s)."""
+MAX_DEPTH = 32
+"""Deepest nesting of mappings and lists (the format itself needs 4 levels)."""
+MAX_VALUES = 20_000
+"""Most values (scalars, mappings, lists) in one file, counted with every alias expanded."""
+MAX_NAME_LENGTH = 100
+"""Longest scenario name: it names a run directory and the JUnit case."""
+MAX_NUMBER_CHARS = 64
+"""Longest text of one number (a 5,000-digit integer is a typo or an attack, not a setting)."""
+MAX_POLICY_ARGS_BYTES = 16 * 1024
+"""Largest ``policy_args`` as JSON: they travel on the policy process's command line."""
+
+# \Z, not $: "$" also matches before a trailing newline, which would then name a directory.
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]*\Z")
+# What bridge.transport.key_matches understands: literal chunks, "*" and "**".
+_KEY_CHUNK_RE = re.compile(r"[A-Za-z0-9_\-]+\Z|\*\Z|\*\*\Z")
+# A namespace prefixes every robot key and ROS topic: ROS name tokens, no wildcards.
+_NAMESPACE_CHUNK_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+MAX_KEY_LENGTH = 200
 
 
 class ScenarioError(ValueError):
@@ -159,8 +190,18 @@ class StartSpec:
 class RobotSpec:
     """The robot: its ROS namespace and where it starts."""
 
-    namespace: str = param("scout", kind="str", doc="robot namespace, first part of every robot key")
+    namespace: str = param(
+        "scout",
+        kind="str",
+        doc="robot namespace, first part of every robot key: names of letters, digits and _ "
+        "(not starting with a digit) joined by /",
+    )
     start: StartSpec = param(kind="nested", nested=StartSpec, doc="start pose sampling")
+
+    def _validate(self, fail: _Fail) -> None:
+        problem = key_expression_problem(self.namespace, wildcards=False)
+        if problem is not None:
+            fail("namespace", f"expected a namespace ({problem}), got {_short(self.namespace)}")
 
 
 @dataclass(frozen=True)
@@ -331,7 +372,11 @@ class ImuFault:
 class LinkFault:
     """Transport impairment on one key expression, between real processes."""
 
-    key: str = param(kind="str", doc="Zenoh key expression, e.g. scout/cmd_vel or scout/camera/**")
+    key: str = param(
+        kind="str",
+        doc="Zenoh key expression of chunks of letters, digits, _ and - or the wildcards * and **, "
+        "joined by /, e.g. scout/cmd_vel or scout/camera/**",
+    )
     delay_ms: float = param(0.0, kind="float", lo=0.0, hi=10000.0, doc="added latency")
     jitter_ms: float = param(
         0.0, kind="float", lo=0.0, hi=10000.0, doc="uniform extra latency in [0, jitter]"
@@ -342,12 +387,17 @@ class LinkFault:
         0.0, kind="float", lo=0.0, hi=1.0, doc="probability a sample is held behind the next"
     )
 
+    def _validate(self, fail: _Fail) -> None:
+        problem = key_expression_problem(self.key, wildcards=True)
+        if problem is not None:
+            fail("key", f"expected a key expression ({problem}), got {_short(self.key)}")
+
 
 @dataclass(frozen=True)
 class NodeFault:
     """Kill one process of the graph at at_s."""
 
-    kill: str = param(kind="str", doc="process name: world, camera, lidar, policy, controller, recorder")
+    kill: str = param(kind="choice", choices=PROCESS_NAMES, doc="the process to kill")
     restart: bool | None = param(
         kind="bool", optional=True, doc="restart it (null: per the launch description)"
     )
@@ -444,7 +494,11 @@ class Fault:
 class Scenario:
     """A parsed, validated scenario. Build with :func:`load_scenario` / :func:`parse_scenario`."""
 
-    name: str = param(kind="str", doc="scenario name (letters, digits, _ . -); names the JUnit case")
+    name: str = param(
+        kind="str",
+        doc=f"scenario name: letters, digits, _ . - (starting with a letter or digit), at most "
+        f"{MAX_NAME_LENGTH} characters; names the run directory and the JUnit case",
+    )
     description: str = param("", kind="str", allow_empty=True, doc="free text")
     seed: int = param(0, kind="int", lo=0, hi=2**32 - 1, doc="episode i uses seed + i")
     episodes: int = param(1, kind="int", lo=1, hi=100000, doc="number of episodes")
@@ -452,7 +506,12 @@ class Scenario:
     world: WorldSpec = param(kind="nested", nested=WorldSpec, doc="scene")
     robot: RobotSpec = param(kind="nested", nested=RobotSpec, doc="robot")
     policy: str = param("expert", kind="choice", choices=KNOWN_POLICIES, doc="policy name")
-    policy_args: dict[str, Any] = param({}, kind="mapping", doc="free-form arguments for the policy (dvdp)")
+    policy_args: dict[str, Any] = param(
+        {},
+        kind="mapping",
+        doc="arguments for the policy: fields of its config (expert, marker: checked against it; "
+        f"dvdp: ckpt, device); plain values only, at most {MAX_POLICY_ARGS_BYTES // 1024} KiB as JSON",
+    )
     sensors: SensorsSpec = param(kind="nested", nested=SensorsSpec, doc="sensor settings")
     faults: tuple[Fault, ...] = ()
     pass_: PassCriteria = field(default_factory=PassCriteria)
@@ -477,6 +536,14 @@ class Scenario:
             if not isinstance(policy, str) or not policy:
                 raise ScenarioError("--policy", None, "policy", f"expected a policy name, got {policy!r}")
             changes["policy"] = policy
+            # The file's policy_args were checked for the file's policy; the policy process of
+            # this one would refuse them at start, after the other processes are up.
+            problem = policy_args_problem(policy, self.policy_args)
+            if problem is not None:
+                key, message = problem
+                raise ScenarioError(
+                    "--policy", None, _join("policy_args", key), f"with --policy {policy}: {message}"
+                )
         if episodes is not None:
             if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
                 raise ScenarioError(
@@ -533,14 +600,21 @@ class _Fail:
 
 
 def _join(path: str, key: str) -> str:
-    if not path:
-        return key
+    if not path or not key:
+        return path or key
     return f"{path}{key}" if key.startswith("[") else f"{path}.{key}"
 
 
 def _scalar(node: yaml.Node) -> Any:
     # A fresh constructor each time: SafeConstructor caches every node it has built.
+    # Only called after _check_document has built every scalar once inside the error handling.
     return yaml.constructor.SafeConstructor().construct_object(node, deep=True)
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """repr() cut to ``limit`` characters, so an error about a huge value stays readable."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 15]}... ({len(text)} chars)"
 
 
 def _describe(node: yaml.Node) -> str:
@@ -551,7 +625,35 @@ def _describe(node: yaml.Node) -> str:
     value = _scalar(node)
     if value is None:
         return "null"
-    return repr(value)
+    return _short(value)
+
+
+def key_expression_problem(key: str, *, wildcards: bool) -> str | None:
+    """What is wrong with ``key`` as a Zenoh key expression of this project, or None.
+
+    ``wildcards``: ``*`` and ``**`` chunks are allowed (link fault keys); without, the key
+    is a concrete prefix (a namespace) whose chunks are ROS name tokens. The rules are the
+    subset that ``bridge.transport.key_matches`` understands, then Zenoh's own check (which
+    also refuses non-canonical forms such as ``**/**``).
+    """
+    if not key or len(key) > MAX_KEY_LENGTH:
+        return f"1 to {MAX_KEY_LENGTH} characters"
+    chunk_re = _KEY_CHUNK_RE if wildcards else _NAMESPACE_CHUNK_RE
+    for chunk in key.split("/"):
+        if not chunk_re.match(chunk):
+            if wildcards:
+                return "chunks of letters, digits, _ and -, or * or **, joined by single /"
+            return "names of letters, digits and _, not starting with a digit, joined by single /"
+    try:
+        import zenoh
+    except ImportError:  # the transport is optional for parsing; the rules above still hold
+        return None
+    try:
+        zenoh.KeyExpr(key)
+    except Exception as exc:  # zenoh raises its own ZError
+        reason = str(exc).split("`: ", 1)[-1].split(" at ", 1)[0]
+        return f"Zenoh refuses it: {reason}"
+    return None
 
 
 def _mapping_items(node: yaml.Node, fail: _Fail) -> Iterator[tuple[str, yaml.Node, yaml.Node]]:
@@ -729,8 +831,6 @@ def _build_fault(node: yaml.Node, fail: _Fail) -> Fault:
     if isinstance(value_node, yaml.ScalarNode) and _scalar(value_node) is None:
         value_node = yaml.MappingNode("tag:yaml.org,2002:map", [], value_node.start_mark, value_node.end_mark)
     params = _build(FAULT_TYPES[kind], value_node, sub)
-    if kind == "link" and not _KEY_RE.match(params.key):
-        sub("key", f"expected a key expression (letters, digits, _ - / * $), got {params.key!r}")
     return Fault(kind=kind, params=params, at_s=at_s, duration_s=duration_s, line=node.start_mark.line + 1)
 
 
@@ -748,28 +848,252 @@ _NUM = {
 }
 
 
-def parse_scenario(text: str, source_name: str = "<string>") -> Scenario:
-    """Parses scenario YAML text; errors name ``source_name``, the line and the field."""
+_TAG = "tag:yaml.org,2002:"
+_PLAIN_SCALARS = {
+    f"{_TAG}str": "text",
+    f"{_TAG}int": "an integer",
+    f"{_TAG}float": "a number",
+    f"{_TAG}bool": "true or false",
+    f"{_TAG}null": "null",
+}
+# Types YAML can express that no scenario field takes; named so the error says what was found.
+_REFUSED_TAGS = {
+    f"{_TAG}timestamp": "a date or time (quote it to make it text)",
+    f"{_TAG}binary": "binary data",
+    f"{_TAG}merge": "a merge key (<<); write the keys out",
+    f"{_TAG}set": "a set",
+    f"{_TAG}omap": "an ordered mapping",
+    f"{_TAG}pairs": "a list of pairs",
+    f"{_TAG}value": "a value key (=)",
+}
+
+
+class _DocumentError(Exception):
+    """Raised inside the composer (which knows no file name); becomes a ScenarioError."""
+
+    def __init__(self, mark: yaml.Mark | None, message: str) -> None:
+        super().__init__(message)
+        self.mark, self.message = mark, message
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """SafeLoader whose composer refuses nesting beyond MAX_DEPTH.
+
+    PyYAML composes recursively, so a few hundred ``[`` would end in a RecursionError; the
+    check runs before descending. Aliases are not expanded here (they stay shared nodes).
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node:
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise _DocumentError(self.peek_event().start_mark, f"nested deeper than {MAX_DEPTH} levels")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def _compose(text: str, source: str) -> yaml.Node | None:
+    loader = _BoundedLoader(text)
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        return loader.get_single_node()
+    except _DocumentError as exc:
+        line = exc.mark.line + 1 if exc.mark is not None else None
+        raise ScenarioError(source, line, "", exc.message) from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line = mark.line + 1 if mark is not None else None
-        raise ScenarioError(source_name, line, "", f"invalid YAML: {exc.problem or exc}") from None
+        raise ScenarioError(source, line, "", f"invalid YAML: {exc.problem or exc}") from None
     except yaml.YAMLError as exc:
-        raise ScenarioError(source_name, None, "", f"invalid YAML: {exc}") from None
+        raise ScenarioError(source, None, "", f"invalid YAML: {exc}") from None
+    finally:
+        loader.dispose()
+
+
+def _check_scalar(node: yaml.ScalarNode, source: str, path: str) -> Any:
+    """Builds one scalar, turning every failure of YAML's constructors into a ScenarioError."""
+    line = node.start_mark.line + 1
+    kind = _PLAIN_SCALARS.get(node.tag)
+    if kind is None:
+        what = _REFUSED_TAGS.get(node.tag, f"the tag {_short(node.tag)}")
+        raise ScenarioError(
+            source, line, path, f"expected a plain value (text, number, true/false, null), got {what}"
+        )
+    if kind in ("an integer", "a number") and len(node.value) > MAX_NUMBER_CHARS:
+        raise ScenarioError(
+            source,
+            line,
+            path,
+            f"expected a number of at most {MAX_NUMBER_CHARS} characters, got {len(node.value)}",
+        )
+    try:
+        return _scalar(node)
+    except Exception:  # int(), float(), bool table lookups: each fails its own way on bad text
+        raise ScenarioError(source, line, path, f"cannot read {_short(node.value)} as {kind}") from None
+
+
+def _check_document(root: yaml.Node, source: str) -> None:
+    """Walks the composed document once, as expanded, before any field is converted.
+
+    Refuses what the field conversion must never meet: more than MAX_VALUES values once aliases
+    are expanded (an alias bomb composes in milliseconds and would expand later, in a run),
+    recursive aliases, non-plain types and scalars YAML's constructors cannot build. Iterative,
+    so no input depth reaches Python's recursion limit.
+    """
+    stack: list[tuple[yaml.Node, str, int, frozenset[int]]] = [(root, "", 1, frozenset())]
+    count = 0
+    while stack:
+        node, path, depth, ancestors = stack.pop()
+        line = node.start_mark.line + 1
+        count += 1
+        if count > MAX_VALUES:
+            raise ScenarioError(
+                source,
+                line,
+                path,
+                f"more than {MAX_VALUES} values once aliases are expanded (an alias bomb?)",
+            )
+        if depth > MAX_DEPTH:
+            raise ScenarioError(
+                source, line, path, f"nested deeper than {MAX_DEPTH} levels (through aliases)"
+            )
+        if isinstance(node, yaml.ScalarNode):
+            _check_scalar(node, source, path)
+            continue
+        if id(node) in ancestors:
+            raise ScenarioError(source, line, path, "recursive alias: an anchor is used inside itself")
+        inner = ancestors | {id(node)}
+        if isinstance(node, yaml.SequenceNode):
+            if node.tag != f"{_TAG}seq":
+                what = _REFUSED_TAGS.get(node.tag, f"the tag {_short(node.tag)}")
+                raise ScenarioError(source, line, path, f"expected a plain list, got {what}")
+            for i in range(len(node.value) - 1, -1, -1):
+                stack.append((node.value[i], f"{path}[{i}]", depth + 1, inner))
+            continue
+        if node.tag != f"{_TAG}map":
+            what = _REFUSED_TAGS.get(node.tag, f"the tag {_short(node.tag)}")
+            raise ScenarioError(source, line, path, f"expected a plain mapping, got {what}")
+        children = []
+        for key_node, value_node in node.value:
+            if not isinstance(key_node, yaml.ScalarNode):
+                raise ScenarioError(
+                    source,
+                    key_node.start_mark.line + 1,
+                    path,
+                    f"expected string keys, got {_describe(key_node)}",
+                )
+            key = _check_scalar(key_node, source, path)
+            if not isinstance(key, str):
+                raise ScenarioError(
+                    source, key_node.start_mark.line + 1, path, f"expected string keys, got {_short(key)}"
+                )
+            children.append((value_node, _join(path, key), depth + 1, inner))
+        stack.extend(reversed(children))
+
+
+def _plain_value_problem(default: Any, value: Any) -> str | None:
+    """Whether ``value`` has the type of the config field whose default is ``default``."""
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else f"expected true or false, got {_short(value)}"
+    if isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+        return None if ok else f"expected an integer, got {_short(value)}"
+    if isinstance(default, float):
+        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        return None if ok else f"expected a finite number, got {_short(value)}"
+    if isinstance(default, str):
+        return None if isinstance(value, str) else f"expected text, got {_short(value)}"
+    if isinstance(default, tuple | list):
+        return None if isinstance(value, list) else f"expected a list, got {_short(value)}"
+    return None  # None or another default: the config's own checks decide
+
+
+def _non_finite_path(value: Any, path: str) -> str | None:
+    """Path of the first NaN or infinity in a plain tree (depth is bounded by MAX_DEPTH)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return path
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        found = _non_finite_path(item, f"{path}[{key}]" if isinstance(key, int) else _join(path, key))
+        if found is not None:
+            return found
+    return None
+
+
+def policy_args_problem(policy: str, args: Mapping[str, Any]) -> tuple[str, str] | None:
+    """``(key, message)`` of the first reason the policy process would refuse ``args``, or None.
+
+    For every policy: JSON-able plain values, at most MAX_POLICY_ARGS_BYTES (they travel on
+    the policy process's command line). For ``expert`` and ``marker``: every key a field of the
+    config dataclass registered for the policy, of that field's type (``dvdp`` arguments are
+    checked by that policy when it loads its checkpoint).
+    """
+    bad = _non_finite_path(args, "")
+    if bad is not None:
+        return bad, "expected a finite number (NaN and infinity cannot be passed on)"
+    encoded = json.dumps(args)
+    if len(encoded) > MAX_POLICY_ARGS_BYTES:
+        return "", (
+            f"{len(encoded)} bytes as JSON; at most {MAX_POLICY_ARGS_BYTES} "
+            "(policy arguments are passed on a command line)"
+        )
+    if policy not in ("expert", "marker"):
+        return None
+    from policies.registry import get_policy_class, get_policy_config
+
+    cls = get_policy_class(policy)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    # The policy node sets contact_offset_m from the robot model; the expert ignores ckpt (so a
+    # learned policy's scenario can be re-run with --policy expert).
+    settable = sorted(n for n in fields if n != "contact_offset_m")
+    ignored = {"ckpt"} if policy == "expert" else set()
+    checked = {}
+    for key, value in args.items():
+        if key in ignored:
+            continue
+        if key == "contact_offset_m":
+            return key, "set from the robot model by the policy process, not in policy_args"
+        if key not in settable:
+            return key, f"unknown key for policy {policy} (allowed here: {', '.join(settable)})"
+        f = fields[key]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        problem = _plain_value_problem(default, value)
+        if problem is not None:
+            return key, problem
+        checked[key] = value
+    try:
+        get_policy_config(policy, **checked)
+    except (TypeError, ValueError) as exc:
+        return "", str(exc)
+    return None
+
+
+def parse_scenario(text: str, source_name: str = "<string>") -> Scenario:
+    """Parses scenario YAML text; errors name ``source_name``, the line and the field."""
+    if len(text) > MAX_FILE_BYTES:
+        raise ScenarioError(
+            source_name, None, "", f"{len(text)} characters; a scenario may hold at most {MAX_FILE_BYTES}"
+        )
+    root = _compose(text, source_name)
     if root is None:
         raise ScenarioError(
             source_name, None, "", "expected a mapping with at least 'name', got an empty file"
         )
+    _check_document(root, source_name)
     fail = _Fail(source_name, root, "")
     top: dict[str, Any] = {}
+    key_nodes: dict[str, yaml.Node] = {}
     faults: list[Fault] = []
     criteria = PassCriteria()
     fields = {f.name: f for f in dataclasses.fields(Scenario) if "kind" in f.metadata}
     allowed = ", ".join(sorted([*fields, "faults", "pass"]))
     for key, key_node, value_node in _mapping_items(root, fail):
         sub = _Fail(source_name, value_node, key)
+        key_nodes[key] = value_node
         if key == "faults":
             if isinstance(value_node, yaml.ScalarNode) and _scalar(value_node) is None:
                 continue
@@ -785,18 +1109,58 @@ def parse_scenario(text: str, source_name: str = "<string>") -> Scenario:
             fail(key, f"unknown key (allowed here: {allowed})", key_node)
     if "name" not in top:
         fail("", "missing required key 'name' (scenario name)")
+    name_fail = _Fail(source_name, key_nodes["name"], "name")
+    if len(top["name"]) > MAX_NAME_LENGTH:
+        name_fail("", f"expected at most {MAX_NAME_LENGTH} characters, got {len(top['name'])}")
     if not _NAME_RE.match(top["name"]):
-        _Fail(source_name, root, "name")("", f"expected letters, digits, _ . - only, got {top['name']!r}")
+        name_fail("", f"expected letters, digits, _ . - only, got {_short(top['name'])}")
+    if "policy_args" in top:
+        problem = policy_args_problem(top.get("policy", "expert"), top["policy_args"])
+        if problem is not None:
+            args_node = key_nodes["policy_args"]
+            key, message = problem
+            top_key = re.split(r"[.\[]", key, maxsplit=1)[0]
+            at = next((v for k, v in args_node.value if top_key and _scalar(k) == top_key), args_node)
+            _Fail(source_name, at, _join("policy_args", key))("", message)
     return Scenario(**top, faults=tuple(faults), pass_=criteria, source=source_name)
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Reads and validates a scenario file. Raises :class:`ScenarioError` (never OSError)."""
+    """Reads and validates a scenario file. Raises :class:`ScenarioError` (never OSError).
+
+    Only a regular file of at most MAX_FILE_BYTES is read; the check runs on the opened file
+    (no race with a swap), and O_NONBLOCK keeps a FIFO from blocking the open.
+    """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
         raise ScenarioError(str(p), None, "", f"cannot read the file: {exc}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ScenarioError(str(p), None, "", "cannot read the file: not a regular file")
+        if st.st_size > MAX_FILE_BYTES:
+            raise ScenarioError(
+                str(p),
+                None,
+                "",
+                f"the file has {st.st_size} bytes; a scenario may have at most {MAX_FILE_BYTES}",
+            )
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            raw = f.read(MAX_FILE_BYTES + 1)  # the file may have grown since fstat
+    except OSError as exc:
+        raise ScenarioError(str(p), None, "", f"cannot read the file: {exc}") from None
+    finally:
+        os.close(fd)
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(str(p), None, "", f"the file has more than {MAX_FILE_BYTES} bytes")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            str(p), None, "", f"cannot read the file: not UTF-8 text ({exc.reason})"
+        ) from None
     scenario = parse_scenario(text, str(p))
     log.debug("loaded scenario %s from %s (%d faults)", scenario.name, p, len(scenario.faults))
     return scenario
@@ -855,3 +1219,40 @@ def format_reference() -> str:
     for kind, cls in FAULT_TYPES.items():
         lines += _rows(cls, f"faults[i].{kind}.")
     return "\n".join(lines) + "\n"
+
+
+def format_document() -> str:
+    """``docs/scenario_format.md``: the limits on a file, then :func:`format_reference`."""
+    return f"""# Scenario file format
+
+Generated by `cosim scenario reference` from `cosim/scenario.py` (a test checks the two agree).
+`cosim scenario validate FILE` checks a file without running it: exit 0, or exit 2 with
+`file:line: field: what was expected`. Everything a run would refuse is refused there, before
+any process starts; `cosim suite DIR` reports such a file as a failed JUnit case and runs the
+others.
+
+## Limits
+
+A scenario file comes from outside the repository, so what it may hold is bounded:
+
+| what | limit |
+|---|---|
+| file | a regular file (not a device or FIFO) of at most {MAX_FILE_BYTES} bytes, UTF-8 |
+| nesting of mappings and lists | {MAX_DEPTH} levels |
+| values in the file, every alias expanded | {MAX_VALUES} |
+| aliases | not recursive (an anchor may not be used inside itself) |
+| types | plain YAML only: text, integers, numbers, true/false, null, lists, mappings with text keys; \
+dates, binary, sets, merge keys (`<<`) and custom tags are refused (quote a date to make it text) |
+| one number | {MAX_NUMBER_CHARS} characters |
+| `name` | 1 to {MAX_NAME_LENGTH} of letters, digits, `_ . -`, starting with a letter or digit |
+| `robot.namespace` | names of letters, digits and `_` (not starting with a digit) joined by `/` |
+| `faults[i].link.key` | at most {MAX_KEY_LENGTH} characters: chunks of letters, digits, `_ -`, or `*` \
+or `**`, joined by `/`, in Zenoh's canonical form (no `**/**`) |
+| `faults[i].node.kill` | one of {", ".join(PROCESS_NAMES)} |
+| `policy_args` | at most {MAX_POLICY_ARGS_BYTES} bytes as JSON, finite numbers; for `expert` and \
+`marker` only fields of the policy's config (`policies/registry.py`) of the field's type; \
+`contact_offset_m` comes from the robot model; the expert ignores `ckpt` |
+
+## Fields
+
+{format_reference()}"""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 from pathlib import Path
 
@@ -317,3 +318,211 @@ def test_reference_documents_every_field_once():
     # every row has four cells (pipes inside cells are escaped)
     for row in ref.strip().splitlines():
         assert len(re.split(r"(?<!\\)\|", row)) == 6, row
+
+
+# ---- hostile input: every rejection is a ScenarioError naming file, line and field -----------
+
+
+@pytest.mark.parametrize(
+    ("text", "field", "line", "expect"),
+    [
+        ("name: x\ndescription: 2001-13-45\n", "description", 2, "a date or time (quote it"),
+        ("name: x\ndescription: 2001-01-01\n", "description", 2, "a date or time"),
+        ("name: x\nseed: !!int abc\n", "seed", 2, "cannot read 'abc' as an integer"),
+        ("name: x\nseed: !!float zz\n", "seed", 2, "cannot read 'zz' as a number"),
+        ("name: x\ndescription: !!binary '###'\n", "description", 2, "binary data"),
+        ("name: x\n<<: 5\n", "", 2, "merge key"),
+        ("name: x\nworld:\n  <<: {scene: study}\n", "world", 3, "merge key"),
+        ("name: x\nmode: !!bool maybe\n", "mode", 2, "cannot read 'maybe' as true or false"),
+        ("name: x\nseed: " + "9" * 5000 + "\n", "seed", 2, "at most 64 characters, got 5000"),
+        ("name: x\npolicy_args: !!set {a, b}\n", "policy_args", 2, "a set"),
+        ("name: x\ndescription: !custom thing\n", "description", 2, "the tag '!custom'"),
+        ("name: x\npolicy_args: {1: a}\n", "policy_args", 2, "string keys"),
+        ("name: 'x\n\n  '\n", "name", 1, "letters, digits"),
+        ('name: "x\\n"\n', "name", 1, "letters, digits"),
+        ("name: " + "a" * 5000 + "\n", "name", 1, "at most 100 characters, got 5000"),
+        ("name: x\nfaults:\n  - {node: {kill: planner}}\n", "faults[0].node.kill", 3, "world | camera"),
+        ("name: x\nrobot: {namespace: 'a b'}\n", "robot.namespace", 2, "expected a namespace"),
+        ("name: x\nrobot: {namespace: 'scout/*'}\n", "robot.namespace", 2, "expected a namespace"),
+        ("name: x\nrobot: {namespace: '/scout'}\n", "robot.namespace", 2, "expected a namespace"),
+        ("name: x\nrobot: {namespace: '1robot'}\n", "robot.namespace", 2, "not starting with a digit"),
+        ("name: x\nfaults:\n  - {link: {key: '**/**'}}\n", "faults[0].link.key", 3, "canon"),
+        (
+            "name: x\nfaults:\n  - {link: {key: 'scout//cmd_vel'}}\n",
+            "faults[0].link.key",
+            3,
+            "key expression",
+        ),
+        ("name: x\nfaults:\n  - {link: {key: 'scout/cmd*'}}\n", "faults[0].link.key", 3, "key expression"),
+        ("name: x\nfaults:\n  - {link: {key: 'a/$*b'}}\n", "faults[0].link.key", 3, "key expression"),
+        ("name: x\nfaults:\n  - {link: {key: 'a?b'}}\n", "faults[0].link.key", 3, "key expression"),
+    ],
+)
+def test_hostile_values_are_rejected_where_they_are(text, field, line, expect):
+    e = _err(text)
+    assert (e.field, e.line) == (field, line), str(e)
+    assert expect in e.message, str(e)
+
+
+def test_deep_nesting_and_recursive_aliases_are_rejected_not_recursed():
+    deep_list = "name: x\ndescription: " + "[" * 400 + "]" * 400 + "\n"
+    assert "nested deeper than 32" in _err(deep_list).message
+    deep_map = "name: x\npolicy_args:\n" + "".join("  " * (i + 1) + f"k{i}:\n" for i in range(300))
+    assert "nested deeper than 32" in _err(deep_map).message
+    e = _err("name: x\npolicy: dvdp\npolicy_args: &a {ckpt: c, again: *a}\n")
+    assert e.field == "policy_args.again" and "recursive alias" in e.message
+    e = _err("name: x\nfaults: &f\n  - *f\n")
+    assert e.field == "faults[0]" and "recursive alias" in e.message
+
+
+def test_an_alias_bomb_is_refused_at_validation_not_expanded_in_the_run():
+    lines = [
+        "name: x",
+        "policy: dvdp",
+        "policy_args:",
+        "  ckpt: c",
+        "  l0: &l0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]",
+    ]
+    for i in range(1, 9):  # 10**9 values once expanded, 100 in the file
+        lines.append(f"  l{i}: &l{i} [{', '.join([f'*l{i - 1}'] * 10)}]")
+    e = _err("\n".join(lines) + "\n")
+    assert "more than 20000 values once aliases are expanded" in e.message
+    assert e.field.startswith("policy_args.l")
+    # A few aliases that expand to little are fine (anchors are a YAML feature, not an attack).
+    s = parse_scenario("name: x\nfaults:\n  - &slow {link: {key: k, delay_ms: 50}}\n  - *slow\n", "a.yaml")
+    assert [f.params.delay_ms for f in s.faults] == [50.0, 50.0]
+
+
+@pytest.mark.parametrize(
+    ("args", "field", "expect"),
+    [
+        (
+            "{standof_m: 0.5}",
+            "policy_args.standof_m",
+            "unknown key for policy expert (allowed here: standoff_m,",
+        ),
+        ("{standoff_m: fast}", "policy_args.standoff_m", "expected a finite number, got 'fast'"),
+        ("{standoff_m: .nan}", "policy_args.standoff_m", "finite number"),
+        ("{contact_offset_m: 0.3}", "policy_args.contact_offset_m", "set from the robot model"),
+    ],
+)
+def test_expert_policy_args_are_checked_against_its_config(args, field, expect):
+    e = _err(f"name: x\npolicy: expert\npolicy_args: {args}\n")
+    assert e.field == field and e.line == 3 and expect in e.message, str(e)
+
+
+def test_marker_policy_args_are_checked_against_its_config():
+    e = _err("name: x\npolicy: marker\npolicy_args:\n  tag_id: 0\n  tag_sise_m: 0.2\n")
+    assert (e.field, e.line) == ("policy_args.tag_sise_m", 5)
+    assert "unknown key for policy marker" in e.message and "tag_size_m" in e.message
+    e = _err("name: x\npolicy: marker\npolicy_args: {tag_id: 1.5}\n")
+    assert e.field == "policy_args.tag_id" and "expected an integer" in e.message
+    e = _err("name: x\npolicy: marker\npolicy_args: {use_depth: 1}\n")
+    assert e.field == "policy_args.use_depth" and "true or false" in e.message
+    s = parse_scenario("name: x\npolicy: marker\npolicy_args: {tag_id: 3, tag_size_m: 0.2}\n", "m.yaml")
+    assert s.policy_args == {"tag_id": 3, "tag_size_m": 0.2}
+
+
+def test_policy_args_of_every_policy_must_be_plain_and_small():
+    e = _err("name: x\npolicy: dvdp\npolicy_args: {ckpt: 2024-01-01}\n")
+    assert e.field == "policy_args.ckpt" and "date" in e.message
+    e = _err("name: x\npolicy: dvdp\npolicy_args: {ckpt: !!binary aGVsbG8=}\n")
+    assert e.field == "policy_args.ckpt" and "binary" in e.message
+    e = _err("name: x\npolicy: dvdp\npolicy_args: {ckpt: c, weights: [.inf]}\n")
+    assert e.field == "policy_args.weights[0]" and "finite" in e.message
+    e = _err(f"name: x\npolicy: dvdp\npolicy_args: {{ckpt: {'c' * 20_000}}}\n")
+    assert e.field == "policy_args" and "at most 16384" in e.message and "command line" in e.message
+    # the expert ignores a learned policy's ckpt, so such a scenario also runs with --policy expert
+    s = parse_scenario("name: x\npolicy: expert\npolicy_args: {ckpt: a.safetensors}\n", "e.yaml")
+    assert s.policy_args == {"ckpt": "a.safetensors"}
+
+
+def test_policy_override_rechecks_the_policy_args():
+    s = parse_scenario("name: x\npolicy: expert\npolicy_args: {standoff_m: 0.5}\n", "o.yaml")
+    assert s.with_overrides(policy="marker").policy_args == {"standoff_m": 0.5}  # marker has it too
+    learned = parse_scenario("name: x\npolicy: dvdp\npolicy_args: {ckpt: c}\n", "d.yaml")
+    assert learned.with_overrides(policy="expert").policy == "expert"  # the expert ignores ckpt
+    with pytest.raises(ScenarioError) as ei:
+        learned.with_overrides(policy="marker")
+    assert ei.value.field == "policy_args.ckpt" and "with --policy marker" in ei.value.message
+
+
+def test_files_are_bounded_before_they_are_read(tmp_path):
+    big = tmp_path / "big.yaml"
+    with big.open("wb") as f:  # sparse: instant to make, 50 MB to parse if it were read
+        f.write(b"name: x\n")
+        f.truncate(50 * 2**20)
+    with pytest.raises(
+        ScenarioError, match=r"big\.yaml: <file>: the file has 52428800 bytes; .* at most 1048576"
+    ):
+        load_scenario(big)
+    with pytest.raises(ScenarioError, match="not a regular file"):
+        load_scenario("/dev/zero")
+    fifo = tmp_path / "fifo.yaml"
+    os.mkfifo(fifo)  # no writer: an open without O_NONBLOCK would hang here
+    with pytest.raises(ScenarioError, match="not a regular file"):
+        load_scenario(fifo)
+    with pytest.raises(ScenarioError, match="not a regular file"):
+        load_scenario(tmp_path)
+    latin = tmp_path / "latin.yaml"
+    latin.write_bytes("name: caf\xe9\n".encode("latin-1"))
+    with pytest.raises(ScenarioError, match="not UTF-8"):
+        load_scenario(latin)
+    with pytest.raises(ScenarioError, match="at most 1048576"):
+        parse_scenario("name: x\n" + "#" * (2**20), "t.yaml")
+
+
+def test_every_shipped_scenario_still_validates():
+    files = sorted((REPO / "scenarios").rglob("*.yaml"))
+    assert len(files) >= 10
+    for f in files:
+        load_scenario(f)
+
+
+def test_validate_command_exits_2_with_the_reason(tmp_path, capsys):
+    from cosim.cli import main
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nseed: !!int abc\n")
+    assert main(["scenario", "validate", str(bad)]) == 2
+    assert f"error: {bad}:2: seed: cannot read 'abc' as an integer" in capsys.readouterr().err
+    assert main(["scenario", "validate", "/dev/zero"]) == 2
+    assert "not a regular file" in capsys.readouterr().err
+    good = tmp_path / "good.yaml"
+    good.write_text("name: fine\n")
+    assert main(["scenario", "validate", str(good)]) == 0
+
+
+def test_suite_reports_a_bad_file_as_an_error_case_and_runs_the_others(tmp_path, monkeypatch):
+    import types
+    import xml.etree.ElementTree as ET
+
+    import cosim.run_cmd
+    from cosim.cli import main
+
+    ran = []
+
+    def fake_run(sc, **kwargs):
+        ran.append(sc.name)
+        return types.SimpleNamespace(scenario=sc.name, passed=True, wall_time_s=0.1, extra={})
+
+    monkeypatch.setattr(cosim.run_cmd, "run_scenario", fake_run)
+    (tmp_path / "a_bad.yaml").write_text("name: bad\ndescription: 2001-13-45\n")
+    (tmp_path / "b_bomb.yaml").write_text("name: bomb\npolicy_args: &a {x: *a}\n")
+    (tmp_path / "c_good.yaml").write_text("name: good\n")
+    junit = tmp_path / "junit.xml"
+    rc = main(["suite", str(tmp_path), "--junit", str(junit), "--out", str(tmp_path / "runs")])
+    assert rc == 2 and ran == ["good"]
+    cases = {c.get("name"): c for c in ET.parse(junit).getroot().iter("testcase")}
+    assert set(cases) == {"a_bad", "b_bomb", "good"}
+    assert "a date or time" in cases["a_bad"].find("error").get("message")
+    assert "recursive alias" in cases["b_bomb"].find("error").get("message")
+    assert cases["good"].find("error") is None and cases["good"].find("failure") is None
+
+
+def test_scenario_format_doc_is_generated_from_the_code():
+    from cosim.scenario import format_document
+
+    assert (REPO / "docs" / "scenario_format.md").read_text() == format_document(), (
+        "regenerate: python -m cosim.cli scenario reference > docs/scenario_format.md"
+    )
