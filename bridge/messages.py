@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -59,6 +60,14 @@ IMAGE_ENCODINGS: dict[str, tuple[int, np.dtype]] = {
 
 POINTFIELD_FLOAT32 = 7
 XYZI_FIELDS = ("x", "y", "z", "intensity")
+
+# Receive-side bounds. A message's own fields size what a consumer allocates (a CameraInfo of
+# 4G x 4G pixels passes every other check), so the sizes real sensors have are the limit.
+MAX_IMAGE_SIDE = 16384
+"""Largest width or height of an Image or CameraInfo (the D455 streams at most 1280 x 800)."""
+MAX_POINT_STEP = 1024
+"""Largest PointCloud2 point_step in bytes (Livox points are 26 bytes, Ouster's 48)."""
+NANOSEC_PER_SEC = 1_000_000_000
 
 
 class MessageError(ValueError):
@@ -225,6 +234,8 @@ class _Reader:
 def decode_tick(data: bytes) -> TickData:
     r = _Reader(data, TICK)
     tick, sec, nanosec, dt = r.take(_TICK_HEAD, 8)
+    if nanosec >= NANOSEC_PER_SEC:
+        raise MessageError(TICK, f"stamp nanosec {nanosec} >= 10**9")
     expected = r.counts()
     stamp = sec + nanosec * 1e-9
     if not (math.isfinite(dt) and dt >= 0):
@@ -558,23 +569,35 @@ def _finite(msgtype: str, what: str, *values: float) -> None:
             raise MessageError(msgtype, f"non-finite {what}")
 
 
+def _check_stamp(msgtype: str, stamp: Any) -> None:
+    # nanosec >= 10**9 is not a time: stamp_s() would put it up to 4 s in the future.
+    if stamp.nanosec >= NANOSEC_PER_SEC:
+        raise MessageError(msgtype, f"stamp nanosec {stamp.nanosec} >= 10**9")
+
+
+def _check_image_size(msgtype: str, width: int, height: int) -> None:
+    if width > MAX_IMAGE_SIDE or height > MAX_IMAGE_SIDE:
+        raise MessageError(msgtype, f"image size {width}x{height} beyond {MAX_IMAGE_SIDE} px a side")
+
+
 def _validate_image(msg: Any) -> None:
     if msg.encoding not in IMAGE_ENCODINGS:
         raise MessageError(IMAGE, f"unsupported encoding {msg.encoding!r}")
     channels, dtype = IMAGE_ENCODINGS[msg.encoding]
     if msg.height <= 0 or msg.width <= 0:
         raise MessageError(IMAGE, f"empty image {msg.width}x{msg.height}")
+    _check_image_size(IMAGE, msg.width, msg.height)
     row = msg.width * channels * dtype.itemsize
     if msg.step < row:
         raise MessageError(IMAGE, f"step {msg.step} < width*bytes_per_pixel {row}")
     if len(msg.data) != msg.step * msg.height:
         raise MessageError(IMAGE, f"data has {len(msg.data)} bytes, step*height is {msg.step * msg.height}")
-    if (
-        dtype == np.float32
-        and msg.step == row
-        and not np.isfinite(np.asarray(msg.data, np.uint8).view(np.float32)).all()
-    ):
-        raise MessageError(IMAGE, "non-finite pixels")
+    if dtype == np.float32:
+        # Only the pixels of each row: padding bytes after them may hold anything.
+        rows = np.asarray(msg.data, np.uint8).reshape(msg.height, msg.step)[:, :row]
+        pixels = rows.view(dtype.newbyteorder(">") if msg.is_bigendian else dtype)
+        if not np.isfinite(pixels).all():
+            raise MessageError(IMAGE, "non-finite pixels")
 
 
 def _xyzi_offsets(msg: Any) -> tuple[int, int, int, int]:
@@ -596,6 +619,8 @@ def _xyzi_offsets(msg: Any) -> tuple[int, int, int, int]:
 
 
 def _validate_pointcloud(msg: Any) -> None:
+    if msg.point_step > MAX_POINT_STEP:
+        raise MessageError(POINTCLOUD2, f"point_step {msg.point_step} beyond {MAX_POINT_STEP} bytes")
     offsets = _xyzi_offsets(msg)
     if msg.is_bigendian:
         raise MessageError(POINTCLOUD2, "big-endian point clouds are not supported")
@@ -611,6 +636,8 @@ def _validate_pointcloud(msg: Any) -> None:
 def _xyzi_view(msg: Any, offsets: tuple[int, int, int, int]) -> np.ndarray:
     data = np.asarray(msg.data, dtype=np.uint8)
     n = msg.height * msg.width
+    if n == 0:
+        return np.zeros((0, 4), np.float32)  # no record dtype needed (or possible) for no points
     if msg.point_step == 16 and offsets == (0, 4, 8, 12):
         return data.view(np.float32).reshape(n, 4)  # our own layout: a plain view
     dt = np.dtype(
@@ -631,6 +658,7 @@ def _validate_camera_info(msg: Any) -> None:
     _finite(CAMERA_INFO, "K/D/R/P", *msg.k, *msg.d, *msg.r, *msg.p)
     if msg.k[0] <= 0 or msg.k[4] <= 0 or msg.width <= 0 or msg.height <= 0:
         raise MessageError(CAMERA_INFO, "non-positive focal length or size")
+    _check_image_size(CAMERA_INFO, msg.width, msg.height)
 
 
 def _pose_values(p: Any) -> tuple[float, ...]:
@@ -700,17 +728,40 @@ _VALIDATORS = {
 }
 
 
+def _stamps(msg: Any) -> Iterator[Any]:
+    """The builtin_interfaces/Time fields a consumer reads as time: Header.stamp, Clock.clock, Tick.stamp."""
+    hdr = getattr(msg, "header", None)
+    if hdr is not None:
+        yield hdr.stamp
+    for name in ("clock", "stamp"):
+        t = getattr(msg, name, None)
+        if t is not None and hasattr(t, "nanosec"):
+            yield t
+
+
 def validate(msg: Any, msgtype: str) -> None:
     """Raise :class:`MessageError` if ``msg`` must not be passed on to a consumer."""
     if getattr(msg, "__msgtype__", msgtype) != msgtype:
         raise MessageError(msgtype, f"got a {msg.__msgtype__}")
+    for stamp in _stamps(msg):
+        _check_stamp(msgtype, stamp)
     check = _VALIDATORS.get(msgtype)
     if check is not None:
         check(msg)
 
 
 def decode(data: bytes | memoryview, msgtype: str) -> Any:
-    """Deserialize and validate in one go (what every subscriber does)."""
+    """Deserialize and validate in one go (what every subscriber does).
+
+    Raises only :class:`MessageError`: a validator tripping over a value nobody thought of
+    (numpy refusing a layout, an overflow) is a rejection of that message too, never an
+    exception that escapes into the transport's callback.
+    """
     msg = deserialize(data, msgtype)
-    validate(msg, msgtype)
+    try:
+        validate(msg, msgtype)
+    except MessageError:
+        raise
+    except Exception as exc:
+        raise MessageError(msgtype, f"invalid message ({type(exc).__name__})") from exc
     return msg

@@ -177,18 +177,27 @@ class NodeRuntime:
                 raise msgs.MessageError(inp.msgtype, "non-finite stamp")
         except msgs.MessageError as err:
             msg = None
-            st.rejected[err.reason] += 1
-            if (key, err.reason) not in self._logged_reasons:
-                self._logged_reasons.add((key, err.reason))
-                self.log.warning(
-                    "rejected message on %s: %s (further ones counted silently)", key, err.reason
-                )
+            self._count_rejection(key, st, err.reason)
+        except Exception as exc:
+            # decode() turns every failure into a MessageError; should one still slip through, it
+            # must be a counted rejection too: escaping here would skip the arrival count below and
+            # a lockstep barrier would wait for a message that already came.
+            msg = None
+            self._count_rejection(key, st, f"decoder error ({type(exc).__name__})", exc_info=True)
         with self._cond:
             st.received += 1
             self._arrivals[(key, tag)] += 1
             if msg is not None:
                 self._pending[name].append((tag, msg))
             self._cond.notify_all()
+
+    def _count_rejection(self, key: str, st: KeyStats, reason: str, exc_info: bool = False) -> None:
+        st.rejected[reason] += 1
+        if (key, reason) not in self._logged_reasons:
+            self._logged_reasons.add((key, reason))
+            self.log.warning(
+                "rejected message on %s: %s (further ones counted silently)", key, reason, exc_info=exc_info
+            )
 
     # --- what the node sees ---
 

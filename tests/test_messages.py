@@ -261,6 +261,38 @@ def _path_nan():
     return msgs.path_from_arrays(0.0, np.array([[0.0, 0.0], [1.0, math.nan]]), np.zeros(2))
 
 
+def _empty_cloud_huge_step():
+    cloud = msgs.pointcloud_from_array(np.zeros((0, 4), np.float32), 0.0)
+    return _with(cloud, point_step=2**31, row_step=0)
+
+
+def _padded_float_image_with_nan():
+    rows = np.zeros((3, 12), np.float32)  # 2 pixels of 4 bytes per row, then 4 bytes of padding
+    rows[2, 1] = math.nan
+    data = np.ascontiguousarray(rows.view(np.uint8)[:, :12]).reshape(-1)
+    return msgs.make(
+        msgs.IMAGE, header=0.0, height=3, width=2, encoding="32FC1", is_bigendian=0, step=12, data=data
+    )
+
+
+def _big_endian_float_image_with_nan():
+    px = np.array([[1.0, math.nan]], dtype=">f4")
+    data = px.view(np.uint8).reshape(-1).copy()
+    return msgs.make(
+        msgs.IMAGE, header=0.0, height=1, width=2, encoding="32FC1", is_bigendian=1, step=8, data=data
+    )
+
+
+def _bad_time():
+    return msgs.msg_class("builtin_interfaces/msg/Time")(sec=3, nanosec=2_000_000_000)
+
+
+def _odom_bad_nanosec():
+    m = msgs.odometry(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    m.header.stamp = _bad_time()
+    return m
+
+
 PF = "sensor_msgs/msg/PointField"
 
 BAD_MESSAGES: dict[str, tuple[Callable[[], object], str]] = {
@@ -309,6 +341,20 @@ BAD_MESSAGES: dict[str, tuple[Callable[[], object], str]] = {
     "camera_info zero focal": (lambda: msgs.camera_info(0.0, "c", 6, 4, np.zeros((3, 3))), "focal"),
     "path NaN": (_path_nan, "non-finite pose 1"),
     "pose_stamped NaN": (lambda: msgs.pose_stamped(0.0, math.nan, 0.0, 0.0, "dock"), "non-finite pose"),
+    # sizes and times no real sender produces
+    "cloud of no points, huge point_step": (_empty_cloud_huge_step, "point_step"),
+    "float image NaN in a padded row": (_padded_float_image_with_nan, "non-finite pixels"),
+    "big-endian float image NaN": (_big_endian_float_image_with_nan, "non-finite pixels"),
+    "image wider than any camera": (
+        lambda: msgs.image_from_array(np.zeros((1, 16385), np.uint8), 0.0, "c"),
+        "image size",
+    ),
+    "camera_info 4G x 4G": (
+        lambda: msgs.camera_info(0.0, "c", 2**32 - 1, 2**32 - 1, np.diag([500.0, 500.0, 1.0])),
+        "image size",
+    ),
+    "odometry stamp nanosec >= 1e9": (_odom_bad_nanosec, "nanosec"),
+    "clock nanosec >= 1e9": (lambda: msgs.make(msgs.CLOCK, clock=_bad_time()), "nanosec"),
 }
 
 
@@ -502,3 +548,39 @@ def test_tick_codecs_are_byte_identical_to_rosbags_and_refuse_garbage():
             msgs.decode_tick_ack(bad)
     with pytest.raises(MessageError, match="dt"):
         msgs.decode_tick(msgs.encode_tick(1, 0.0, math.nan, {}))
+
+
+def test_padding_of_a_float_image_may_hold_anything():
+    rows = np.zeros((2, 3), np.float32)
+    rows[:, 2] = math.nan  # the third float of each row is padding: step 12 > width 2 * 4
+    img = msgs.make(
+        msgs.IMAGE,
+        header=0.0,
+        height=2,
+        width=2,
+        encoding="32FC1",
+        is_bigendian=0,
+        step=12,
+        data=rows.view(np.uint8).reshape(-1),
+    )
+    assert msgs.image_to_array(msgs.decode(msgs.serialize(img), msgs.IMAGE)).tolist() == [[0, 0], [0, 0]]
+
+
+def test_a_cloud_of_no_points_decodes_to_an_empty_array():
+    cloud = msgs.decode(
+        msgs.serialize(msgs.pointcloud_from_array(np.zeros((0, 4), np.float32), 0.0)), msgs.POINTCLOUD2
+    )
+    livox_like = _with(cloud, point_step=26)
+    assert msgs.pointcloud_to_array(cloud).shape == (0, 4)
+    assert msgs.pointcloud_to_array(livox_like).shape == (0, 4)
+
+
+def test_tick_with_nanosec_beyond_a_second_is_refused():
+    import struct
+
+    good = msgs.encode_tick(3, 0.03, 0.01, {"scout/odom": 1})
+    head = bytearray(good)
+    struct.pack_into("<I", head, 4 + 8 + 4, 1_500_000_000)  # after the header, tick (u64) and sec (i32)
+    with pytest.raises(MessageError, match="nanosec"):
+        msgs.decode_tick(bytes(head))
+    assert msgs.decode_tick(good).tick == 3

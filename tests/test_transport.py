@@ -368,3 +368,53 @@ def test_a_rejected_message_still_counts_as_arrived_so_lockstep_never_stalls():
     assert sink.seen == [(0, 0.1), (1, 0.2), (2, pytest.approx(0.3))]
     st = rt.stats["scout/cmd_vel"]
     assert (st.received, dict(st.rejected)) == (6, {"non-finite velocity": 3})
+
+
+def _empty_cloud_with_point_step(point_step: int):
+    import dataclasses
+
+    cloud = msgs.pointcloud_from_array(np.zeros((0, 4), np.float32), 0.0)
+    return dataclasses.replace(cloud, point_step=point_step, row_step=0)
+
+
+def test_any_decoder_failure_is_a_counted_rejection_and_still_an_arrival(monkeypatch):
+    """A cloud of zero points with point_step 2**31 once escaped as a numpy ValueError from the
+    subscriber callback: the arrival went uncounted and the lockstep barrier waited for it."""
+    import bridge.node
+
+    bus = LocalBus()
+    rt = NodeRuntime(_CloudSink(), bus.transport(), wait_timeout_s=5.0)
+    put = bus.transport().declare_publisher("scout/lidar/points", QOS["sensor"], lockstep=True)
+    put(msgs.serialize(_empty_cloud_with_point_step(2**31)), 0)
+    put(msgs.serialize(msgs.pointcloud_from_array(np.ones((3, 4), np.float32), 0.0)), 0)
+    real_decode = msgs.decode
+
+    def broken_decode(payload, msgtype):  # stands in for a decoder bug nobody found yet
+        if len(payload) < 200:
+            raise IndexError("decoder bug")
+        return real_decode(payload, msgtype)
+
+    monkeypatch.setattr(bridge.node.msgs, "decode", broken_decode)
+    put(msgs.serialize(_empty_cloud_with_point_step(16)), 0)
+    t0 = time.monotonic()
+    assert rt.wait_for(0, {"scout/lidar/points": 3}) == []
+    assert time.monotonic() - t0 < 1.0
+    st = rt.stats["scout/lidar/points"]
+    assert st.received == 3
+    assert dict(st.rejected) == {
+        "point_step 2147483648 beyond 1024 bytes": 1,
+        "decoder error (IndexError)": 1,
+    }
+    rt.handle_tick(0, 0.0, {}, 1)
+    assert [len(c.data) for c in rt.node.clouds] == [48]
+
+
+class _CloudSink(Node):
+    name = "cloud_sink"
+    inputs: ClassVar[list[Input]] = [Input("lidar/points", msgs.POINTCLOUD2)]
+
+    def __init__(self) -> None:
+        self.clouds: list = []
+
+    def step(self, io) -> None:
+        self.clouds += io.take("lidar/points")
