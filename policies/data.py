@@ -24,6 +24,7 @@ import logging
 import math
 import os
 import re
+import secrets
 import zipfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -60,8 +61,12 @@ class SampleError(ValueError):
     """A sample field is missing or malformed; the message names the sample and the field."""
 
 
-class ShardError(RuntimeError):
-    """A shard file is unreadable or inconsistent; the message names the file."""
+class ShardError(ValueError):
+    """A shard file is unreadable or inconsistent; the message names the file (and the sample).
+
+    A ValueError, as SampleError is: both are bad input, which the train and eval commands
+    report with exit status 2.
+    """
 
 
 # --------------------------------------------------------------------------------------------
@@ -290,10 +295,37 @@ def _member(sample_id: int, field: str) -> str:
     return f"s{sample_id:09d}.{field}"
 
 
+_SCALAR_KEYS = ("depth_scale", "traj_rate_hz", "map_resolution_m")
+
+
+def _read_scalars(get: Any, sample_id: int, where: str) -> dict[str, float]:
+    """The sample's scalars member: a JSON object holding every key of _SCALAR_KEYS."""
+    scalars = json.loads(bytes(get(_member(sample_id, "scalars"))).decode())
+    if not isinstance(scalars, dict):
+        raise ShardError(f"{where}: sample {sample_id}: scalars are not a JSON object")
+    missing = [k for k in _SCALAR_KEYS if k not in scalars]
+    if missing:
+        raise ShardError(f"{where}: sample {sample_id}: scalars lack {', '.join(missing)}")
+    out = {}
+    for k in _SCALAR_KEYS:
+        v = scalars[k]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+            raise ShardError(
+                f"{where}: sample {sample_id}: scalar '{k}' must be a positive number, got {v!r}"
+            )
+        out[k] = float(v)
+    return out
+
+
 def decode_sample(get: Any, sample_id: int, where: str) -> Sample:
-    """Rebuild a :class:`Sample` from stored arrays; ``get(name)`` returns one member's array."""
+    """Rebuild a :class:`Sample` from stored arrays; ``get(name)`` returns one member's array.
+
+    The result is validated like a sample being written, so NaN intrinsics or a wrong shape in
+    a shard are a :class:`ShardError` naming the shard, the sample and the field, not a NaN
+    loss (or a shape traceback) later in training.
+    """
     try:
-        scalars = json.loads(bytes(get(_member(sample_id, "scalars"))).decode())
+        scalars = _read_scalars(get, sample_id, where)
         meta = json.loads(bytes(get(_member(sample_id, "meta"))).decode())
         rgb = cv2.cvtColor(
             _decode(get(_member(sample_id, "rgb")), cv2.IMREAD_COLOR, "rgb", where), cv2.COLOR_BGR2RGB
@@ -301,20 +333,18 @@ def decode_sample(get: Any, sample_id: int, where: str) -> Sample:
         depth = _decode(get(_member(sample_id, "depth")), cv2.IMREAD_UNCHANGED, "depth", where)
         om = _decode(get(_member(sample_id, "obstacle_map")), cv2.IMREAD_UNCHANGED, "obstacle_map", where)
         arrays = {f: get(_member(sample_id, f)) for f in _ARRAY_FIELDS}
-    except (KeyError, ValueError, zipfile.BadZipFile, OSError, EOFError) as e:
+    except ShardError:
+        raise
+    except (KeyError, ValueError, zipfile.BadZipFile, OSError, EOFError, RecursionError) as e:
+        # BadZipFile covers a member failing its CRC check; RecursionError a JSON bomb in meta
         raise ShardError(f"{where}: sample {sample_id} is unreadable: {e}") from e
     if depth.dtype != np.uint16:
         raise ShardError(f"{where}: sample {sample_id} depth decoded as {depth.dtype}, expected uint16")
-    return Sample(
-        rgb=rgb,
-        depth=depth,
-        obstacle_map=om,
-        depth_scale=float(scalars["depth_scale"]),
-        traj_rate_hz=float(scalars["traj_rate_hz"]),
-        map_resolution_m=float(scalars["map_resolution_m"]),
-        meta=meta,
-        **arrays,
-    )
+    sample = Sample(rgb=rgb, depth=depth, obstacle_map=om, meta=meta, **scalars, **arrays)
+    try:
+        return sample.validate(sample_id)
+    except SampleError as e:
+        raise ShardError(f"{where}: {e}") from e
 
 
 # --------------------------------------------------------------------------------------------
@@ -333,6 +363,21 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+_EXCLUSIVE = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+
+
+def _create_temporary(path: Path, attempts: int = 16) -> tuple[Path, int]:
+    """A new temporary file beside ``path``, created exclusively: never an existing file or a
+    symlink someone placed there (which a plain open would follow and overwrite)."""
+    for _ in range(attempts):
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}{_TMP_SUFFIX}")
+        try:
+            return tmp, os.open(tmp, _EXCLUSIVE, 0o666)
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{path.parent}: no free temporary name for {path.name} in {attempts} tries")
+
+
 def atomic_write_bytes(path: str | Path, data: bytes, overwrite: bool = True) -> Path:
     """Write ``data`` to ``path`` so that readers see either the old file or the whole new one.
 
@@ -341,8 +386,8 @@ def atomic_write_bytes(path: str | Path, data: bytes, overwrite: bool = True) ->
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}{_TMP_SUFFIX}")
-    with open(tmp, "wb") as f:
+    tmp, fd = _create_temporary(path)
+    with os.fdopen(fd, "wb") as f:
         f.write(data)
         f.flush()
         os.fsync(f.fileno())
@@ -505,17 +550,40 @@ def read_manifest(path: str | Path, verify: bool = False) -> dict:
         raise
     except (zipfile.BadZipFile, KeyError, OSError, ValueError, EOFError) as e:
         raise ShardError(f"{path}: unreadable shard ({e})") from e
-    if manifest.get("format") != FORMAT_NAME:
-        raise ShardError(f"{path}: not a {FORMAT_NAME} shard (format={manifest.get('format')!r})")
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
+        got = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
+        raise ShardError(f"{path}: not a {FORMAT_NAME} shard (format={got!r})")
     if manifest.get("version") != FORMAT_VERSION:
         raise ShardError(
             f"{path}: format version {manifest.get('version')} but this code reads {FORMAT_VERSION}"
         )
-    for e in manifest["samples"]:
+    samples = manifest.get("samples")
+    if not isinstance(samples, list):
+        raise ShardError(f"{path}: manifest has no list of samples")
+    for k, e in enumerate(samples):
+        problem = _entry_problem(e)
+        if problem is not None:
+            raise ShardError(f"{path}: manifest entry {k}: {problem}")
         need = _member(e["id"], "depth") + ".npy"
         if need not in names:
             raise ShardError(f"{path}: manifest lists sample {e['id']} but member {need} is missing")
     return manifest
+
+
+def _entry_problem(e: Any) -> str | None:
+    """What is wrong with one sample entry of a manifest or of index.json, or None."""
+    if not isinstance(e, dict):
+        return f"expected an object, got {type(e).__name__}"
+    sid = e.get("id")
+    if isinstance(sid, bool) or not isinstance(sid, int) or sid < 0:
+        return f"id must be a non-negative integer, got {sid!r}"
+    if e.get("split") not in SPLITS:
+        return f"sample {sid}: split must be one of {SPLITS}, got {e.get('split')!r}"
+    for k in ("H", "W", "Q"):
+        v = e.get(k)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            return f"sample {sid}: {k} must be a non-negative integer, got {v!r}"
+    return None
 
 
 @dataclasses.dataclass
@@ -597,14 +665,38 @@ def load_index(root: str | Path) -> DatasetIndex:
     shards = _list_shards(root)
     try:
         doc = json.loads((root / INDEX_FILE).read_text())
-        if doc.get("version") == FORMAT_VERSION and doc.get("shards") == shards:
-            return DatasetIndex(root, doc["samples"], shards, doc.get("skipped", []))
-    except (OSError, ValueError, KeyError):
+        if isinstance(doc, dict) and doc.get("version") == FORMAT_VERSION and doc.get("shards") == shards:
+            problem = _index_problem(doc, shards)
+            if problem is None:
+                return DatasetIndex(root, doc["samples"], shards, doc.get("skipped", []))
+            log.warning("%s: %s; rebuilding it from the shards", root / INDEX_FILE, problem)
+    except FileNotFoundError:
         pass
+    except (OSError, ValueError, RecursionError) as e:  # the index is a cache: rebuild it
+        log.warning("%s: unreadable (%s); rebuilding it from the shards", root / INDEX_FILE, e)
     try:
         return build_index(root, write=True)
     except OSError:  # read-only dataset: keep the index in memory
         return build_index(root, write=False)
+
+
+def _index_problem(doc: dict, shards: dict[str, int]) -> str | None:
+    """What makes a cached index unusable, or None. Every entry must name one of the shard
+    files on disk (so no entry can point outside the dataset folder)."""
+    samples, skipped = doc.get("samples"), doc.get("skipped", [])
+    if not isinstance(samples, list) or not isinstance(skipped, list):
+        return "samples/skipped are not lists"
+    seen: set[int] = set()
+    for k, e in enumerate(samples):
+        problem = _entry_problem(e)
+        if problem is not None:
+            return f"entry {k}: {problem}"
+        if e.get("shard") not in shards:
+            return f"entry {k}: sample {e['id']} names shard {e.get('shard')!r}, which is not in {SHARD_DIR}/"
+        if e["id"] in seen:
+            return f"entry {k}: sample {e['id']} listed twice"
+        seen.add(e["id"])
+    return None
 
 
 def complete_sample_ids(root: str | Path) -> set[int]:
@@ -667,6 +759,10 @@ class DatasetReader:
 
     def _getter(self, sample_id: int) -> tuple[Any, str]:
         shard = self.index.entry(sample_id)["shard"]
+        if not isinstance(shard, str) or not _SHARD_RE.match(shard):  # a name, never a path
+            raise ShardError(
+                f"{self.root}: sample {sample_id}: index names shard {shard!r}, not a shard file"
+            )
         npz = self._npz(shard)
 
         def get(name: str) -> np.ndarray:
@@ -683,18 +779,25 @@ class DatasetReader:
         get, where = self._getter(sample_id)
         out: dict[str, Any] = {}
         scalars = None
-        for n in names:
-            if n in _ARRAY_FIELDS:
-                out[n] = get(_member(sample_id, n))
-            elif n == "obstacle_map":
-                out[n] = _decode(get(_member(sample_id, n)), cv2.IMREAD_UNCHANGED, n, where)
-            elif n == "meta":
-                out[n] = json.loads(bytes(get(_member(sample_id, "meta"))).decode())
-            elif n in ("depth_scale", "traj_rate_hz", "map_resolution_m"):
-                scalars = scalars or json.loads(bytes(get(_member(sample_id, "scalars"))).decode())
-                out[n] = float(scalars[n])
-            else:
-                out[n] = getattr(self.sample(sample_id), n)
+        try:
+            for n in names:
+                if n in _ARRAY_FIELDS:
+                    out[n] = get(_member(sample_id, n))
+                    if np.issubdtype(out[n].dtype, np.floating) and not np.isfinite(out[n]).all():
+                        raise ShardError(f"{where}: sample {sample_id}: field '{n}' contains NaN or infinity")
+                elif n == "obstacle_map":
+                    out[n] = _decode(get(_member(sample_id, n)), cv2.IMREAD_UNCHANGED, n, where)
+                elif n == "meta":
+                    out[n] = json.loads(bytes(get(_member(sample_id, "meta"))).decode())
+                elif n in _SCALAR_KEYS:
+                    scalars = scalars or _read_scalars(get, sample_id, where)
+                    out[n] = scalars[n]
+                else:
+                    out[n] = getattr(self.sample(sample_id), n)
+        except ShardError:
+            raise
+        except (KeyError, ValueError, zipfile.BadZipFile, OSError, EOFError, RecursionError) as e:
+            raise ShardError(f"{where}: sample {sample_id} is unreadable: {e}") from e
         return out
 
     def close(self) -> None:

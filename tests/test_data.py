@@ -271,3 +271,169 @@ def test_synthetic_paths_are_feasible_expert_paths():
         # traj[0] is the start pose; the path ends on the final recorded pose
         assert np.array_equal(s.traj_xy[0], [0, 0]) and np.allclose(s.path_xy[-1], s.traj_xy[-1])
     json.dumps(s.meta)
+
+
+# ---- damaged and hostile datasets: a ShardError (a ValueError) naming shard and sample ------
+
+
+def _small_dataset(root: Path, n: int = 4) -> Path:
+    D.write_synthetic_dataset(root, n, seed=SEED, chunk_size=n, width=32, height=24)
+    return root / D.SHARD_DIR / "shard-w000-000000.npz"
+
+
+def _rewrite_member(shard: Path, member: str, value: np.ndarray | None) -> None:
+    """Replace (or with None drop) one member of a shard, keeping the others byte for byte."""
+    with np.load(shard, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    if value is None:
+        del arrays[member]
+    else:
+        arrays[member] = value
+    np.savez(shard, **arrays)
+
+
+def _json_member(obj) -> np.ndarray:
+    return np.frombuffer(json.dumps(obj).encode(), dtype=np.uint8)
+
+
+def test_shard_errors_are_value_errors_so_the_commands_exit_2():
+    assert issubclass(D.ShardError, ValueError)
+
+
+def test_a_member_failing_its_crc_names_shard_and_sample(tmp_path):
+    shard = _small_dataset(tmp_path)
+    import zipfile
+
+    with zipfile.ZipFile(shard) as zf:
+        info = zf.getinfo("s000000002.K.npy")
+    raw = bytearray(shard.read_bytes())
+    # local header: 30 bytes + name + extra field, then the stored (uncompressed) data
+    name_len, extra_len = (
+        int.from_bytes(raw[info.header_offset + 26 : info.header_offset + 28], "little"),
+        int.from_bytes(raw[info.header_offset + 28 : info.header_offset + 30], "little"),
+    )
+    data_at = info.header_offset + 30 + name_len + extra_len
+    raw[data_at + info.file_size - 1] ^= 0xFF  # last byte of K's float data
+    shard.write_bytes(bytes(raw))
+    reader = D.DatasetReader(tmp_path)
+    assert_same(reader.sample(1), D.synthetic_sample(SEED, 1, width=32, height=24))
+    with pytest.raises(D.ShardError, match=rf"{shard.name}: sample 2 is unreadable: .*CRC"):
+        reader.sample(2)
+
+
+@pytest.mark.parametrize(
+    ("member", "value", "expect"),
+    [
+        ("K", np.full((3, 3), np.nan), "field 'K' contains NaN"),
+        ("K", np.eye(4), "field 'K' must have shape 3x3, got 4x4"),
+        ("traj_xy", np.zeros((5, 3), np.float32), "field 'traj_xy' must have shape Nx2"),
+        (
+            "scalars",
+            _json_member({"depth_scale": 1000.0, "traj_rate_hz": 10.0}),
+            "scalars lack map_resolution_m",
+        ),
+        ("scalars", _json_member([1, 2]), "scalars are not a JSON object"),
+        (
+            "scalars",
+            _json_member({"depth_scale": "x", "traj_rate_hz": 1, "map_resolution_m": 1}),
+            "'depth_scale'",
+        ),
+        ("meta", np.frombuffer(b"[" * 100_000, np.uint8), "unreadable"),
+        ("path_yaw", None, "unreadable"),
+    ],
+)
+def test_malformed_sample_fields_name_shard_sample_and_field(tmp_path, member, value, expect):
+    shard = _small_dataset(tmp_path)
+    _rewrite_member(shard, f"s000000001.{member}", value)
+    with pytest.raises(D.ShardError) as info:
+        D.DatasetReader(tmp_path).sample(1)
+    assert str(info.value).startswith(f"{shard}: sample 1") and expect in str(info.value), str(info.value)
+
+
+def test_partial_reads_refuse_non_finite_values_and_missing_scalars(tmp_path):
+    shard = _small_dataset(tmp_path)
+    _rewrite_member(shard, "s000000001.map_origin_xy", np.array([np.nan, 0.0]))
+    _rewrite_member(shard, "s000000002.scalars", _json_member({"depth_scale": 1000.0}))
+    reader = D.DatasetReader(tmp_path)
+    with pytest.raises(D.ShardError, match="sample 1: field 'map_origin_xy' contains NaN"):
+        reader.fields(1, ["map_origin_xy"])
+    with pytest.raises(D.ShardError, match="sample 2: scalars lack"):
+        reader.fields(2, ["map_resolution_m"])
+
+
+@pytest.mark.parametrize(
+    "doc_change",
+    [
+        lambda doc: [1, 2, 3],
+        lambda doc: {**doc, "samples": {"0": "x"}},
+        lambda doc: {**doc, "samples": [{**doc["samples"][0], "id": "0"}]},
+        lambda doc: {**doc, "samples": [{k: v for k, v in doc["samples"][0].items() if k != "split"}]},
+        lambda doc: {**doc, "samples": [{**e, "shard": "../../outside.npz"} for e in doc["samples"]]},
+        lambda doc: {**doc, "samples": [{**e, "shard": "/etc/passwd"} for e in doc["samples"]]},
+        lambda doc: {**doc, "samples": doc["samples"] * 2},
+    ],
+)
+def test_a_malformed_or_escaping_index_is_rebuilt_from_the_shards(tmp_path, doc_change):
+    _small_dataset(tmp_path)
+    good = D.load_index(tmp_path).entries
+    doc = json.loads((tmp_path / D.INDEX_FILE).read_text())
+    (tmp_path / D.INDEX_FILE).write_text(json.dumps(doc_change(doc)))
+    idx = D.load_index(tmp_path)
+    assert idx.entries == good
+    assert all(e["shard"] == "shard-w000-000000.npz" for e in idx.entries)
+    assert D.DatasetReader(tmp_path).sample(0).rgb.shape == (24, 32, 3)
+
+
+def test_a_hand_made_index_cannot_point_a_reader_outside_the_dataset(tmp_path):
+    _small_dataset(tmp_path)
+    outside = tmp_path.parent / "outside.npz"
+    idx = D.load_index(tmp_path)
+    evil = D.DatasetIndex(
+        tmp_path, [{**e, "shard": f"../../{outside.name}"} for e in idx.entries], idx.shards
+    )
+    with pytest.raises(D.ShardError, match="not a shard file"):
+        D.DatasetReader(tmp_path, evil).sample(0)
+
+
+def test_malformed_manifests_are_skipped_with_their_name(tmp_path):
+    shard = _small_dataset(tmp_path)
+    for manifest in ([1], {"format": D.FORMAT_NAME, "version": 1, "samples": [{"id": -1}]}):
+        _rewrite_member(shard, "__manifest__", _json_member(manifest))
+        with pytest.raises(D.ShardError, match=shard.name):
+            D.read_manifest(shard)
+        assert D.build_index(tmp_path, write=False).skipped == [shard.name]
+
+
+def test_temporary_files_are_created_exclusively_never_through_a_symlink(tmp_path, monkeypatch):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    target = tmp_path / "out.json"
+    tokens = iter(["aaaaaaaa", "bbbbbbbb"])
+    monkeypatch.setattr(D.secrets, "token_hex", lambda n: next(tokens))
+    # a planted symlink on the first temporary name the writer will pick
+    (tmp_path / f".out.json.{os.getpid()}.aaaaaaaa{D._TMP_SUFFIX}").symlink_to(victim)
+    D.atomic_write_bytes(target, b"new")
+    assert victim.read_text() == "precious" and target.read_bytes() == b"new"
+    monkeypatch.setattr(D.secrets, "token_hex", lambda n: "aaaaaaaa")  # every name taken
+    with pytest.raises(FileExistsError, match="no free temporary name"):
+        D.atomic_write_bytes(target, b"newer")
+    assert victim.read_text() == "precious" and target.read_bytes() == b"new"
+
+
+def test_eval_command_exits_2_on_a_corrupt_shard(tmp_path, monkeypatch, capsys):
+    import test_train as TT
+
+    from policies import evaluate as E
+    from policies import train as T
+
+    TT.install_standin(monkeypatch.setattr)
+    _small_dataset(tmp_path / "ds", n=5)  # ids 0-3 train, 4 eval
+    shard = tmp_path / "ds" / D.SHARD_DIR / "shard-w000-000000.npz"
+    _rewrite_member(shard, "s000000004.K", np.full((3, 3), np.nan))
+    import policies.dvdp as dvdp_mod
+
+    cfg = dvdp_mod.get_config(TT.STANDIN)
+    ckpt = T.save_checkpoint(tmp_path / "m.safetensors", dvdp_mod.build_model(cfg), cfg)
+    rc = E.main(["--data", str(tmp_path / "ds"), "--ckpt", str(ckpt), "--no-progress", "--plots", "0"])
+    assert rc == 2
+    assert f"{shard}: sample 4: field 'K' contains NaN" in capsys.readouterr().err
