@@ -37,6 +37,7 @@ from policies.data import DockingDataset, atomic_write_bytes, load_index, make_l
 from policies.evaluate import (
     CKPT_FORMAT,
     CKPT_VERSION,
+    CONTENT_HASH_KEY,
     CheckpointError,
     check_state_dict,
     checkpoint_file,
@@ -47,6 +48,7 @@ from policies.evaluate import (
     read_checkpoint_meta,
     resolve_device,
     score_predictions,
+    tensors_sha256,
 )
 
 log = logging.getLogger(__name__)
@@ -125,6 +127,7 @@ def save_checkpoint(path: str | Path, model: torch.nn.Module, cfg: Any, **info: 
         "version": CKPT_VERSION,
         "config": json.dumps(dvdp_api().config_to_dict(cfg), sort_keys=True),
         "info": json.dumps(info, sort_keys=True),
+        CONTENT_HASH_KEY: tensors_sha256(model.state_dict()),
     }
     return atomic_write_bytes(path, st_save(_cpu_tensors(model.state_dict()), metadata=meta))
 

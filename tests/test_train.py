@@ -328,3 +328,95 @@ def test_real_registered_models_round_trip(tmp_path):
     loaded, _ = E.load_checkpoint(tmp_path / "c.safetensors")
     a, b = model.state_dict(), loaded.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+# ---- hostile checkpoints: CheckpointError naming the file and the field, before any allocation --
+
+
+def _write_ckpt(path: Path, config_text: str, tensors: dict[str, torch.Tensor] | None = None, **meta) -> Path:
+    if tensors is None:
+        model = dvdp_mod.build_model(dvdp_mod.get_config(STANDIN))
+        tensors = {k: v.contiguous() for k, v in model.state_dict().items()}
+    full = {"format": E.CKPT_FORMAT, "version": E.CKPT_VERSION, "config": config_text, **meta}
+    path.write_bytes(st_save(tensors, metadata=full))
+    return path
+
+
+GOOD_CONFIG = dataclasses.asdict(TinyConfig())
+
+
+@pytest.mark.parametrize(
+    ("config_text", "expect"),
+    [
+        (json.dumps({**GOOD_CONFIG, "width": "8"}), "config field 'width': expected an integer, got '8'"),
+        (json.dumps({**GOOD_CONFIG, "width": True}), "config field 'width': expected an integer"),
+        (json.dumps({**GOOD_CONFIG, "num_points": 8.5}), "config field 'num_points': expected an integer"),
+        (
+            json.dumps({**GOOD_CONFIG, "oracle_offset": [0.1]}),
+            "config field 'oracle_offset': expected a plain",
+        ),
+        (json.dumps({**GOOD_CONFIG, "model": ["x"]}), "which this code does not know"),
+        ("[1, 2]", "config metadata is a JSON list, not an object"),
+        ("{not json", "config metadata is not JSON"),
+        ('{"model": ' + "[" * 20_000 + "]" * 20_000 + "}", "config metadata is not JSON (RecursionError"),
+        (json.dumps({**GOOD_CONFIG, "extra": [[[[[[[[1]]]]]]]]}), "nested deeper than 6 levels"),
+        (json.dumps({**GOOD_CONFIG, "note": "x" * 100_000}), "config metadata has 100"),
+    ],
+)
+def test_malformed_config_metadata_fails_with_the_file_and_field(tmp_path, config_text, expect):
+    p = _write_ckpt(tmp_path / "bad.safetensors", config_text)
+    with pytest.raises(E.CheckpointError) as info:
+        E.load_checkpoint(p)
+    assert str(info.value).startswith(f"{p}: ") and expect in str(info.value), str(info.value)
+
+
+def test_a_config_sizing_a_huge_model_fails_fast_without_allocating(tmp_path):
+    """width 10**9 would allocate a 108 GB convolution from a file of a few kB."""
+    import time
+
+    p = _write_ckpt(tmp_path / "huge.safetensors", json.dumps({**GOOD_CONFIG, "width": 10**9}))
+    t0 = time.perf_counter()
+    with pytest.raises(
+        E.CheckpointError, match=r"huge\.safetensors: its config describes a model with more weights"
+    ):
+        E.load_checkpoint(p)
+    assert time.perf_counter() - t0 < 30  # the meta build stops at the first oversized parameter
+
+
+def test_non_finite_weights_are_refused(tmp_path):
+    model = dvdp_mod.build_model(dvdp_mod.get_config(STANDIN))
+    tensors = {k: v.contiguous().clone() for k, v in model.state_dict().items()}
+    tensors["head.weight"][3, 5] = float("nan")
+    p = _write_ckpt(tmp_path / "nan.safetensors", json.dumps(GOOD_CONFIG), tensors)
+    with pytest.raises(E.CheckpointError, match=r"nan\.safetensors: tensor 'head\.weight' holds NaN"):
+        E.load_checkpoint(p)
+
+
+def test_the_content_hash_is_saved_and_verified_and_older_files_still_load(tmp_path):
+    cfg = dvdp_mod.get_config(STANDIN)
+    model = dvdp_mod.build_model(cfg)
+    p = T.save_checkpoint(tmp_path / "m.safetensors", model, cfg)
+    meta = E.read_checkpoint_meta(p)
+    assert meta[E.CONTENT_HASH_KEY] == E.tensors_sha256(weights(p)) == E.tensors_sha256(model.state_dict())
+    E.load_checkpoint(p)
+    # the same metadata over weights changed by one value: refused
+    tampered = weights(p)
+    tampered["head.bias"][0] += 1.0
+    q = tmp_path / "tampered.safetensors"
+    q.write_bytes(st_save(tampered, metadata=meta))
+    with pytest.raises(
+        E.CheckpointError, match=r"tampered\.safetensors: weights differ from the content hash"
+    ):
+        E.load_checkpoint(q)
+    # a checkpoint written before the hash existed loads as before
+    older = {k: v for k, v in meta.items() if k != E.CONTENT_HASH_KEY}
+    r = tmp_path / "older.safetensors"
+    r.write_bytes(st_save(tampered, metadata=older))
+    loaded, _ = E.load_checkpoint(r)
+    assert torch.equal(loaded.state_dict()["head.bias"], tampered["head.bias"])
+
+
+def test_eval_command_exits_2_on_a_malformed_checkpoint(data_dir, tmp_path, capsys):
+    p = _write_ckpt(tmp_path / "typed.safetensors", json.dumps({**GOOD_CONFIG, "width": "8"}))
+    assert E.main(["--data", str(data_dir), "--ckpt", str(p), "--no-progress"]) == 2
+    assert "typed.safetensors: config field 'width': expected an integer" in capsys.readouterr().err
