@@ -728,7 +728,7 @@ _VALIDATORS = {
 }
 
 
-def _stamps(msg: Any) -> Iterator[Any]:
+def stamps_of(msg: Any) -> Iterator[Any]:
     """The builtin_interfaces/Time fields a consumer reads as time: Header.stamp, Clock.clock, Tick.stamp."""
     hdr = getattr(msg, "header", None)
     if hdr is not None:
@@ -743,7 +743,7 @@ def validate(msg: Any, msgtype: str) -> None:
     """Raise :class:`MessageError` if ``msg`` must not be passed on to a consumer."""
     if getattr(msg, "__msgtype__", msgtype) != msgtype:
         raise MessageError(msgtype, f"got a {msg.__msgtype__}")
-    for stamp in _stamps(msg):
+    for stamp in stamps_of(msg):
         _check_stamp(msgtype, stamp)
     check = _VALIDATORS.get(msgtype)
     if check is not None:

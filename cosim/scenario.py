@@ -898,8 +898,9 @@ class _BoundedLoader(yaml.SafeLoader):
 
 
 def _compose(text: str, source: str) -> yaml.Node | None:
-    loader = _BoundedLoader(text)
+    loader = None
     try:
+        loader = _BoundedLoader(text)  # the reader refuses non-printable characters right here
         return loader.get_single_node()
     except _DocumentError as exc:
         line = exc.mark.line + 1 if exc.mark is not None else None
@@ -911,7 +912,8 @@ def _compose(text: str, source: str) -> yaml.Node | None:
     except yaml.YAMLError as exc:
         raise ScenarioError(source, None, "", f"invalid YAML: {exc}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def _check_scalar(node: yaml.ScalarNode, source: str, path: str) -> Any:

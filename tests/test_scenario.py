@@ -526,3 +526,9 @@ def test_scenario_format_doc_is_generated_from_the_code():
     assert (REPO / "docs" / "scenario_format.md").read_text() == format_document(), (
         "regenerate: python -m cosim.cli scenario reference > docs/scenario_format.md"
     )
+
+
+def test_non_printable_characters_are_a_scenario_error():
+    # PyYAML's reader refuses them while the loader is being built, before composing starts
+    e = _err("name: x\ndescription: a\x00b\n")
+    assert e.field == "" and "invalid YAML" in e.message and "special characters" in e.message
