@@ -886,12 +886,16 @@ class _BoundedLoader(yaml.SafeLoader):
     def __init__(self, stream: str) -> None:
         super().__init__(stream)
         self._depth = 0
+        self._nodes = 0
 
     def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node:
         self._depth += 1
+        self._nodes += 1  # aliases included: a file with too many values stops here, not after
         try:
             if self._depth > MAX_DEPTH:
                 raise _DocumentError(self.peek_event().start_mark, f"nested deeper than {MAX_DEPTH} levels")
+            if self._nodes > MAX_VALUES:
+                raise _DocumentError(self.peek_event().start_mark, f"more than {MAX_VALUES} values")
             return super().compose_node(parent, index)
         finally:
             self._depth -= 1

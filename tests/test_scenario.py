@@ -532,3 +532,8 @@ def test_non_printable_characters_are_a_scenario_error():
     # PyYAML's reader refuses them while the loader is being built, before composing starts
     e = _err("name: x\ndescription: a\x00b\n")
     assert e.field == "" and "invalid YAML" in e.message and "special characters" in e.message
+
+
+def test_a_file_with_too_many_values_stops_while_composing():
+    e = _err("name: x\nfaults:\n" + "  - 1\n" * 30_000)
+    assert "more than 20000 values" in e.message and e.line is not None and e.line < 20_010
