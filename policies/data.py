@@ -759,7 +759,7 @@ class DatasetReader:
 
     def _getter(self, sample_id: int) -> tuple[Any, str]:
         shard = self.index.entry(sample_id)["shard"]
-        if not isinstance(shard, str) or not _SHARD_RE.match(shard):  # a name, never a path
+        if not isinstance(shard, str) or not _SHARD_RE.fullmatch(shard):  # a name, never a path
             raise ShardError(
                 f"{self.root}: sample {sample_id}: index names shard {shard!r}, not a shard file"
             )
