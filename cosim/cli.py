@@ -33,7 +33,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     try:
         sc = load_scenario(args.scenario).with_overrides(
-            policy=args.policy, episodes=args.episodes, seed=args.seed
+            policy=args.policy, episodes=args.episodes, seed=args.seed, record_images=args.record_images
         )
         if args.policy:
             from policies.registry import list_policies
@@ -97,7 +97,7 @@ def cmd_suite(args: argparse.Namespace) -> int:
     for f in files:
         t0 = time.perf_counter()
         try:
-            sc = load_scenario(f).with_overrides(episodes=args.episodes)
+            sc = load_scenario(f).with_overrides(episodes=args.episodes, record_images=args.record_images)
         except ScenarioError as err:
             cases.append(SuiteCase(name=f.stem, passed=False, error=str(err), file=str(f)))
             print(f"{f.stem}: ERROR {err}", file=sys.stderr)
@@ -145,7 +145,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from cosim.replay import replay
 
     try:
-        n = replay(args.file, keys=args.keys, connect=args.connect, speed=args.speed, prefix=args.prefix)
+        n = replay(
+            args.file,
+            keys=args.keys,
+            connect=args.connect,
+            speed=args.speed,
+            prefix=args.prefix,
+            as_recorded=args.as_recorded,
+        )
     except FileNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -198,14 +205,21 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser(
         "run", help="run a scenario's closed-loop episodes; writes report.json/md, plots, MCAP"
     )
-    r.add_argument("scenario")
+    r.add_argument("scenario", help="scenario file (YAML)")
     r.add_argument("--policy", help="override the scenario's policy (expert | marker | dvdp)")
-    r.add_argument("--episodes", type=int)
-    r.add_argument("--seed", type=int)
+    r.add_argument("--episodes", type=int, help="override the scenario's episode count")
+    r.add_argument("--seed", type=int, help="override the scenario's seed (episode i uses seed + i)")
     r.add_argument("--out", help="run folder (default runs/NAME-TIME)")
     r.add_argument("--json", action="store_true", help="print report.json as the last line")
     r.add_argument("--in-process", action="store_true", help="all nodes in this process (no Zenoh), faster")
     r.add_argument("--no-record", action="store_true", help="no MCAP recording")
+    r.add_argument(
+        "--record-images",
+        choices=["compressed", "raw"],
+        default=None,
+        help="camera images in the MCAP: compressed (colour JPEG, depth lossless PNG, as ROS image_transport;"
+        " the default) or raw sensor_msgs/Image; overrides the scenario's record.images",
+    )
     r.add_argument(
         "--live",
         nargs="?",
@@ -218,12 +232,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("suite", help="run every scenario in DIR; pass/fail per scenario")
-    s.add_argument("dir")
+    s.add_argument("dir", help="folder of scenario files (*.yaml)")
     s.add_argument("--junit", help="write JUnit XML here")
     s.add_argument("--episodes", type=int, help="override every scenario's episode count")
-    s.add_argument("--out")
-    s.add_argument("--in-process", action="store_true")
-    s.add_argument("--no-record", action="store_true")
+    s.add_argument("--out", help="root of the run folders, one per scenario (default runs/suite)")
+    s.add_argument("--in-process", action="store_true", help="all nodes in this process (no Zenoh), faster")
+    s.add_argument("--no-record", action="store_true", help="no MCAP recording")
+    s.add_argument(
+        "--record-images",
+        choices=["compressed", "raw"],
+        default=None,
+        help="camera images in the MCAP: compressed (the default) or raw; overrides each scenario's",
+    )
     s.set_defaults(func=cmd_suite)
 
     b = sub.add_parser("bench", help="performance figures, each with its baseline from the same run")
@@ -244,13 +264,21 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_scenario_validate)
 
     rp = sub.add_parser("replay", help="publish an MCAP recording back onto Zenoh at its recorded timing")
-    rp.add_argument("file")
-    rp.add_argument("--keys", nargs="*", help="only these topics")
+    rp.add_argument("file", help="MCAP recording (raw or compressed images)")
+    rp.add_argument(
+        "--keys", nargs="*", help="only these topics (an image topic includes its compressed forms)"
+    )
     rp.add_argument(
         "--connect", action="append", default=[], help="Zenoh router endpoint (default: own router)"
     )
-    rp.add_argument("--prefix", default="")
-    rp.add_argument("--speed", type=float, default=1.0)
+    rp.add_argument("--prefix", default="", help="run prefix to put in front of every key")
+    rp.add_argument("--speed", type=float, default=1.0, help="playback speed (2: twice as fast)")
+    rp.add_argument(
+        "--as-recorded",
+        action="store_true",
+        help="publish compressed images as recorded, on their /compressed topics, instead of "
+        "decompressed raw Image on the original topic",
+    )
     rp.set_defaults(func=cmd_replay)
 
     d = sub.add_parser("dataset", help="expert rollouts -> docking dataset")

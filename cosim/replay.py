@@ -7,6 +7,14 @@ between messages follow the recording's ``log_time`` differences divided by ``sp
 the schedule is kept against one start time, so a slow put does not shift the rest.
 JSON-encoded channels (fault and run events) are published too, as recorded.
 
+A recording with compressed camera images (``sensor_msgs/CompressedImage`` on
+``<image topic>/compressed`` and ``/compressedDepth``, the recorder's default) is published
+as a live run published it: each image decompressed into a raw ``sensor_msgs/Image`` on its
+original topic (colour close to the original, JPEG being lossy; depth bit for bit), so the
+nodes downstream see the same messages as live. ``as_recorded=True`` publishes the
+compressed messages on their own topics instead. ``keys`` naming an image topic also select
+its compressed forms.
+
 Without ``--connect`` the replay opens its own Zenoh **router** on a free loopback port and
 logs its endpoint (``replay: router listening on tcp/127.0.0.1:PORT``); other processes
 join it with ``--connect tcp/127.0.0.1:PORT`` (e.g. ``python -m bridge.process ...
@@ -23,7 +31,9 @@ import time
 from collections.abc import Iterable
 from pathlib import Path
 
-from bridge.record import normalize_topic, read_mcap
+from bridge import messages as msgs
+from bridge.image_transport import COMPRESSED_IMAGE, TRANSPORTS, decompress_image, split_transport_topic
+from bridge.record import RecordedMessage, normalize_topic, read_mcap
 from bridge.transport import zenoh_config
 
 log = logging.getLogger(__name__)
@@ -35,6 +45,26 @@ def topic_key(topic: str, prefix: str = "") -> str:
     return f"{prefix.strip('/')}/{key}" if prefix.strip("/") else key
 
 
+def live_form(msg: RecordedMessage) -> tuple[str, bytes] | None:
+    """(topic, CDR bytes) as a live run published ``msg``: a compressed camera image becomes the
+    raw Image on its original topic; anything else is returned as recorded. None: the
+    compressed image cannot be decoded (logged)."""
+    split = split_transport_topic(msg.topic) if msg.msgtype == COMPRESSED_IMAGE else None
+    if split is None:
+        return msg.topic, msg.data
+    base, transport = split
+    try:
+        return base, decompress_image(msg.data, transport)
+    except msgs.MessageError as err:
+        log.warning("replay: %s at %d ns not published: %s", msg.topic, msg.log_time_ns, err)
+        return None
+
+
+def _with_transports(keys: list[str]) -> list[str]:
+    """The topics ``keys`` plus the compressed forms of each (an image topic's recording)."""
+    return [t for k in keys for t in (k, *(f"{normalize_topic(k)}/{tr}" for tr in TRANSPORTS))]
+
+
 def replay(
     file: str | Path,
     keys: Iterable[str] | None = None,
@@ -44,6 +74,7 @@ def replay(
     *,
     session=None,
     wait_s: float = 2.0,
+    as_recorded: bool = False,
 ) -> int:
     """Publishes ``file`` (or only the topics ``keys``, ROS names or Zenoh keys); returns the
     number of messages published.
@@ -51,7 +82,8 @@ def replay(
     ``session``: an open Zenoh session to publish on (tests, embedding); otherwise one is
     opened as a client of ``connect`` or, when ``connect`` is empty, as a router on a free
     loopback port. ``wait_s``: pause between opening an own router and the first message,
-    so that subscribers can connect.
+    so that subscribers can connect. ``as_recorded``: publish compressed camera images as
+    they are in the file instead of decompressing them onto their original topics.
     """
     import zenoh
 
@@ -61,6 +93,7 @@ def replay(
     if not speed > 0:
         raise ValueError(f"replay: speed must be > 0, got {speed}")
     wanted = None if not keys else list(keys)
+    selected = wanted if wanted is None or as_recorded else _with_transports(wanted)
     connect = list(connect)
     own = session is None
     if own:
@@ -79,20 +112,25 @@ def replay(
     t_first: int | None = None
     wall0 = 0.0
     try:
-        for msg in read_mcap(path, wanted):
+        for msg in read_mcap(path, selected):
             if t_first is None:
                 t_first, wall0 = msg.log_time_ns, time.monotonic()
+            # Decoded before the wait, so a frame's decoding time does not delay it.
+            out = (msg.topic, msg.data) if as_recorded else live_form(msg)
             due = wall0 + (msg.log_time_ns - t_first) * 1e-9 / speed
             left = due - time.monotonic()
             if left > 0:
                 time.sleep(left)
-            key = topic_key(msg.topic, prefix)
+            if out is None:
+                continue
+            topic, data = out
+            key = topic_key(topic, prefix)
             pub = publishers.get(key)
             if pub is None:
                 # Lossless and in order, as a recording is meant to be read back.
                 pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
                 publishers[key] = pub
-            pub.put(msg.data)
+            pub.put(data)
             count += 1
     finally:
         for pub in publishers.values():

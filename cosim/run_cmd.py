@@ -84,7 +84,16 @@ def launch_specs(
         ),
     ]
     if record or live_port is not None:
-        args = ["--out", str(out_dir / "mcap"), "--namespace", sc.robot.namespace]
+        args = [
+            "--out",
+            str(out_dir / "mcap"),
+            "--namespace",
+            sc.robot.namespace,
+            "--images",
+            sc.record.images,
+            "--jpeg-quality",
+            str(sc.record.jpeg_quality),
+        ]
         if live_port is not None:
             args += ["--live-port", str(int(live_port))]
         if not record:

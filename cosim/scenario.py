@@ -194,6 +194,23 @@ class SensorsSpec:
     lidar: LidarSpec = param(kind="nested", nested=LidarSpec, doc="Livox MID-360")
 
 
+IMAGE_RECORDING = ("compressed", "raw")
+
+
+@dataclass(frozen=True)
+class RecordSpec:
+    """What the recorder writes (an extension of ARCHITECTURE.md's format)."""
+
+    images: str = param(
+        "compressed",
+        kind="choice",
+        choices=IMAGE_RECORDING,
+        doc="camera images in the MCAP: compressed (colour JPEG on <topic>/compressed, depth lossless PNG"
+        " on <topic>/compressedDepth, as ROS image_transport) or raw sensor_msgs/Image",
+    )
+    jpeg_quality: int = param(90, kind="int", lo=1, hi=100, doc="JPEG quality of compressed colour images")
+
+
 @dataclass(frozen=True)
 class PassCriteria:
     """When a scenario passes. The per-episode thresholds are the seed paper's."""
@@ -454,6 +471,7 @@ class Scenario:
     policy: str = param("expert", kind="choice", choices=KNOWN_POLICIES, doc="policy name")
     policy_args: dict[str, Any] = param({}, kind="mapping", doc="free-form arguments for the policy (dvdp)")
     sensors: SensorsSpec = param(kind="nested", nested=SensorsSpec, doc="sensor settings")
+    record: RecordSpec = param(kind="nested", nested=RecordSpec, doc="MCAP recording")
     faults: tuple[Fault, ...] = ()
     pass_: PassCriteria = field(default_factory=PassCriteria)
     source: str = "<string>"
@@ -469,10 +487,24 @@ class Scenario:
         return [f for f in self.faults if f.kind == kind]
 
     def with_overrides(
-        self, *, policy: str | None = None, episodes: int | None = None, seed: int | None = None
+        self,
+        *,
+        policy: str | None = None,
+        episodes: int | None = None,
+        seed: int | None = None,
+        record_images: str | None = None,
     ) -> Scenario:
         """Apply the ``cosim run`` flags; values are validated like file values."""
         changes: dict[str, Any] = {}
+        if record_images is not None:
+            if record_images not in IMAGE_RECORDING:
+                raise ScenarioError(
+                    "--record-images",
+                    None,
+                    "record.images",
+                    f"expected one of {', '.join(IMAGE_RECORDING)}, got {record_images!r}",
+                )
+            changes["record"] = dataclasses.replace(self.record, images=record_images)
         if policy is not None:
             if not isinstance(policy, str) or not policy:
                 raise ScenarioError("--policy", None, "policy", f"expected a policy name, got {policy!r}")

@@ -353,7 +353,8 @@ def test_in_process_sample_equals_the_multi_process_zenoh_run(reference, tmp_pat
     plan = plan_attempt(SEED, 0, ref.meta["attempt"], SCENES, s)
     path = tmp_path / "sample0.yaml"
     path.write_text(yaml.safe_dump(plan.scenario_dict(s)))
-    sc = load_scenario(path)
+    # Raw images: the sample is rebuilt from the recorded frames and must equal the in-process one.
+    sc = load_scenario(path).with_overrides(record_images="raw")
     graph = GraphSpec(sc, "expert", str(path), camera=plan.d455)
     results, failures, _ = run_processes(graph, tmp_path / "run", record=True, wall_limit_s=240)
     assert not failures and len(results) == 1

@@ -1,4 +1,5 @@
-"""``cosim replay``: a recording comes back onto Zenoh byte-exact, in order, filtered, at its timing."""
+"""``cosim replay``: a recording comes back onto Zenoh byte-exact, in order, filtered, at its timing;
+compressed camera images come back as the raw images of the live run (depth exact)."""
 
 from __future__ import annotations
 
@@ -7,11 +8,13 @@ import re
 import threading
 import time
 
+import cv2
+import numpy as np
 import pytest
 import zenoh
 
 from bridge import messages as msgs
-from bridge.record import McapRecorder
+from bridge.record import McapRecorder, read_mcap
 from bridge.transport import zenoh_config
 from cosim.launcher import free_tcp_port
 from cosim.replay import replay
@@ -171,3 +174,78 @@ def test_replay_rejects_missing_file_and_bad_speed(recording, tmp_path):
         replay(tmp_path / "nope.mcap", connect=["tcp/127.0.0.1:1"])
     with pytest.raises(ValueError, match="speed must be > 0"):
         replay(recording, connect=["tcp/127.0.0.1:1"], speed=0.0)
+
+
+def _camera_recording(path, images: str) -> dict[str, bytes]:
+    """An episode of camera frames recorded the recorder's way; returns the live (raw) frames by key."""
+    from cosim.recorder import EpisodeRecorder
+
+    rng = np.random.default_rng(5)
+    x = np.linspace(0, 1, 64)[None, :, None]
+    colour = np.clip(
+        np.concatenate([(1 - x) * 220, np.full_like(x, 60.0), x * 220], 2) * np.ones((48, 1, 1))
+        + rng.normal(0, 3, (48, 64, 3)),
+        0,
+        255,
+    ).astype(np.uint8)
+    depth = (1500 + 20 * np.arange(64)[None, :] + rng.normal(0, 8, (48, 64))).astype(np.uint16)
+    live = {
+        "scout/camera/color/image_raw": msgs.serialize(msgs.image_from_array(colour, 2.0, "cam"), msgs.IMAGE),
+        "scout/camera/aligned_depth_to_color/image_raw": msgs.serialize(
+            msgs.image_from_array(depth, 2.0, "cam"), msgs.IMAGE
+        ),
+        "scout/cmd_vel": msgs.serialize(msgs.twist(0.1, 0.0), msgs.TWIST),
+    }
+    rec = EpisodeRecorder(path, "scout", images=images)
+    begin = msgs.make(msgs.EPISODE_CONTROL, header=0.0, command="begin", episode=0, seed=0, config_json="{}")
+    rec.on_sample("sim/episode", msgs.serialize(begin, msgs.EPISODE_CONTROL), received_ns=T0_NS)
+    for i, (key, payload) in enumerate(live.items()):
+        rec.on_sample(key, payload, received_ns=T0_NS + (i + 1) * 10_000_000)
+    rec.close()
+    return live
+
+
+@pytest.mark.parametrize("images", ["compressed", "raw"])
+def test_replay_publishes_raw_images_on_the_live_topics_from_either_recording(tmp_path, router, images):
+    endpoint, rsession = router
+    live = _camera_recording(tmp_path, images)
+    tap = Tap(endpoint)
+    try:
+        tap.wait_routed(rsession)
+        keys = [
+            "/scout/camera/color/image_raw",
+            "scout/camera/aligned_depth_to_color/image_raw",
+            "/scout/cmd_vel",
+        ]
+        n = replay(tmp_path / "episode_000.mcap", keys=keys, connect=[endpoint], speed=20.0)
+        got = {k: p for k, p, _ in tap.wait_count(3)}
+    finally:
+        tap.close()
+    assert n == 3 and set(got) == set(live)  # the original topics, never .../compressed
+    depth_key = "scout/camera/aligned_depth_to_color/image_raw"
+    assert got[depth_key] == live[depth_key]  # depth: bit for bit, also through compression
+    assert got["scout/cmd_vel"] == live["scout/cmd_vel"]
+    colour_key = "scout/camera/color/image_raw"
+    back = msgs.deserialize(got[colour_key], msgs.IMAGE)
+    sent = msgs.deserialize(live[colour_key], msgs.IMAGE)
+    assert (back.encoding, back.width, back.height, back.header.frame_id) == ("rgb8", 64, 48, "cam")
+    assert msgs.stamp_s(back.header) == msgs.stamp_s(sent.header)
+    a, b = msgs.image_to_array(sent), msgs.image_to_array(back)
+    if images == "raw":
+        assert got[colour_key] == live[colour_key]
+    else:
+        assert cv2.PSNR(a, b) > 30.0  # JPEG: close, not exact
+
+
+def test_replay_as_recorded_publishes_the_compressed_topics(tmp_path, router):
+    endpoint, rsession = router
+    _camera_recording(tmp_path, "compressed")
+    recorded = {m.topic.lstrip("/"): m.data for m in read_mcap(tmp_path / "episode_000.mcap")}
+    tap = Tap(endpoint)
+    try:
+        tap.wait_routed(rsession)
+        n = replay(tmp_path / "episode_000.mcap", connect=[endpoint], speed=20.0, as_recorded=True)
+        got = {k: p for k, p, _ in tap.wait_count(n)}
+    finally:
+        tap.close()
+    assert got == recorded and "scout/camera/color/image_raw/compressed" in got

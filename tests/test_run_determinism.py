@@ -30,6 +30,8 @@ episodes: 1
 world: {scene: bedroom, randomize: {textures: true, lighting: true, clutter: 2}}
 robot: {start: {distance_m: [1.2, 1.4], bearing_deg: [-10, 10], heading_deg: [-15, 15]}}
 sensors: {camera: {width: 160, height: 120, rate_hz: 5}}
+# Raw images: the recording is compared byte for byte with the in-process message log.
+record: {images: raw}
 policy: expert
 pass: {success_rate_min: 0.0, timeout_s: 30}
 """
