@@ -28,7 +28,8 @@ def _setup_logging(verbose: bool) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from cosim.run_cmd import run_scenario
+    from cosim import run_cmd
+    from cosim.progress import EpisodeProgress, progress_wanted
     from cosim.scenario import ScenarioError, load_scenario
 
     try:
@@ -63,15 +64,19 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
     out = Path(args.out or f"runs/{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    report = run_scenario(
-        sc,
-        policy=args.policy,
-        out_dir=out,
-        in_process=args.in_process,
-        record=not args.no_record,
-        echo_logs=args.verbose,
-        live_port=args.live,
-    )
+    with EpisodeProgress(
+        sc.episodes, enabled=progress_wanted(sys.stderr, args.json), stream=sys.stderr, desc=sc.name
+    ) as progress:
+        report = run_cmd.run_scenario(
+            sc,
+            policy=args.policy,
+            out_dir=out,
+            in_process=args.in_process,
+            record=not args.no_record,
+            echo_logs=args.verbose,
+            live_port=args.live,
+            progress=progress,
+        )
     d = report.to_dict()
     print(
         f"{sc.name}: {'PASS' if d['passed'] else 'FAIL'}  success {d['success_rate']:.0%} "
@@ -84,8 +89,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_suite(args: argparse.Namespace) -> int:
+    from cosim import run_cmd
+    from cosim.progress import EpisodeProgress, progress_wanted
     from cosim.report import SuiteCase, write_junit
-    from cosim.run_cmd import run_scenario
     from cosim.scenario import ScenarioError, load_scenario
 
     files = sorted(Path(args.dir).glob("*.yaml"))
@@ -94,24 +100,36 @@ def cmd_suite(args: argparse.Namespace) -> int:
         return 2
     cases = []
     out_root = Path(args.out or "runs/suite")
+    # Every file is parsed first, so the progress bar knows how many episodes the suite has.
+    loaded = []
     for f in files:
-        t0 = time.perf_counter()
         try:
             sc = load_scenario(f).with_overrides(episodes=args.episodes, record_images=args.record_images)
         except ScenarioError as err:
             cases.append(SuiteCase(name=f.stem, passed=False, error=str(err), file=str(f)))
             print(f"{f.stem}: ERROR {err}", file=sys.stderr)
             continue
-        report = run_scenario(
-            sc, policy=None, out_dir=out_root / sc.name, in_process=args.in_process, record=not args.no_record
-        )
-        case = SuiteCase.from_report(report)
-        case.time_s = time.perf_counter() - t0
-        case.file = str(f)
-        cases.append(case)
-        print(
-            f"{sc.name}: {'PASS' if case.passed else 'FAIL'} ({case.time_s:.0f} s) {'; '.join(case.reasons)}"
-        )
+        loaded.append((f, sc))
+    total = sum(sc.episodes for _, sc in loaded)
+    with EpisodeProgress(total, enabled=progress_wanted(sys.stderr, False), stream=sys.stderr) as progress:
+        for f, sc in loaded:
+            t0 = time.perf_counter()
+            progress.set_description(sc.name)
+            progress.start_source()
+            report = run_cmd.run_scenario(
+                sc,
+                policy=None,
+                out_dir=out_root / sc.name,
+                in_process=args.in_process,
+                record=not args.no_record,
+                progress=progress,
+            )
+            case = SuiteCase.from_report(report)
+            case.time_s = time.perf_counter() - t0
+            case.file = str(f)
+            cases.append(case)
+            verdict = "PASS" if case.passed else "FAIL"
+            progress.echo(f"{sc.name}: {verdict} ({case.time_s:.0f} s) {'; '.join(case.reasons)}")
     if args.junit:
         write_junit(args.junit, cases)
     bad_input = any(c.error for c in cases)
@@ -210,7 +228,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--episodes", type=int, help="override the scenario's episode count")
     r.add_argument("--seed", type=int, help="override the scenario's seed (episode i uses seed + i)")
     r.add_argument("--out", help="run folder (default runs/NAME-TIME)")
-    r.add_argument("--json", action="store_true", help="print report.json as the last line")
+    r.add_argument(
+        "--json",
+        action="store_true",
+        help="print report.json as the last line (and no progress bar)",
+    )
     r.add_argument("--in-process", action="store_true", help="all nodes in this process (no Zenoh), faster")
     r.add_argument("--no-record", action="store_true", help="no MCAP recording")
     r.add_argument(

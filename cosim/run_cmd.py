@@ -20,6 +20,7 @@ import numpy as np
 
 from bridge import messages as msgs
 from cosim.launcher import Launcher, NodeFailure, NodeSpec
+from cosim.progress import EpisodeProgress
 from cosim.report import EpisodeResult, EpisodeTrace, RunReport, write_report
 from cosim.runner import PARTICIPANTS, GraphSpec, run_in_process
 from cosim.scenario import Scenario
@@ -161,6 +162,7 @@ def run_processes(
     echo_logs: bool = False,
     wall_limit_s: float | None = None,
     live_port: int | None = None,
+    progress: EpisodeProgress | None = None,
 ) -> tuple[list[dict], list[NodeFailure], list[dict]]:
     sc = graph.scenario
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -182,6 +184,10 @@ def run_processes(
         deadline = time.monotonic() + wall_limit_s
         while world.poll() is None and time.monotonic() < deadline:
             time.sleep(0.1)
+            if progress is not None:
+                progress.follow(results_path)
+        if progress is not None:
+            progress.follow(results_path)
         if world.poll() is None:
             log.error("world did not finish within %.0f s; stopping the run", wall_limit_s)
         kills.close()
@@ -265,8 +271,10 @@ def run_scenario(
     record: bool = True,
     echo_logs: bool = False,
     live_port: int | None = None,
+    progress: EpisodeProgress | None = None,
 ) -> RunReport:
-    """Run ``sc`` and write its run folder; ``live_port``: serve the run to Foxglove meanwhile."""
+    """Run ``sc`` and write its run folder; ``live_port``: serve the run to Foxglove meanwhile;
+    ``progress``: counts each episode as it finishes (a terminal's progress bar)."""
     if in_process and live_port is not None:
         raise ValueError("run_scenario: the live view needs the multi-process run (the recorder serves it)")
     policy = policy or sc.policy
@@ -277,9 +285,12 @@ def run_scenario(
         out_dir.mkdir(parents=True, exist_ok=True)
         results_path = out_dir / "episodes.jsonl"
         results_path.unlink(missing_ok=True)
-        results, kills = run_in_process(sc, policy, results_path=results_path), []
+        on_tick = None if progress is None else (lambda _master, world: progress.update_from(world.results))
+        results, kills = run_in_process(sc, policy, results_path=results_path, on_tick=on_tick), []
     else:
-        results, failures, kills = run_processes(graph, out_dir, record, echo_logs, live_port=live_port)
+        results, failures, kills = run_processes(
+            graph, out_dir, record, echo_logs, live_port=live_port, progress=progress
+        )
     wall = time.perf_counter() - t0
     episodes, traces = _episode_objects(sc, results, kills)
     missing = sc.episodes - len(episodes)
