@@ -302,11 +302,11 @@ class WorldNode(Node):
             "trace": self.trace,
             "plans": self.plans,
             "events": self.events,
-            # full sizes (the scene's boxes keep half extents), plus what faults placed
+            # clutter and the dock housing in full sizes (the scene's footprints keep half extents),
+            # plus what faults placed
             "obstacles": [
-                {"center": [o.cx, o.cy], "size": [2 * o.hx, 2 * o.hy], "yaw": o.yaw}
+                {"name": o.name, "center": [o.x, o.y], "size": [2 * o.hx, 2 * o.hy], "yaw": o.yaw}
                 for o in getattr(w.build, "obstacles", [])
-                if hasattr(o, "cx")
             ]
             + (list(self.faults.footprints) if self.faults is not None else []),
             "room": list(w.build.room),

@@ -102,6 +102,9 @@ def test_lockstep_run_is_a_function_of_scenario_and_seed(tmp_path):
         return [{k: v for k, v in json.loads(x).items() if k != "wall_time_s"} for x in lines]
 
     assert records("c") == records("a") and len(records("a")) == sc.episodes
+    # the plot's obstacles: the scene's clutter and the dock housing, where the scene put them
+    names = [o["name"] for o in records("a")[0]["obstacles"]]
+    assert "dock_body" in names and any(n.startswith("clutter_") for n in names)
 
     # The same episode in-process on the in-memory bus: the same message log, topic by topic.
     bus = LocalBus()
