@@ -31,6 +31,8 @@ import time
 from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
+
 from bridge import messages as msgs
 from bridge.image_transport import COMPRESSED_IMAGE, TRANSPORTS, decompress_image, split_transport_topic
 from bridge.record import RecordedMessage, normalize_topic, read_mcap
@@ -63,6 +65,33 @@ def live_form(msg: RecordedMessage) -> tuple[str, bytes] | None:
 def _with_transports(keys: list[str]) -> list[str]:
     """The topics ``keys`` plus the compressed forms of each (an image topic's recording)."""
     return [t for k in keys for t in (k, *(f"{normalize_topic(k)}/{tr}" for tr in TRANSPORTS))]
+
+
+def first_image(path: str | Path, topic: str) -> np.ndarray | None:
+    """The first frame of the image topic ``topic`` in a recording (raw or compressed), as an
+    H x W x 3 RGB array; None when the recording has none.
+
+    Reads only up to that frame (the file is streamed), so it costs a chunk or two, not the file.
+    """
+    for msg in read_mcap(path, _with_transports([topic])):
+        live = live_form(msg)
+        if live is None:
+            continue
+        try:
+            image = msgs.deserialize(live[1], msgs.IMAGE)
+            pixels = msgs.image_to_array(image)
+        except msgs.MessageError as err:
+            log.debug("%s: %s frame skipped: %s", path, topic, err)
+            continue
+        if image.encoding == "bgr8":
+            return np.ascontiguousarray(pixels[..., ::-1])
+        if image.encoding == "mono8":
+            return np.repeat(pixels[..., None], 3, axis=2)
+        if image.encoding == "rgb8":
+            return np.array(pixels)
+        log.debug("%s: %s is %s, not a colour image", path, topic, image.encoding)
+        return None
+    return None
 
 
 def replay(

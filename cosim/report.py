@@ -308,12 +308,35 @@ class EpisodeTrace:
     obstacles: list[Any] = field(default_factory=list)
     faults: list[tuple[float, str]] = field(default_factory=list)
     room: np.ndarray | None = None  # (K, 2) polygon
+    footprint: tuple[float, float] | None = None  # robot (length, width) in m, centred on the pose
+    camera: CameraView | None = None  # drawn as the field of view at the start pose
+    start_frame: np.ndarray | None = None  # H x W x 3 RGB: the first colour frame of the episode
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """Where the colour camera looks from, in the robot frame, and how wide (for the plot's FOV wedge)."""
+
+    x: float
+    y: float
+    yaw: float
+    hfov_rad: float
+    range_m: float = 3.0  # how far the wedge is drawn (not a sensor limit)
+
+
+#: Seconds between the faint footprints along the driven path.
+FOOTPRINT_EVERY_S = 3.0
+
+
+_SCENE_OBSTACLE = {"facecolor": "0.6", "edgecolor": "0.3", "alpha": 0.7}
+#: What a fault placed (an obstacle or occluder footprint carries the fault's ``kind``).
+_FAULT_OBSTACLE = {"facecolor": "salmon", "edgecolor": "firebrick", "alpha": 0.6, "hatch": "//"}
 
 
 def _obstacle_patch(ob: Any) -> Any:
     from matplotlib.patches import Circle, Polygon
 
-    style = {"facecolor": "0.6", "edgecolor": "0.3", "alpha": 0.7}
+    style = dict(_FAULT_OBSTACLE if isinstance(ob, Mapping) and "kind" in ob else _SCENE_OBSTACLE)
     if isinstance(ob, Mapping):
         c = np.asarray(ob["center"], dtype=float)[:2]
         if "radius" in ob:
@@ -343,24 +366,79 @@ def _arrow(ax: Any, pose: Sequence[float], color: str, label: str, length: float
     ax.plot([x], [y], "o", color=color, label=label, ms=6)
 
 
+def _footprint(ax: Any, pose: Sequence[float], size: tuple[float, float], **style: Any) -> None:
+    from matplotlib.patches import Polygon
+
+    x, y, yaw = (float(v) for v in pose[:3])
+    half_l, half_w = size[0] / 2.0, size[1] / 2.0
+    corners = np.array([[-half_l, -half_w], [half_l, -half_w], [half_l, half_w], [-half_l, half_w]])
+    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    ax.add_patch(Polygon(corners @ rot.T + [x, y], closed=True, **style))
+
+
+def _camera_wedge(ax: Any, pose: Sequence[float], cam: CameraView) -> None:
+    from matplotlib.patches import Polygon
+
+    x, y, yaw = (float(v) for v in pose[:3])
+    cx = x + cam.x * math.cos(yaw) - cam.y * math.sin(yaw)
+    cy = y + cam.x * math.sin(yaw) + cam.y * math.cos(yaw)
+    heading = yaw + cam.yaw
+    rays = np.linspace(heading - cam.hfov_rad / 2, heading + cam.hfov_rad / 2, 24)
+    arc = np.stack([cx + cam.range_m * np.cos(rays), cy + cam.range_m * np.sin(rays)], 1)
+    label = f"camera FOV at start ({math.degrees(cam.hfov_rad):.0f} deg, {cam.range_m:g} m drawn)"
+    ax.add_patch(
+        Polygon(
+            np.vstack([[cx, cy], arc]),
+            closed=True,
+            facecolor="gold",
+            edgecolor="goldenrod",
+            alpha=0.25,
+            label=label,
+        )
+    )
+
+
+def _footprint_times(times: np.ndarray, every_s: float) -> list[int]:
+    """Trace indices every ``every_s`` seconds, first and last excluded (they are drawn boldly)."""
+    if len(times) < 3:
+        return []
+    marks = np.arange(times[0] + every_s, times[-1] - every_s / 2, every_s)
+    return sorted({int(i) for i in np.searchsorted(times, marks)} - {0, len(times) - 1})
+
+
 def plot_episode(path: Path, trace: EpisodeTrace, result: EpisodeResult | None = None) -> Path:
-    """Top-down plot of one episode: plan, estimate, ground truth, dock, obstacles, faults."""
+    """Top-down plot of one episode: room, obstacles, dock, the robot's footprint at start and end (and
+    faintly every few seconds), the camera's field of view at start, plans against the driven path,
+    faults; beside it the start colour frame when the trace has one."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 6.0), dpi=100)
+    if trace.start_frame is not None:
+        fig, (ax, thumb) = plt.subplots(
+            1, 2, figsize=(11.0, 7.0), dpi=100, gridspec_kw={"width_ratios": [3, 2]}
+        )
+    else:
+        fig, ax = plt.subplots(figsize=(6.5, 7.0), dpi=100)
+        thumb = None
     try:
         if trace.room is not None and len(trace.room) >= 3:
             room = np.asarray(trace.room, dtype=float)
             ax.fill(room[:, 0], room[:, 1], facecolor="none", edgecolor="k", lw=1.5)
+        labelled: set[str] = set()
         for ob in trace.obstacles:
-            ax.add_patch(_obstacle_patch(ob))
+            patch = _obstacle_patch(ob)
+            what = "placed by a fault" if isinstance(ob, Mapping) and "kind" in ob else "obstacle"
+            if what not in labelled:
+                patch.set_label(what)
+                labelled.add(what)
+            ax.add_patch(patch)
         for i, plan in enumerate(trace.planned):
             p = np.asarray(plan, dtype=float)
             if len(p):
-                ax.plot(p[:, 0], p[:, 1], "--", color="tab:blue", lw=1.2, label="planned" if i == 0 else None)
+                label = f"planned ({len(trace.planned)} plans)" if i == 0 else None
+                ax.plot(p[:, 0], p[:, 1], "--", color="tab:blue", lw=1.2, label=label)
         if trace.executed is not None and len(trace.executed):
             e = np.asarray(trace.executed, dtype=float)
             ax.plot(
@@ -372,12 +450,34 @@ def plot_episode(path: Path, trace: EpisodeTrace, result: EpisodeResult | None =
                 label="wheel odometry (from the true start)",
             )
         gt = np.asarray(trace.ground_truth, dtype=float)
+        times = np.asarray(trace.times_s, dtype=float)
+        start = trace.start_pose if trace.start_pose is not None else (tuple(gt[0]) if len(gt) else None)
+        if trace.camera is not None and start is not None:
+            _camera_wedge(ax, start, trace.camera)
+        if trace.footprint is not None and len(gt):
+            for j, k in enumerate(_footprint_times(times, FOOTPRINT_EVERY_S)):
+                label = f"footprint every {FOOTPRINT_EVERY_S:g} s" if j == 0 else None
+                _footprint(
+                    ax, gt[k], trace.footprint, facecolor="none", edgecolor="0.55", alpha=0.35, label=label
+                )
+            if start is not None:
+                _footprint(
+                    ax, start, trace.footprint, facecolor="tab:purple", alpha=0.15, edgecolor="tab:purple"
+                )
+            _footprint(
+                ax,
+                gt[-1],
+                trace.footprint,
+                facecolor="tab:green",
+                alpha=0.2,
+                edgecolor="darkgreen",
+                label="footprint at start / end",
+            )
         if len(gt):
-            ax.plot(gt[:, 0], gt[:, 1], "-", color="tab:green", lw=2.0, label="ground truth")
+            ax.plot(gt[:, 0], gt[:, 1], "-", color="tab:green", lw=2.0, label="driven (ground truth)")
         _arrow(ax, trace.dock_pose, "k", "dock")
         if trace.start_pose is not None:
             _arrow(ax, trace.start_pose, "tab:purple", "start")
-        times = np.asarray(trace.times_s, dtype=float)
         for j, (t, label) in enumerate(trace.faults):
             if not len(gt):
                 break
@@ -393,7 +493,12 @@ def plot_episode(path: Path, trace: EpisodeTrace, result: EpisodeResult | None =
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
+        # Below the map: the room fills the axes, and a legend inside would hide part of it.
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=7, frameon=False)
+        if thumb is not None:
+            thumb.imshow(np.asarray(trace.start_frame))
+            thumb.set_title("camera at start", fontsize=10)
+            thumb.axis("off")
         fig.tight_layout()
         fig.savefig(path)
     finally:
@@ -450,8 +555,15 @@ def _fmt(x: float | None, spec: str) -> str:
     return "–" if x is None else format(x, spec)
 
 
-def render_markdown(report: RunReport, criteria: Any, plots: Iterable[str] = ()) -> str:
-    """report.md: verdict, summary figures, per-episode table, failure reasons, plots."""
+def render_markdown(
+    report: RunReport,
+    criteria: Any,
+    plots: Iterable[str] = (),
+    episode_plots: Mapping[int, str] | None = None,
+) -> str:
+    """report.md: verdict, summary figures, per-episode table (each row links its episode's plot
+    from ``episode_plots``, index -> relative path), failure reasons, plots."""
+    episode_plots = dict(episode_plots or {})
     eps = report.episodes
     passed, reasons = evaluate_pass(criteria, eps)
     c = _criteria_dict(criteria)
@@ -485,15 +597,16 @@ def render_markdown(report: RunReport, criteria: Any, plots: Iterable[str] = ())
     lines += [
         "",
         "| episode | seed | docked | final pos. err. [m] | final head. err. [deg] | sim time [s] "
-        "| path [m] | collisions | failure |",
-        "|---:|---:|:---:|---:|---:|---:|---:|---:|---|",
+        "| path [m] | collisions | failure | plot |",
+        "|---:|---:|:---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for e in eps:
         ok = not episode_failures(criteria, e)
+        plot = f"[top-down]({episode_plots[e.index]})" if e.index in episode_plots else ""
         lines.append(
             f"| {e.index} | {e.seed} | {'yes' if ok else 'no'} | {_fmt(e.final_position_error_m, '.3f')} "
             f"| {_fmt(e.final_heading_error_deg, '.2f')} | {e.sim_time_s:.1f} | {e.path_length_m:.2f} "
-            f"| {e.collisions} | {e.failure or ''} |"
+            f"| {e.collisions} | {e.failure or ''} | {plot} |"
         )
     lines += ["", "## Failure reasons", ""]
     lines += [f"- {r}" for r in reasons] if reasons else ["none"]
@@ -524,10 +637,12 @@ def write_report(
     written: dict[str, Path] = {}
     by_index = {e.index: e for e in report.episodes}
     rel_plots = []
+    episode_plots: dict[int, str] = {}
     for trace in episodes_detail:
         p = plot_episode(plots_dir / f"episode_{trace.index:03d}.png", trace, by_index.get(trace.index))
         written[f"episode_{trace.index:03d}"] = p
         rel_plots.append(str(p.relative_to(run)))
+        episode_plots[trace.index] = rel_plots[-1]
     if report.episodes:
         written["summary"] = plot_summary(plots_dir / "summary.png", report.episodes, criteria)
         rel_plots.insert(0, str(written["summary"].relative_to(run)))
@@ -538,7 +653,7 @@ def write_report(
     )
     written["report.json"] = json_path
     md_path = run / "report.md"
-    md_path.write_text(render_markdown(report, criteria, rel_plots), encoding="utf-8")
+    md_path.write_text(render_markdown(report, criteria, rel_plots, episode_plots), encoding="utf-8")
     written["report.md"] = md_path
     log.info("report written to %s (%s)", run, "passed" if report.passed else "failed")
     return written

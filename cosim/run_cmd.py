@@ -21,7 +21,7 @@ import numpy as np
 from bridge import messages as msgs
 from cosim.launcher import Launcher, NodeFailure, NodeSpec
 from cosim.progress import EpisodeProgress
-from cosim.report import EpisodeResult, EpisodeTrace, RunReport, write_report
+from cosim.report import CameraView, EpisodeResult, EpisodeTrace, RunReport, write_report
 from cosim.runner import PARTICIPANTS, GraphSpec, run_in_process
 from cosim.scenario import Scenario
 
@@ -199,8 +199,50 @@ def run_processes(
     return results, failures, events
 
 
-def _episode_objects(sc: Scenario, results: list[dict], kill_events: list[dict]):
+def plot_geometry(sc: Scenario) -> tuple[tuple[float, float], CameraView]:
+    """The robot's footprint (length, width) and the colour camera's mount and horizontal FOV,
+    for the top-down plots: from the robot parameters and the run's camera settings."""
+    from cosim.runner import camera_extrinsic
+    from cosim.sensors.d455 import D455Config, intrinsics_from_fov
+    from robots.scout_mini import load_params
+
+    params = load_params()
+    cam_to_base = np.asarray(camera_extrinsic(), dtype=float)
+    cfg = D455Config()
+    width, height = sc.sensors.camera.width, sc.sensors.camera.height
+    k = intrinsics_from_fov(width, height, cfg.color_hfov_deg, cfg.color_vfov_deg)
+    # The optical axis is the camera frame's z; its direction in the base frame gives the heading.
+    view = CameraView(
+        x=float(cam_to_base[0, 3]),
+        y=float(cam_to_base[1, 3]),
+        yaw=math.atan2(cam_to_base[1, 2], cam_to_base[0, 2]),
+        hfov_rad=2.0 * math.atan(width / 2.0 / k[0, 0]),
+    )
+    return (params.body_length_m, params.body_width_m), view
+
+
+def start_frame(mcap_dir: Path, index: int, namespace: str) -> np.ndarray | None:
+    """The episode's first colour frame, taken from its recording (None without one).
+
+    The recording already holds it, and the file is streamed only up to that frame; asking the
+    camera process to save a copy would add a second path for the same pixels."""
+    path = mcap_dir / f"episode_{index:03d}.mcap"
+    if not path.is_file():
+        return None
+    from cosim.replay import first_image
+
+    try:
+        return first_image(path, f"/{namespace}/camera/color/image_raw")
+    except Exception:  # a damaged recording must not cost the report
+        log.exception("%s: no start frame for the report", path)
+        return None
+
+
+def _episode_objects(
+    sc: Scenario, results: list[dict], kill_events: list[dict], mcap_dir: Path | None = None
+):
     episodes, traces = [], []
+    footprint, camera = plot_geometry(sc) if results else (None, None)
     for r in results:
         failure = r["failure"]
         killed = [e for e in kill_events if e["episode"] == r["index"]]
@@ -245,6 +287,11 @@ def _episode_objects(sc: Scenario, results: list[dict], kill_events: list[dict])
                 obstacles=r.get("obstacles", []),
                 faults=fault_marks,
                 room=poly,
+                footprint=footprint,
+                camera=camera,
+                start_frame=None
+                if mcap_dir is None
+                else start_frame(mcap_dir, r["index"], sc.robot.namespace),
             )
         )
     return episodes, traces
@@ -292,7 +339,8 @@ def run_scenario(
             graph, out_dir, record, echo_logs, live_port=live_port, progress=progress
         )
     wall = time.perf_counter() - t0
-    episodes, traces = _episode_objects(sc, results, kills)
+    mcap_dir = out_dir / "mcap" if record and not in_process else None
+    episodes, traces = _episode_objects(sc, results, kills, mcap_dir)
     missing = sc.episodes - len(episodes)
     for i in range(len(episodes), sc.episodes):
         died = next((f for f in failures if f.name == "world"), None)

@@ -249,3 +249,14 @@ def test_replay_as_recorded_publishes_the_compressed_topics(tmp_path, router):
     finally:
         tap.close()
     assert got == recorded and "scout/camera/color/image_raw/compressed" in got
+
+
+@pytest.mark.parametrize("images", ["compressed", "raw"])
+def test_first_image_is_the_episode_start_frame_from_either_recording(tmp_path, images):
+    from cosim.replay import first_image
+
+    live = _camera_recording(tmp_path, images)
+    frame = first_image(tmp_path / "episode_000.mcap", "/scout/camera/color/image_raw")
+    sent = msgs.image_to_array(msgs.deserialize(live["scout/camera/color/image_raw"], msgs.IMAGE))
+    assert frame.shape == sent.shape and cv2.PSNR(sent, frame) > 30.0
+    assert first_image(tmp_path / "episode_000.mcap", "/scout/other/image_raw") is None

@@ -4,6 +4,7 @@ why, plots are real images, JUnit parses with one test case per scenario."""
 from __future__ import annotations
 
 import json
+import math
 import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -15,6 +16,7 @@ import pytest
 from cosim.report import (
     EPISODE_KEYS,
     REPORT_KEYS,
+    CameraView,
     EpisodeResult,
     EpisodeTrace,
     RunReport,
@@ -223,3 +225,71 @@ def test_junit_has_one_testcase_per_scenario_with_failures_marked(tmp_path):
     err = cases[2].find("error")
     assert err is not None and "typo.yaml:3" in err.get("message")
     assert float(cases[0].get("time")) == 3.0
+
+
+def _colour_fraction(img: np.ndarray, rgb: tuple[float, float, float], tol: float = 0.08) -> float:
+    return float((np.abs(img[..., :3] - np.asarray(rgb)) < tol).all(axis=2).mean())
+
+
+def test_episode_plot_draws_footprints_camera_view_and_the_start_frame(tmp_path):
+    rng = np.random.default_rng(4)
+    rep = RunReport.build(
+        scenario="demo",
+        policy="expert",
+        seed=100,
+        mode="lockstep",
+        episodes=[_ep(0)],
+        criteria=CRIT,
+        wall_time_s=1,
+    )
+    bare = _trace(0, rng)
+    write_report(tmp_path / "bare", rep, [bare], criteria=CRIT)
+    full = _trace(0, rng)
+    full.ground_truth = bare.ground_truth
+    full.footprint = (0.612, 0.58)
+    full.camera = CameraView(x=0.29, y=0.0, yaw=0.0, hfov_rad=math.radians(80))
+    magenta = np.zeros((48, 64, 3), np.uint8)
+    magenta[..., 0] = magenta[..., 2] = 255
+    full.start_frame = magenta
+    written = write_report(tmp_path / "full", rep, [full], criteria=CRIT)
+    a = mpimg.imread(tmp_path / "bare" / "plots" / "episode_000.png")
+    b = mpimg.imread(written["episode_000"])
+    # the start frame sits beside the map: a wider figure with the frame's colour in it
+    assert b.shape[1] > a.shape[1] * 1.4
+    assert _colour_fraction(a, (1.0, 0.0, 1.0)) == 0.0 and _colour_fraction(b, (1.0, 0.0, 1.0)) > 0.05
+    # the camera's wedge is drawn (translucent gold) only when the trace has a camera
+    gold = mpimg.imread(written["episode_000"])[..., :3]
+    assert _colour_fraction(gold, (1.0, 0.95, 0.75), tol=0.06) > _colour_fraction(
+        a, (1.0, 0.95, 0.75), tol=0.06
+    )
+    md = (tmp_path / "full" / "report.md").read_text()
+    assert "| [top-down](plots/episode_000.png) |" in md  # the episode's row links its plot
+
+
+def test_fault_obstacles_are_drawn_apart_from_the_scene_ones(tmp_path):
+    rng = np.random.default_rng(5)
+    rep = RunReport.build(
+        scenario="demo",
+        policy="expert",
+        seed=100,
+        mode="lockstep",
+        episodes=[_ep(0)],
+        criteria=CRIT,
+        wall_time_s=1,
+    )
+    scene = _trace(0, rng)
+    scene.obstacles = [{"center": (2.0, -1.5), "size": (0.6, 0.6), "yaw": 0.0}]
+    fault = _trace(0, rng)
+    fault.ground_truth = scene.ground_truth
+    fault.obstacles = [
+        {"kind": "obstacle", "center": (2.0, -1.5), "size": (0.6, 0.6), "yaw": 0.0, "at_s": 3.0}
+    ]
+    write_report(tmp_path / "scene", rep, [scene], criteria=CRIT)
+    write_report(tmp_path / "fault", rep, [fault], criteria=CRIT)
+
+    def reddish(img: np.ndarray) -> float:  # the fault's salmon fill; a grey box has none
+        return float((img[..., 0] - img[..., 1] > 0.2).mean())
+
+    grey = mpimg.imread(tmp_path / "scene" / "plots" / "episode_000.png")
+    red = mpimg.imread(tmp_path / "fault" / "plots" / "episode_000.png")
+    assert reddish(red) > reddish(grey) + 0.002
