@@ -112,3 +112,39 @@ def test_metadata_names_the_image_mode(tmp_path):
     with open(tmp_path / "episode_000.mcap", "rb") as fh:
         meta = {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
     assert meta["recording"]["images"] == "compressed" and json.loads(meta["recording"]["jpeg_quality"]) == 90
+
+
+def test_foxglove_layout_shows_topics_the_recorder_writes():
+    from pathlib import Path
+
+    from bridge.image_transport import transport_topic
+    from cosim.recorder import topic_types
+
+    layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "foxglove_layout.json").read_text())
+    recorded = {"/" + k for k in topic_types("scout")}
+    recorded |= {
+        "/" + transport_topic(k, t)
+        for k, ty in topic_types("scout").items()
+        if ty == msgs.IMAGE
+        for t in ("compressed", "compressedDepth")
+    }
+    shown = []
+    for cfg in layout["configById"].values():
+        mode = cfg.get("imageMode", {})
+        shown += [mode[k] for k in ("imageTopic", "calibrationTopic") if k in mode]
+        shown += list(cfg.get("topics", {}))
+        shown += [p["value"].split(".")[0] for p in cfg.get("paths", [])]
+        shown += [cfg["topicPath"].split(".")[0]] if "topicPath" in cfg else []
+    assert len(shown) >= 8 and set(shown) <= recorded, set(shown) - recorded
+    # the default recording is compressed: the image panels show the compressed topics
+    assert {
+        c["imageMode"]["imageTopic"] for p, c in layout["configById"].items() if p.startswith("Image!")
+    } == {
+        "/scout/camera/color/image_raw/compressed",
+        "/scout/camera/aligned_depth_to_color/image_raw/compressedDepth",
+    }
+
+    def panels(node):
+        return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
+
+    assert sorted(panels(layout["layout"])) == sorted(layout["configById"])  # every panel placed once
