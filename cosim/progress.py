@@ -36,6 +36,20 @@ def progress_wanted(stream: TextIO | None, json_mode: bool) -> bool:
         return False
 
 
+def _terminal_size(stream: TextIO | None) -> tuple[int, int]:
+    """(columns, lines) of the terminal, 120 x 24 where it reports none: a pty without a size says
+    0 x 0, and tqdm then hides the bar entirely."""
+    import os
+
+    try:
+        size = os.get_terminal_size(stream.fileno()) if stream is not None else None
+    except (AttributeError, ValueError, OSError):  # not a real file, or not a terminal
+        size = None
+    columns = size.columns if size is not None and size.columns > 0 else 120
+    lines = size.lines if size is not None and size.lines > 0 else 24
+    return columns, lines
+
+
 class EpisodeProgress:
     """A tqdm bar over ``total`` episodes; with ``enabled`` False it draws nothing at all."""
 
@@ -51,12 +65,14 @@ class EpisodeProgress:
         if enabled:
             from tqdm import tqdm
 
+            columns, lines = _terminal_size(stream)
             self._bar = tqdm(
                 total=self.total,
                 file=stream,
-                desc=desc or None,
+                desc=f"{desc}: " if desc else None,
                 unit="episode",
-                dynamic_ncols=True,
+                ncols=columns,
+                nrows=lines,
                 bar_format="{desc}{n_fmt}/{total_fmt} episodes{postfix} [{elapsed} elapsed, ETA {remaining}]",
             )
             self._bar.set_postfix_str(self._postfix(), refresh=True)
@@ -71,7 +87,7 @@ class EpisodeProgress:
     def set_description(self, desc: str) -> None:
         """Names what runs now (the scenario, in a suite)."""
         if self._bar is not None:
-            self._bar.set_description_str(desc, refresh=True)
+            self._bar.set_description_str(f"{desc}: ", refresh=True)
 
     def episode_finished(self, success: bool) -> None:
         self.done += 1

@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from cosim import cli, run_cmd
-from cosim.progress import EpisodeProgress, progress_wanted
+from cosim.progress import EpisodeProgress, _terminal_size, progress_wanted
 from cosim.report import EpisodeResult, RunReport
 
 
@@ -46,7 +46,7 @@ def test_bar_counts_done_and_docked_from_the_results_file(tmp_path):
         bar.follow(results)
         assert (bar.done, bar.docked) == (2, 1)
     text = out.getvalue()
-    assert "nominal" in text and "2/3 episodes" in text and "docked 1/2" in text
+    assert "nominal: " in text and "2/3 episodes" in text and "docked 1/2" in text
     assert "elapsed" in text and "ETA" in text
 
 
@@ -126,3 +126,9 @@ def test_cosim_suite_has_one_bar_over_every_scenario(tmp_path, monkeypatch, caps
     assert "4/4 episodes" in err.getvalue() and "docked 2/4" in err.getvalue()
     out = capsys.readouterr().out
     assert "a: FAIL" in out and "b: FAIL" in out
+
+
+def test_a_terminal_without_a_size_still_gets_a_visible_bar():
+    # a pty that reports 0 x 0 (or no terminal at all) falls back to 120 x 24, where tqdm would hide it
+    assert _terminal_size(io.StringIO()) == (120, 24)
+    assert _terminal_size(None) == (120, 24)
