@@ -28,12 +28,13 @@ def _setup_logging(verbose: bool) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from cosim.run_cmd import run_scenario
+    from cosim import run_cmd
+    from cosim.progress import EpisodeProgress, progress_wanted
     from cosim.scenario import ScenarioError, load_scenario
 
     try:
         sc = load_scenario(args.scenario).with_overrides(
-            policy=args.policy, episodes=args.episodes, seed=args.seed
+            policy=args.policy, episodes=args.episodes, seed=args.seed, record_images=args.record_images
         )
         if args.policy:
             from policies.registry import list_policies
@@ -67,15 +68,19 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
     out = Path(args.out or f"runs/{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    report = run_scenario(
-        sc,
-        policy=args.policy,
-        out_dir=out,
-        in_process=args.in_process,
-        record=not args.no_record,
-        echo_logs=args.verbose,
-        live_port=args.live,
-    )
+    with EpisodeProgress(
+        sc.episodes, enabled=progress_wanted(sys.stderr, args.json), stream=sys.stderr, desc=sc.name
+    ) as progress:
+        report = run_cmd.run_scenario(
+            sc,
+            policy=args.policy,
+            out_dir=out,
+            in_process=args.in_process,
+            record=not args.no_record,
+            echo_logs=args.verbose,
+            live_port=args.live,
+            progress=progress,
+        )
     d = report.to_dict()
     print(
         f"{sc.name}: {'PASS' if d['passed'] else 'FAIL'}  success {d['success_rate']:.0%} "
@@ -88,8 +93,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_suite(args: argparse.Namespace) -> int:
+    from cosim import run_cmd
+    from cosim.progress import EpisodeProgress, progress_wanted
     from cosim.report import SuiteCase, write_junit
-    from cosim.run_cmd import run_scenario
     from cosim.scenario import ScenarioError, load_scenario
 
     files = sorted(Path(args.dir).glob("*.yaml"))
@@ -98,10 +104,11 @@ def cmd_suite(args: argparse.Namespace) -> int:
         return 2
     cases = []
     out_root = Path(args.out or "runs/suite")
+    # Every file is parsed first, so the progress bar knows how many episodes the suite has.
+    loaded = []
     for f in files:
-        t0 = time.perf_counter()
         try:
-            sc = load_scenario(f).with_overrides(episodes=args.episodes)
+            sc = load_scenario(f).with_overrides(episodes=args.episodes, record_images=args.record_images)
         except ScenarioError as err:
             cases.append(SuiteCase(name=f.stem, passed=False, error=str(err), file=str(f)))
             print(f"{f.stem}: ERROR {err}", file=sys.stderr)
@@ -117,16 +124,27 @@ def cmd_suite(args: argparse.Namespace) -> int:
             cases.append(SuiteCase(name=f.stem, passed=False, error=err_text, file=str(f)))
             print(f"{f.stem}: ERROR {err_text}", file=sys.stderr)
             continue
-        report = run_scenario(
-            sc, policy=None, out_dir=out_root / sc.name, in_process=args.in_process, record=not args.no_record
-        )
-        case = SuiteCase.from_report(report)
-        case.time_s = time.perf_counter() - t0
-        case.file = str(f)
-        cases.append(case)
-        print(
-            f"{sc.name}: {'PASS' if case.passed else 'FAIL'} ({case.time_s:.0f} s) {'; '.join(case.reasons)}"
-        )
+        loaded.append((f, sc))
+    total = sum(sc.episodes for _, sc in loaded)
+    with EpisodeProgress(total, enabled=progress_wanted(sys.stderr, False), stream=sys.stderr) as progress:
+        for f, sc in loaded:
+            t0 = time.perf_counter()
+            progress.set_description(sc.name)
+            progress.start_source()
+            report = run_cmd.run_scenario(
+                sc,
+                policy=None,
+                out_dir=out_root / sc.name,
+                in_process=args.in_process,
+                record=not args.no_record,
+                progress=progress,
+            )
+            case = SuiteCase.from_report(report)
+            case.time_s = time.perf_counter() - t0
+            case.file = str(f)
+            cases.append(case)
+            verdict = "PASS" if case.passed else "FAIL"
+            progress.echo(f"{sc.name}: {verdict} ({case.time_s:.0f} s) {'; '.join(case.reasons)}")
     if args.junit:
         write_junit(args.junit, cases)
     bad_input = any(c.error for c in cases)
@@ -192,7 +210,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from cosim.replay import replay
 
     try:
-        n = replay(args.file, keys=args.keys, connect=args.connect, speed=args.speed, prefix=args.prefix)
+        n = replay(
+            args.file,
+            keys=args.keys,
+            connect=args.connect,
+            speed=args.speed,
+            prefix=args.prefix,
+            as_recorded=args.as_recorded,
+        )
     except FileNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -264,14 +289,25 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser(
         "run", help="run a scenario's closed-loop episodes; writes report.json/md, plots, MCAP"
     )
-    r.add_argument("scenario")
+    r.add_argument("scenario", help="scenario file (YAML)")
     r.add_argument("--policy", help="override the scenario's policy (expert | marker | dvdp)")
-    r.add_argument("--episodes", type=int)
-    r.add_argument("--seed", type=int)
+    r.add_argument("--episodes", type=int, help="override the scenario's episode count")
+    r.add_argument("--seed", type=int, help="override the scenario's seed (episode i uses seed + i)")
     r.add_argument("--out", help="run folder (default runs/NAME-TIME)")
-    r.add_argument("--json", action="store_true", help="print report.json as the last line")
+    r.add_argument(
+        "--json",
+        action="store_true",
+        help="print report.json as the last line (and no progress bar)",
+    )
     r.add_argument("--in-process", action="store_true", help="all nodes in this process (no Zenoh), faster")
     r.add_argument("--no-record", action="store_true", help="no MCAP recording")
+    r.add_argument(
+        "--record-images",
+        choices=["compressed", "raw"],
+        default=None,
+        help="camera images in the MCAP: compressed (colour JPEG, depth lossless PNG, as ROS image_transport;"
+        " the default) or raw sensor_msgs/Image; overrides the scenario's record.images",
+    )
     r.add_argument(
         "--live",
         nargs="?",
@@ -284,12 +320,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("suite", help="run every scenario in DIR; pass/fail per scenario")
-    s.add_argument("dir")
+    s.add_argument("dir", help="folder of scenario files (*.yaml)")
     s.add_argument("--junit", help="write JUnit XML here")
     s.add_argument("--episodes", type=int, help="override every scenario's episode count")
-    s.add_argument("--out")
-    s.add_argument("--in-process", action="store_true")
-    s.add_argument("--no-record", action="store_true")
+    s.add_argument("--out", help="root of the run folders, one per scenario (default runs/suite)")
+    s.add_argument("--in-process", action="store_true", help="all nodes in this process (no Zenoh), faster")
+    s.add_argument("--no-record", action="store_true", help="no MCAP recording")
+    s.add_argument(
+        "--record-images",
+        choices=["compressed", "raw"],
+        default=None,
+        help="camera images in the MCAP: compressed (the default) or raw; overrides each scenario's",
+    )
     s.set_defaults(func=cmd_suite)
 
     b = sub.add_parser("bench", help="performance figures, each with its baseline from the same run")
@@ -312,13 +354,21 @@ def build_parser() -> argparse.ArgumentParser:
     ref.set_defaults(func=cmd_scenario_reference)
 
     rp = sub.add_parser("replay", help="publish an MCAP recording back onto Zenoh at its recorded timing")
-    rp.add_argument("file")
-    rp.add_argument("--keys", nargs="*", help="only these topics")
+    rp.add_argument("file", help="MCAP recording (raw or compressed images)")
+    rp.add_argument(
+        "--keys", nargs="*", help="only these topics (an image topic includes its compressed forms)"
+    )
     rp.add_argument(
         "--connect", action="append", default=[], help="Zenoh router endpoint (default: own router)"
     )
-    rp.add_argument("--prefix", default="")
-    rp.add_argument("--speed", type=float, default=1.0)
+    rp.add_argument("--prefix", default="", help="run prefix to put in front of every key")
+    rp.add_argument("--speed", type=float, default=1.0, help="playback speed (2: twice as fast)")
+    rp.add_argument(
+        "--as-recorded",
+        action="store_true",
+        help="publish compressed images as recorded, on their /compressed topics, instead of "
+        "decompressed raw Image on the original topic",
+    )
     rp.set_defaults(func=cmd_replay)
 
     d = sub.add_parser("dataset", help="expert rollouts -> docking dataset")

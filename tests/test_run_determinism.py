@@ -30,6 +30,8 @@ episodes: 1
 world: {scene: bedroom, randomize: {textures: true, lighting: true, clutter: 2}}
 robot: {start: {distance_m: [1.2, 1.4], bearing_deg: [-10, 10], heading_deg: [-15, 15]}}
 sensors: {camera: {width: 160, height: 120, rate_hz: 5}}
+# Raw images: the recording is compared byte for byte with the in-process message log.
+record: {images: raw}
 policy: expert
 pass: {success_rate_min: 0.0, timeout_s: 30}
 """
@@ -100,6 +102,9 @@ def test_lockstep_run_is_a_function_of_scenario_and_seed(tmp_path):
         return [{k: v for k, v in json.loads(x).items() if k != "wall_time_s"} for x in lines]
 
     assert records("c") == records("a") and len(records("a")) == sc.episodes
+    # the plot's obstacles: the scene's clutter and the dock housing, where the scene put them
+    names = [o["name"] for o in records("a")[0]["obstacles"]]
+    assert "dock_body" in names and any(n.startswith("clutter_") for n in names)
 
     # The same episode in-process on the in-memory bus: the same message log, topic by topic.
     bus = LocalBus()
