@@ -247,6 +247,21 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_dataset_manifest(args: argparse.Namespace) -> int:
+    from cosim.dataset_manifest import write_manifest
+
+    try:
+        m = write_manifest(Path(args.dir), Path(args.out), args.name, progress=not args.no_progress)
+    except (FileNotFoundError, ValueError) as err:  # ShardError is a ValueError
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(
+        f"{args.out}: {m['samples_present']}/{m['samples_expected']} samples, "
+        f"{m['bytes_total'] / 1e9:.2f} GB, sha256 {m['content_sha256'][:16]}"
+    )
+    return 0
+
+
 def cmd_compare_experts(args: argparse.Namespace) -> int:
     from cosim.expert_compare import compare_experts
 
@@ -398,6 +413,12 @@ def build_parser() -> argparse.ArgumentParser:
         "needs the optional extra [ray] and --out on a shared filesystem",
     )
     g.set_defaults(func=cmd_dataset)
+    mf = ds.add_parser("manifest", help="counts, failures, footprint, runs and content hash of a dataset")
+    mf.add_argument("dir", help="dataset folder")
+    mf.add_argument("--out", required=True, help="manifest JSON to write (e.g. datasets/NAME.json)")
+    mf.add_argument("--name", default=None, help="dataset name in the manifest (default: the folder's)")
+    mf.add_argument("--no-progress", action="store_true", help="no progress bar")
+    mf.set_defaults(func=cmd_dataset_manifest)
     ce = ds.add_parser(
         "compare-experts",
         help="run the same attempt plans with the privileged and the sensor expert; compare labels",

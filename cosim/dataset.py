@@ -78,6 +78,8 @@ MAP_RESOLUTION_M = 0.05
 #: Border of free-space context around the room in the start-frame map (all occupied).
 MAP_BORDER_M = 0.25
 SUMMARY_FILE = "summary.json"
+#: One line per generation run (start and end events): how the set was made, resumes included.
+RUNS_FILE = "runs.jsonl"
 #: Who drives the episodes: ``privileged`` reads the simulator's pose and obstacle geometry
 #: (:mod:`cosim.privileged`), ``sensors`` is the robot's own stack (wheel odometry + IMU through
 #: the EKF, DWA on the simulated MID-360 cloud). Both plan with VPG on the true dock pose.
@@ -716,6 +718,9 @@ def generate(
     )
     stats = _Stats()
     t0 = time.perf_counter()
+    _log_run(
+        out, {"event": "start", "present": have, "todo": len(todo), "workers": workers, "ray": ray_address}
+    )
     bar = None
     if progress:
         from tqdm import tqdm
@@ -739,6 +744,7 @@ def generate(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
+    _log_run(out, {"event": "end", "generated": stats.samples, "wall_s": round(wall, 3)})
     summary = write_summary(
         out,
         samples,
@@ -755,6 +761,31 @@ def generate(
         },
     )
     return summary
+
+
+def code_commit() -> str | None:
+    """The git commit of the code that runs (None outside a git checkout): a long job's runs name it."""
+    import subprocess
+
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(Path(__file__).resolve().parent), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def _log_run(out: Path, record: dict[str, Any]) -> None:
+    """Append one event to ``out/runs.jsonl`` (a run killed before its end has only a start)."""
+    record = {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "pid": os.getpid(), **record}
+    if record["event"] == "start":
+        record["commit"] = code_commit()
+    with open(out / RUNS_FILE, "a") as f:
+        f.write(json.dumps(record) + "\n")
 
 
 class _Stats:

@@ -381,3 +381,34 @@ def test_ray_path_matches_local_workers(reference, tmp_path):
     summary = generate(tmp_path, 1, seed=SEED, scenes=SCENES, progress=False, ray_address="local", **SMALL)
     assert summary["run"]["ray"] == "local" and summary["missing"] == []
     _assert_same(_samples(root)[0], _samples(tmp_path)[0], "sample 0, ray vs local")
+
+
+def test_manifest_hash_is_independent_of_shard_layout_and_counts_failures(reference, tmp_path):
+    """The same samples written in other shards (one per sample vs one for all) hash the same;
+    any changed byte changes the hash; failures and runs come from the samples and runs.jsonl."""
+    import shutil
+
+    from cosim.dataset_manifest import dataset_manifest
+    from policies.data import ShardWriter, split_of
+
+    root, _ = reference
+    m = dataset_manifest(root)
+    assert m["samples_present"] == N and m["complete"] and m["per_split"] == {"eval": 1, "train": 1}
+    assert m["runs"] and m["runs"][0]["workers"] == 1 and m["runs"][0]["generated"] == N
+    assert m["bytes_per_sample"] > 1000
+    rejected = sum(len(s.meta.get("rejected_attempts", [])) for s in _samples(root).values())
+    assert sum(m["expert_failures_by_reason"].values()) == rejected and m["expert_attempts"] == N + rejected
+    other = tmp_path / "one_shard"
+    (other / "shards").mkdir(parents=True)
+    shutil.copy(root / "dataset.json", other / "dataset.json")
+    with ShardWriter(other, tag="x", chunk_size=N) as w:
+        for i, smp in _samples(root).items():
+            w.add(i, smp, split_of(i, N, SPLIT))
+    assert dataset_manifest(other)["content_sha256"] == m["content_sha256"]
+    changed = _samples(root)[0]
+    changed.meta["scene"] = "elsewhere"
+    again = tmp_path / "changed"
+    with ShardWriter(again, tag="x", chunk_size=N) as w:
+        for i, smp in {**_samples(root), 0: changed}.items():
+            w.add(i, smp, split_of(i, N, SPLIT))
+    assert dataset_manifest(again)["content_sha256"] != m["content_sha256"]
