@@ -134,6 +134,9 @@ def bench_dataset(
     settings = {"chunk_size": 16, **settings}
     expert = ds.GenSettings.from_kwargs(settings).expert
     with tempfile.TemporaryDirectory(prefix="bench_dataset_") as tmp:
+        # Warm-up (imports, GL contexts, the camera extrinsic): paid once per worker process, so
+        # neither the default nor the baseline, measured after it, carries it.
+        ds.generate(Path(tmp) / "warmup", 1, workers=1, seed=seed + 1, progress=False, **settings)
         acc: dict[str, float] = defaultdict(float)
         one = _timed_generate(Path(tmp) / "one", samples, seed, acc, **settings)
         acc_sensors: dict[str, float] = defaultdict(float)
