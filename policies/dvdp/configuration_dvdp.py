@@ -7,7 +7,8 @@ checkpoint's JSON config (``config_to_dict``) names its variant and every field,
 ``config_from_dict`` refuses a config that does not match the code (unknown or missing fields,
 wrong model name) with :class:`ConfigMismatchError` instead of a shape traceback at load time.
 
-Paper: ``../shared/reference/dvdp-paper.tex`` section III-B (sizes of ``dvdp``) and Tables I-II
+Paper: "DVDP: An End-to-End Policy for Mobile Robot Visual Docking with RGB-D Perception" (Min, Li,
+Yang, Chen, Yuan), section III-B (sizes of ``dvdp``) and Tables I-II
 (the variants).  Choices the paper leaves open are documented at the field they set.
 """
 
