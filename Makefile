@@ -9,7 +9,7 @@ TORCH ?= torch==2.13.0
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint unit suite suite-full clean
+.PHONY: setup demo test lint unit suite suite-full dataset train clean
 
 setup: $(VENV)/.installed
 
@@ -43,6 +43,18 @@ suite-full: setup
 	$(BIN)/cosim suite scenarios/ci --episodes 20 --junit runs/ci-full/junit.xml --out runs/ci-full
 
 test: lint unit suite
+
+# The learned policy's long jobs (docs/learning.md): each resumes where it stopped when rerun.
+DATA ?= $(HOME)/.cache/scout-dock-cosim/datasets/dvdp-v1
+TRAIN_OUT ?= $(HOME)/.cache/scout-dock-cosim/train/dvdp_compact-v1
+
+dataset: setup
+	$(BIN)/cosim dataset generate --out $(DATA) --samples 10000 --workers 2 --seed 0 --no-progress
+	$(BIN)/cosim dataset manifest $(DATA) --out datasets/dvdp-v1.json --no-progress
+
+train: setup
+	$(BIN)/cosim train --data $(DATA) --policy dvdp_compact --out $(TRAIN_OUT) --epochs 20 --lr 3e-4 \
+		--batch-size 16 --seed 0 --no-progress
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache
