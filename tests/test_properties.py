@@ -2,7 +2,7 @@
 
 Each reader either accepts an input (and then what it promises holds) or refuses it with its own
 error type; nothing else may escape. Examples are derandomized and bounded so the whole file
-takes well under 30 s; ``python -m bridge.fuzz`` runs the same readers on millions of inputs.
+takes well under 30 s; ``python -m cosim.fuzz`` runs the same readers on millions of inputs.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bridge import fuzz
 from bridge import messages as msgs
+from cosim import fuzz
 from cosim.scenario import FAULT_TYPES, ScenarioError, parse_scenario
 
 BOUNDED = settings(
@@ -191,7 +191,7 @@ def test_a_fault_number_is_accepted_exactly_inside_its_range(spec, value):
         assert inside and getattr(s.faults[0].params, name) == value
 
 
-# --- the long-running fuzzer (python -m bridge.fuzz) ------------------------------------------
+# --- the long-running fuzzer (python -m cosim.fuzz) ------------------------------------------
 
 
 def test_the_fuzzer_reports_an_escape_saves_the_input_and_exits_1(tmp_path, monkeypatch, capsys):

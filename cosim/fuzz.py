@@ -14,8 +14,8 @@ a run is reproducible; the first input of each kind of escape is saved for a reg
 
 Usage::
 
-    python -m bridge.fuzz --inputs 1000000             # messages and ticks
-    python -m bridge.fuzz --inputs 20000 --target all  # the scenario parser too
+    python -m cosim.fuzz --inputs 1000000             # messages and ticks
+    python -m cosim.fuzz --inputs 20000 --target all  # the scenario parser too
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ import numpy as np
 
 from bridge import messages as msgs
 
-log = logging.getLogger("bridge.fuzz")
+log = logging.getLogger("cosim.fuzz")
 
 TARGETS = ("messages", "ticks", "scenario")
 DEFAULT_TARGETS = ("messages", "ticks")
@@ -402,7 +402,7 @@ def fuzz(
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m bridge.fuzz",
+        prog="python -m cosim.fuzz",
         description="Feed mutated payloads to the message decoders (and optionally the scenario parser) "
         "and count exceptions that escape them; exit 1 if any did.",
     )
