@@ -47,6 +47,8 @@ SIM_STATE = "cosim_msgs/msg/SimState"
 GROUND_TRUTH = "cosim_msgs/msg/GroundTruth"
 EPISODE_CONTROL = "cosim_msgs/msg/EpisodeControl"
 EVENT = "cosim_msgs/msg/Event"
+CAN_FRAME = "can_msgs/msg/Frame"
+BOOL = "std_msgs/msg/Bool"
 
 # Image encodings we produce and accept: encoding -> (channels, numpy dtype).
 IMAGE_ENCODINGS: dict[str, tuple[int, np.dtype]] = {
@@ -552,6 +554,42 @@ def battery_state(
     )
 
 
+CAN_MAX_DLC = 8
+CAN_STD_ID_MAX = 0x7FF
+CAN_EXT_ID_MAX = 0x1FFFFFFF
+
+
+def can_frame(
+    t_s: float,
+    arbitration_id: int,
+    data: bytes,
+    *,
+    is_extended: bool = False,
+    is_rtr: bool = False,
+    is_error: bool = False,
+    frame_id: str = "",
+):
+    """can_msgs/Frame of one CAN frame; ``data`` (at most 8 bytes) is zero-padded to the fixed array."""
+    if len(data) > CAN_MAX_DLC:
+        raise ValueError(f"can_frame: {len(data)} data bytes, a classic CAN frame holds at most 8")
+    padded = np.zeros(CAN_MAX_DLC, dtype=np.uint8)
+    padded[: len(data)] = np.frombuffer(bytes(data), dtype=np.uint8)
+    return make(
+        CAN_FRAME,
+        header=header(t_s, frame_id),
+        id=int(arbitration_id),
+        is_rtr=bool(is_rtr),
+        is_extended=bool(is_extended),
+        is_error=bool(is_error),
+        dlc=len(data),
+        data=padded,
+    )
+
+
+def boolean(value: bool):
+    return make(BOOL, data=bool(value))
+
+
 def make(msgtype: str, **fields: Any):
     """Build any registered message; ``header`` may be given as a float stamp."""
     cls = msg_class(msgtype)
@@ -715,7 +753,19 @@ def _validate_sim_state(msg: Any) -> None:
         raise MessageError(SIM_STATE, "look_keys/look_sizes/look_values disagree")
 
 
+def _validate_can_frame(msg: Any) -> None:
+    if msg.dlc > CAN_MAX_DLC:
+        raise MessageError(CAN_FRAME, f"dlc {msg.dlc} > {CAN_MAX_DLC}")
+    if len(msg.data) != CAN_MAX_DLC:
+        raise MessageError(CAN_FRAME, f"data has {len(msg.data)} bytes, the array holds {CAN_MAX_DLC}")
+    limit = CAN_EXT_ID_MAX if msg.is_extended else CAN_STD_ID_MAX
+    if msg.id > limit:
+        kind = "29-bit" if msg.is_extended else "11-bit"
+        raise MessageError(CAN_FRAME, f"id 0x{msg.id:X} is not a {kind} CAN id")
+
+
 _VALIDATORS = {
+    CAN_FRAME: _validate_can_frame,
     IMAGE: _validate_image,
     POINTCLOUD2: _validate_pointcloud,
     CAMERA_INFO: _validate_camera_info,

@@ -53,6 +53,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if err_text:
         print(f"error: {err_text}", file=sys.stderr)
         return 2
+    if args.base == "can":
+        from cosim.virtual_base import unsupported_faults
+
+        bad = unsupported_faults(sc.faults)
+        if bad:
+            print(f"error: {sc.source or sc.name}: --base can: {'; '.join(bad)}", file=sys.stderr)
+            return 2
     if args.live is not None:
         if args.in_process:
             print(
@@ -80,10 +87,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             echo_logs=args.verbose,
             live_port=args.live,
             progress=progress,
+            base=args.base,
         )
     d = report.to_dict()
     print(
-        f"{sc.name}: {'PASS' if d['passed'] else 'FAIL'}  success {d['success_rate']:.0%} "
+        f"{sc.name} [base {args.base}]: {'PASS' if d['passed'] else 'FAIL'}  success {d['success_rate']:.0%} "
         f"({sum(e['success'] for e in d['episodes'])}/{len(d['episodes'])})  wall {d['wall_time_s']:.1f} s  "
         f"RTF {d['realtime_factor'] or 0:.2f}  -> {out}/report.md"
     )
@@ -307,6 +315,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="camera images in the MCAP: compressed (colour JPEG, depth lossless PNG, as ROS image_transport;"
         " the default) or raw sensor_msgs/Image; overrides the scenario's record.images",
+    )
+    r.add_argument(
+        "--base",
+        choices=["direct", "can"],
+        default="direct",
+        help="direct: the world obeys cmd_vel and publishes odom (default); can: the world answers as a "
+        "SCOUT Mini on CAN (protocol v2 frames carried as can_msgs/Frame) and the robot's base node "
+        "(ScoutBaseNode) runs between it and the controller",
     )
     r.add_argument(
         "--live",

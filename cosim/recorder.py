@@ -54,6 +54,11 @@ ROBOT_TOPICS = {
     "dock/policy_event": msgs.STRING,
     "oracle/dock_pose": msgs.POSE_STAMPED,
     "battery_state": msgs.BATTERY_STATE,
+    "base/state": msgs.STRING,
+    "estop": msgs.BOOL,
+    # The CAN base's raw frames (cosim run --base can; ros2_socketcan's topic names).
+    "can0/to_can_bus": msgs.CAN_FRAME,
+    "can0/from_can_bus": msgs.CAN_FRAME,
 }
 SIM_TOPICS = {
     "sim/clock": msgs.CLOCK,

@@ -570,7 +570,8 @@ def render_markdown(
     lines = [
         f"# Scenario `{report.scenario}`: {'PASSED' if passed else 'FAILED'}",
         "",
-        f"- policy `{report.policy}`, mode `{report.mode}`, seed {report.seed}, {len(eps)} episode(s)",
+        f"- policy `{report.policy}`, mode `{report.mode}`, base `{report.extra.get('base', 'direct')}`, "
+        f"seed {report.seed}, {len(eps)} episode(s)",
         f"- success rate **{report.success_rate:.3f}** (required {c['success_rate_min']:g});"
         f" thresholds {c['final_position_error_m']:g} m, {c['final_heading_error_deg']:g} deg,"
         f" timeout {c['timeout_s']:g} s",

@@ -22,7 +22,7 @@ from bridge import messages as msgs
 from cosim.launcher import Launcher, NodeFailure, NodeSpec
 from cosim.progress import EpisodeProgress
 from cosim.report import CameraView, EpisodeResult, EpisodeTrace, RunReport, write_report
-from cosim.runner import PARTICIPANTS, GraphSpec, run_in_process
+from cosim.runner import CAN_CHANNEL, GraphSpec, participants, run_in_process
 from cosim.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -74,16 +74,31 @@ def launch_specs(
                 "--scenario",
                 str(graph.scenario_path),
                 "--participants",
-                ",".join(PARTICIPANTS),
+                ",".join(participants(graph.base)),
                 "--results",
                 str(out_dir / "episodes.jsonl"),
                 "--episodes",
                 str(sc.episodes),
                 "--seed",
                 str(sc.seed),
+                "--base",
+                graph.base,
+                "--can-channel",
+                CAN_CHANNEL,
             ],
         ),
     ]
+    if graph.base == "can":
+        # The robot's own base node, on frames carried to the world's virtual SCOUT.
+        specs.insert(
+            -1,
+            NodeSpec(
+                name="base",
+                node="bridge.hardware.scout_can:ScoutBaseNode",
+                params=params["base"],
+                restart=restart.get("base", "never"),
+            ),
+        )
     if record or live_port is not None:
         args = [
             "--out",
@@ -319,13 +334,15 @@ def run_scenario(
     echo_logs: bool = False,
     live_port: int | None = None,
     progress: EpisodeProgress | None = None,
+    base: str = "direct",
 ) -> RunReport:
     """Run ``sc`` and write its run folder; ``live_port``: serve the run to Foxglove meanwhile;
-    ``progress``: counts each episode as it finishes (a terminal's progress bar)."""
+    ``progress``: counts each episode as it finishes (a terminal's progress bar); ``base``:
+    ``direct`` (the world obeys cmd_vel) or ``can`` (the robot's base node on a virtual SCOUT)."""
     if in_process and live_port is not None:
         raise ValueError("run_scenario: the live view needs the multi-process run (the recorder serves it)")
     policy = policy or sc.policy
-    graph = GraphSpec(sc, policy, str(Path(sc.source).resolve()) if sc.source else None)
+    graph = GraphSpec(sc, policy, str(Path(sc.source).resolve()) if sc.source else None, base=base)
     t0 = time.perf_counter()
     failures: list[NodeFailure] = []
     if in_process:
@@ -333,7 +350,8 @@ def run_scenario(
         results_path = out_dir / "episodes.jsonl"
         results_path.unlink(missing_ok=True)
         on_tick = None if progress is None else (lambda _master, world: progress.update_from(world.results))
-        results, kills = run_in_process(sc, policy, results_path=results_path, on_tick=on_tick), []
+        results = run_in_process(sc, policy, results_path=results_path, on_tick=on_tick, base=base)
+        kills = []
     else:
         results, failures, kills = run_processes(
             graph, out_dir, record, echo_logs, live_port=live_port, progress=progress
@@ -371,6 +389,7 @@ def run_scenario(
             "node_failures": [vars(f) for f in failures],
             "episodes_missing": missing,
             "in_process": in_process,
+            "base": base,
         },
     )
     write_report(out_dir, report, traces, sc.pass_)

@@ -26,6 +26,28 @@ from cosim.world_process import TICK_DT_S, EpisodeSpec, WorldNode
 log = logging.getLogger(__name__)
 
 PARTICIPANTS = ("camera", "lidar", "policy", "controller")
+CAN_CHANNEL = "can0"  # carrier channel of the CAN base's frames (topics scout/can0/{to,from}_can_bus)
+
+
+def participants(base: str = "direct") -> tuple[str, ...]:
+    """The lockstep participants of a run: with the CAN base the robot's base node is one more."""
+    return (*PARTICIPANTS, "base") if base == "can" else PARTICIPANTS
+
+
+def sim_base_params(channel: str = CAN_CHANNEL) -> dict[str, Any]:
+    """ScoutBaseNode parameters for the CAN base in simulation: the robot launch file's, on the carrier.
+
+    Limits, timeouts and hold times are the robot's own (one source: launch_robot.yaml); only the
+    bus differs: frames travel as can_msgs/Frame to the world's virtual SCOUT.
+    """
+    from cosim.launcher import load_launch
+    from robots.scout_mini import LAUNCH_PATH
+
+    base = next((s for s in load_launch(LAUNCH_PATH) if s.name == "base"), None)
+    if base is None:
+        raise ValueError(f"{LAUNCH_PATH}: no node named 'base'")
+    params = {k: v for k, v in base.params.items() if k not in ("interface", "channel", "bitrate")}
+    return {**params, "interface": "can_msgs", "channel": channel}
 
 
 # The robot side aims this far past first plate contact: the charging contacts are spring-loaded
@@ -71,6 +93,7 @@ class GraphSpec:
     scenario_path: str | None = None
     camera: dict[str, Any] = field(default_factory=dict)
     with_camera: bool = True
+    base: str = "direct"
 
     def node_params(self) -> dict[str, dict[str, Any]]:
         off = contact_offset_m(self.scenario)
@@ -82,7 +105,7 @@ class GraphSpec:
             "depth_rate_hz": cam.rate_hz,
             **self.camera,
         }
-        return {
+        params = {
             "camera": {"scenario": self.scenario_path, "d455": d455},
             "lidar": {
                 "scenario": self.scenario_path,
@@ -96,6 +119,9 @@ class GraphSpec:
             },
             "controller": {"contact_offset_m": off},
         }
+        if self.base == "can":
+            params["base"] = sim_base_params()
+        return params
 
 
 def run_in_process(
@@ -109,6 +135,7 @@ def run_in_process(
     results_path: Path | None = None,
     with_lidar: bool = True,
     controller_factory: Callable[..., Node] | None = None,
+    base: str = "direct",
 ) -> list[dict[str, Any]]:
     """Run episodes of ``scenario`` with every node in this process on the in-memory bus.
 
@@ -117,16 +144,23 @@ def run_in_process(
     ``controller_factory(world_node, **controller_params)`` replaces the robot's controller node
     (the dataset's privileged expert: :class:`cosim.privileged.PrivilegedControllerNode`);
     ``with_lidar=False`` leaves the LiDAR node out (for a controller that does not read it).
+    ``base="can"``: the world answers on CAN and the robot's base node runs beside it
+    (:mod:`cosim.virtual_base`).
     """
     from cosim.sensor_nodes import CameraNode, LidarNode
     from policies.nodes import ControllerNode, PolicyNode
 
     policy = policy or scenario.policy
-    graph = GraphSpec(scenario, policy, None, camera or {}, with_camera)
+    graph = GraphSpec(scenario, policy, None, camera or {}, with_camera, base=base)
     params = graph.node_params()
     # In-process nodes get fault objects straight from the scenario (no file to reload).
     idx = episodes if episodes is not None else list(range(scenario.episodes))
-    world = WorldNode([EpisodeSpec.from_scenario(scenario, i) for i in idx], faults=scenario.faults)
+    world = WorldNode(
+        [EpisodeSpec.from_scenario(scenario, i) for i in idx],
+        faults=scenario.faults,
+        base=base,
+        can_channel=CAN_CHANNEL,
+    )
     bus = bus or LocalBus()
     seed = scenario.seed
     ns = scenario.robot.namespace
@@ -144,6 +178,10 @@ def run_in_process(
         parts.append(ControllerNode(**params["controller"]))
     else:
         parts.append(controller_factory(world, **params["controller"]))
+    if base == "can":
+        from bridge.hardware.scout_can import ScoutBaseNode
+
+        parts.append(ScoutBaseNode(**params["base"]))
     master_rt = NodeRuntime(world, bus.transport(), namespace=ns, seed=seed)
     part_rts = [NodeRuntime(n, bus.transport(), namespace=ns, seed=seed) for n in parts]
     master = LockstepMaster(master_rt, LocalBarrier(part_rts), TICK_DT_S)

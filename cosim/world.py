@@ -218,6 +218,7 @@ class World:
         self._watchdog_tripped = False
         self._odom = [0.0, 0.0, 0.0]
         self._odom_vw = (0.0, 0.0)
+        self._wheel_travel = [0.0, 0.0]
         self._enc_prev = self._encoders()
         self._touching: dict[int, bool] = {}
         self._collisions: list[Collision] = []
@@ -323,6 +324,11 @@ class World:
         dr = rr * ((enc[1] - prev[1]) + (enc[3] - prev[3])) / 2
         ds = (dl + dr) / 2
         dth = (dr - dl) / self._odom_track + e.yaw_rate_bias * self._dt
+        # What a wheel odometer reports (the CAN base's 0x311): the same encoder travel, with the
+        # yaw-rate bias as the wheel difference that gives it, so both odometries agree.
+        bias = e.yaw_rate_bias * self._dt * self._odom_track / 2
+        self._wheel_travel[0] += dl - bias
+        self._wheel_travel[1] += dr + bias
         o = self._odom
         mid = o[2] + dth / 2
         o[0] += ds * math.cos(mid)
@@ -330,6 +336,10 @@ class World:
         o[2] = _wrap(o[2] + dth)
         self._acc_ds += ds
         self._acc_dth += dth
+
+    def wheel_travel(self) -> tuple[float, float]:
+        """Left and right wheel travel (m) since reset, from the quantized encoders (with odometry errors)."""
+        return (self._wheel_travel[0], self._wheel_travel[1])
 
     def odometry(self) -> Odometry:
         """Wheel-encoder odometry (never ground truth); the twist is averaged over the last ``step``."""

@@ -181,7 +181,26 @@ class WorldNode(Node):
         episodes: list[EpisodeSpec] | list[dict] | None = None,
         tick_dt_s: float = TICK_DT_S,
         faults: tuple = (),
+        base: str = "direct",
+        can_channel: str = "can0",
     ):
+        from cosim.virtual_base import BASES
+
+        if base not in BASES:
+            raise ValueError(f"WorldNode: base must be one of {', '.join(BASES)}, got {base!r}")
+        self.base = base
+        self.virtual_base = None
+        if base == "can":
+            from bridge.hardware.can_carrier import carrier_ports
+            from cosim.virtual_base import VirtualScoutBase
+
+            # The world is the device end of the bus: frames in on to_can_bus, feedback out on
+            # from_can_bus; the robot's base node publishes odom and reads cmd_vel instead.
+            self.virtual_base = VirtualScoutBase(tick_dt_s)
+            tx, rx = carrier_ports(can_channel, end="device")
+            self.can_tx, self.can_rx = tx.name, rx.name
+            self.inputs = [rx, *(i for i in type(self).inputs if i.name != "cmd_vel")]  # type: ignore[misc]
+            self.outputs = [*(o for o in type(self).outputs if o.name != "odom"), tx]  # type: ignore[misc]
         self.queue = [e if isinstance(e, EpisodeSpec) else EpisodeSpec(**e) for e in (episodes or [])]
         self.fault_list = tuple(faults)
         self.tick_dt_s = tick_dt_s
@@ -218,6 +237,8 @@ class WorldNode(Node):
         self.episode = spec
         self._reset_episode_state()
         self.world = build_world(spec.scene, spec.seed, spec.randomize)
+        if self.virtual_base is not None:
+            self.virtual_base.attach(self.world)
         rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 0xD0C]))
         self.start_pose = self.world.sample_start(spec.start, rng)
         self.world.reset(self.start_pose)
@@ -339,8 +360,11 @@ class WorldNode(Node):
             self.begin(io, self.queue.pop(0))
         w = self.world
         t_ep = io.now - self.t0
-        for cmd in io.take("cmd_vel"):
-            w.set_cmd(cmd.linear.x, cmd.angular.z)
+        if self.virtual_base is None:
+            for cmd in io.take("cmd_vel"):
+                w.set_cmd(cmd.linear.x, cmd.angular.z)
+        else:
+            self._step_can(io)
         for st in io.take("dock/status"):
             self.last_status = st
             if st.phase in ("docked", "failed") and self.end_at is None and self.started:
@@ -391,23 +415,39 @@ class WorldNode(Node):
         if self.end_at is not None and io.now >= self.end_at - 1e-9:
             self._finish(io)
 
+    def _step_can(self, io: NodeIO) -> None:
+        """CAN base, before physics: the host's frames take effect now, then the feedback of now.
+
+        Both describe the tick boundary ``io.now``: the commands the base node sent while handling
+        the previous tick, and the state the next physics step starts from (module docstring of
+        :mod:`cosim.virtual_base`).
+        """
+        from bridge.hardware.can_carrier import frame_to_msg, msg_to_frame
+
+        vb = self.virtual_base
+        for msg in io.take(self.can_rx):
+            vb.receive(msg_to_frame(msg), io.now)
+        for frame in vb.feedback(io.now):
+            io.publish(self.can_tx, frame_to_msg(frame, io.now))
+
     def _publish_state(self, io: NodeIO, t_ep: float) -> None:
         w = self.world
         now = io.now + self.tick_dt_s  # state after this tick's physics
         odom = self.faults.odometry() if self.faults is not None else w.odometry()
-        io.publish(
-            "odom",
-            msgs.odometry(
-                now,
-                odom.x,
-                odom.y,
-                odom.yaw,
-                odom.v,
-                odom.w,
-                pose_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 5e-3),
-                twist_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 4e-3),
-            ),
-        )
+        if self.virtual_base is None:  # with the CAN base, the robot's base node publishes odom
+            io.publish(
+                "odom",
+                msgs.odometry(
+                    now,
+                    odom.x,
+                    odom.y,
+                    odom.yaw,
+                    odom.v,
+                    odom.w,
+                    pose_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 5e-3),
+                    twist_cov_diag=(1e-3, 1e-3, 1e6, 1e6, 1e6, 4e-3),
+                ),
+            )
         if self.publish_sim_state:
             self._publish_sim_state(io, now)
         gt = w.ground_truth()
@@ -531,6 +571,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--prefix", default="")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--log-level", default="INFO")
+    parser.add_argument(
+        "--base",
+        choices=["direct", "can"],
+        default="direct",
+        help="direct: the world obeys cmd_vel and publishes odom; can: it answers on CAN frames as a "
+        "SCOUT Mini (the robot's base node runs beside it)",
+    )
+    parser.add_argument("--can-channel", default="can0", help="carrier channel of the CAN base's frames")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
@@ -539,7 +587,11 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", err)
         return 2
     specs = [EpisodeSpec.from_scenario(scenario, i) for i in range(args.first_episode, scenario.episodes)]
-    node = WorldNode(specs, faults=scenario.faults)
+    try:
+        node = WorldNode(specs, faults=scenario.faults, base=args.base, can_channel=args.can_channel)
+    except ValueError as err:
+        log.error("%s", err)
+        return 2
     participants = [p for p in args.participants.split(",") if p]
     try:
         with master_process(

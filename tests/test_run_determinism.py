@@ -140,3 +140,39 @@ def test_a_different_seed_gives_a_different_start(tmp_path):
 
 def test_scenario_text_is_valid():
     assert parse_scenario(SCENARIO, "determinism").episodes == 1
+
+
+CAN_COMPARED = (
+    "scout/odom",
+    "scout/cmd_vel",
+    "scout/base/state",
+    "scout/can0/to_can_bus",
+    "scout/can0/from_can_bus",
+    "sim/ground_truth",
+)
+
+
+def test_can_base_run_as_processes_equals_the_in_process_run(tmp_path):
+    """``--base can``: the robot's base node and the world's virtual SCOUT, frames on the carrier.
+
+    Across processes the frames cross Zenoh; in-process the in-memory bus. Both must give the same
+    episode and the same frames, byte for byte: CAN timing is a function of the tick count.
+    """
+    sc = _scenario(tmp_path).with_overrides(record_images="compressed")
+    a = run_scenario(sc, policy=None, out_dir=tmp_path / "can", base="can").to_dict()
+    assert a["base"] == "can" and a["episodes"][0]["sim_time_s"] > 1.0
+    recorded: dict[str, list[bytes]] = defaultdict(list)
+    for rec in read_mcap(tmp_path / "can" / "mcap" / "episode_000.mcap"):
+        if rec.topic.lstrip("/") in CAN_COMPARED:
+            recorded[rec.topic.lstrip("/")].append(bytes(rec.data))
+    bus = LocalBus()
+    local: dict[str, list[bytes]] = defaultdict(list)
+    bus.tap.append(lambda key, payload, tag: local[key].append(payload) if key in CAN_COMPARED else None)
+    res = run_in_process(sc, bus=bus, base="can")
+    assert res[0]["final_position_error_m"] == a["episodes"][0]["final_position_error_m"]
+    assert res[0]["success"] == a["episodes"][0]["success"]
+    for topic in CAN_COMPARED:
+        rec, mem = recorded[topic], local[topic]
+        assert len(rec) >= 0.9 * len(mem) > 0, topic
+        start = mem.index(rec[0])
+        assert mem[start : start + len(rec)] == rec, f"{topic}: in-process log differs from the recording"

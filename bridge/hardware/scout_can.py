@@ -28,6 +28,8 @@ from typing import Any, ClassVar
 import can
 
 from bridge import messages as msgs
+from bridge.hardware.can_carrier import INTERFACE as CARRIER_INTERFACE
+from bridge.hardware.can_carrier import TopicCanBus, carrier_ports
 from bridge.node import Input, Node, NodeIO, Output
 
 log = logging.getLogger(__name__)
@@ -296,12 +298,18 @@ def odometer_delta(new: int, old: int) -> int:
     return (new - old + 2**31) % 2**32 - 2**31
 
 
-def open_bus(interface: str, channel: str, bitrate: int | None) -> can.BusABC:
-    """A python-can bus; ``virtual`` for tests and bench checks, ``socketcan`` on the robot.
+def open_bus(interface: str, channel: str, bitrate: int | None, io: NodeIO | None = None) -> can.BusABC:
+    """A python-can bus; ``virtual`` for tests and bench checks, ``socketcan`` on the robot,
+    ``can_msgs`` for frames carried on the node's topics (:mod:`bridge.hardware.can_carrier`;
+    needs the node's ``io``).
 
     The error names the interface and channel, because the usual cause on the robot is a
     CAN link that was not brought up (``ip link set can0 up type can bitrate 500000``).
     """
+    if interface == CARRIER_INTERFACE:
+        if io is None:
+            raise RuntimeError(f"CAN interface {CARRIER_INTERFACE!r} is carried by a node and needs its io")
+        return TopicCanBus(channel, io, end="host")
     kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
     if bitrate and interface not in ("virtual", "socketcan"):
         kwargs["bitrate"] = int(bitrate)  # socketcan takes the bitrate from `ip link`
@@ -402,6 +410,11 @@ class ScoutBaseNode(Node):
             raise ValueError(f"ScoutBaseNode: odom_track_m={odom_track_m!r} must be positive")
         # Twist has no header: its time is when the runtime revealed it, i.e. our own clock.
         self.inputs = [Input("cmd_vel", msgs.TWIST, staleness_s=self.cmd_timeout_s, queue_size=4)]  # type: ignore[misc]
+        if self.interface == CARRIER_INTERFACE:
+            # The CAN frames themselves travel as can_msgs/Frame topics of this node.
+            tx, rx = carrier_ports(self.channel, end="host")
+            self.outputs = [*type(self).outputs, tx]  # type: ignore[misc]
+            self.inputs.append(rx)
         self.bus: can.BusABC | None = None
         self._reset_state()
 
@@ -461,7 +474,7 @@ class ScoutBaseNode(Node):
 
     def start(self, io: NodeIO) -> None:
         self._reset_state()
-        self.bus = open_bus(self.interface, self.channel, self.bitrate)
+        self.bus = open_bus(self.interface, self.channel, self.bitrate, io=io)
         io.log.info(
             "SCOUT base on %s:%s, limits %.2f m/s %.2f rad/s, odom track %.4f m",
             self.interface,

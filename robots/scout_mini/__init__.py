@@ -18,6 +18,7 @@ import yaml
 
 PARAMS_PATH = Path(__file__).with_name("params.yaml")
 HARDWARE_PATH = Path(__file__).with_name("hardware.yaml")
+LAUNCH_PATH = Path(__file__).with_name("launch_robot.yaml")
 
 
 @dataclass(frozen=True)
@@ -166,4 +167,5 @@ __all__ = [
     "load_hardware",
     "PARAMS_PATH",
     "HARDWARE_PATH",
+    "LAUNCH_PATH",
 ]
