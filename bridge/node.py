@@ -34,6 +34,13 @@ from bridge.transport import NO_TAG, QOS, Transport, resolve_key
 
 log = logging.getLogger(__name__)
 
+#: Realtime: a message stamped further than this ahead of the receiver's clock is rejected (counted
+#: as ``stamp from the future``). Such a stamp is a clock that is not synchronised (an unsynchronised
+#: LiDAR, a host whose chrony lost track); trusted, it would keep a stale message "fresh" for as long
+#: as the offset lasts, or reorder an EKF's inputs. Lockstep is exempt: sim time is exact there and
+#: the world stamps the state after its physics step, one tick ahead.
+FUTURE_TOLERANCE_S = 0.25
+
 
 @dataclass(frozen=True)
 class Input:
@@ -121,8 +128,20 @@ class NodeRuntime:
         lockstep: bool = True,
         link_faults: Iterable[LinkFault] = (),
         wait_timeout_s: float = 10.0,
+        future_tolerance_s: float = FUTURE_TOLERANCE_S,
+        remap: dict[str, str] | None = None,
     ):
         self.node = node
+        # ROS-style remapping of this node's topic names (``cmd_vel`` -> ``/cmd_vel`` for a driver
+        # that listens on the absolute name); the node itself keeps using its own names.
+        self.remap = dict(remap or {})
+        declared = {i.name for i in node.inputs} | {o.name for o in node.outputs}
+        unknown = sorted(set(self.remap) - declared)
+        if unknown:
+            raise ValueError(
+                f"node {node.name!r}: remap of unknown topics {unknown}; its topics: {sorted(declared)}"
+            )
+        self.future_tolerance_s = float(future_tolerance_s)
         self.transport = transport
         self.namespace = namespace
         self.lockstep = lockstep
@@ -160,7 +179,7 @@ class NodeRuntime:
         self._ticks_handled = 0
 
     def key(self, name: str) -> str:
-        return resolve_key(name, self.namespace, self.transport.prefix)
+        return resolve_key(self.remap.get(name, name), self.namespace, self.transport.prefix)
 
     # --- receive side (transport threads) ---
 
@@ -191,12 +210,18 @@ class NodeRuntime:
                 self._pending[name].append((tag, msg))
             self._cond.notify_all()
 
-    def _count_rejection(self, key: str, st: KeyStats, reason: str, exc_info: bool = False) -> None:
+    def _count_rejection(
+        self, key: str, st: KeyStats, reason: str, exc_info: bool = False, detail: str = ""
+    ) -> None:
         st.rejected[reason] += 1
         if (key, reason) not in self._logged_reasons:
             self._logged_reasons.add((key, reason))
             self.log.warning(
-                "rejected message on %s: %s (further ones counted silently)", key, reason, exc_info=exc_info
+                "rejected message on %s: %s%s (further ones counted silently)",
+                key,
+                reason,
+                f" ({detail})" if detail else "",
+                exc_info=exc_info,
             )
 
     # --- what the node sees ---
@@ -210,6 +235,15 @@ class NodeRuntime:
                 for tag, msg in items:
                     if max_tag is None or tag <= max_tag:
                         t = message_time(msg)
+                        if max_tag is None and t is not None and t > self.io.now + self.future_tolerance_s:
+                            key = self.input_keys[name]
+                            self._count_rejection(
+                                key,
+                                self.stats[key],
+                                "stamp from the future",
+                                detail=f"{t - self.io.now:.3f} s ahead of this clock",
+                            )
+                            continue
                         self._visible[name].append(msg)
                         self._latest[name] = (msg, self.io.now if t is None else t)
                     else:

@@ -185,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
     parser.add_argument("--link-faults", default="[]", help="JSON list of link faults this process applies")
+    parser.add_argument(
+        "--remap", default="{}", help='JSON object of topic remappings, e.g. {"cmd_vel": "/cmd_vel"}'
+    )
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
@@ -194,20 +197,29 @@ def main(argv: list[str] | None = None) -> int:
         params = json.loads(args.params)
         node = cls(**params)
         faults = [LinkFault(**f) for f in json.loads(args.link_faults)]
+        remap = json.loads(args.remap)
+        if not isinstance(remap, dict) or not all(isinstance(v, str) for v in remap.values()):
+            raise ValueError(f"--remap must be a JSON object of topic names, got {args.remap!r}")
     except (ValueError, TypeError, ImportError, json.JSONDecodeError) as err:
         log.error("cannot start node %s: %s", args.node, err)
         return 2
     stop = StopFlag()
     stop.install_signal_handlers()
     transport = ZenohTransport.open(args.connect, prefix=args.prefix)
-    runtime = NodeRuntime(
-        node,
-        transport,
-        namespace=args.namespace,
-        seed=args.seed,
-        lockstep=args.mode == "lockstep",
-        link_faults=faults,
-    )
+    try:
+        runtime = NodeRuntime(
+            node,
+            transport,
+            namespace=args.namespace,
+            seed=args.seed,
+            lockstep=args.mode == "lockstep",
+            link_faults=faults,
+            remap=remap,
+        )
+    except ValueError as err:
+        log.error("cannot start node %s: %s", args.node, err)
+        transport.close()
+        return 2
     presence: list[ProcessPresence] = []
     try:
         run_participant(

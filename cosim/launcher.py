@@ -19,6 +19,7 @@ Launch description (YAML or dict)::
         params: {max_speed: 0.8}
         restart: on_failure         # never (default) | on_failure | always
         max_restarts: 2
+        remap: {cmd_vel: /cmd_vel}  # the node's topic -> the name used on the wire (ROS remapping)
 """
 
 from __future__ import annotations
@@ -65,10 +66,17 @@ class NodeSpec:
     restart: str = "never"
     max_restarts: int = 3
     link_faults: list[dict[str, Any]] = field(default_factory=list)
+    remap: dict[str, str] = field(default_factory=dict)  # topic name -> name it uses instead
 
     def __post_init__(self) -> None:
         if (self.node is None) == (self.module is None):
             raise LaunchError(f"node {self.name!r}: give exactly one of 'node' (module:Class) or 'module'")
+        if not isinstance(self.remap, dict) or not all(
+            isinstance(k, str) and isinstance(v, str) and v for k, v in self.remap.items()
+        ):
+            raise LaunchError(
+                f"node {self.name!r}: remap must map topic names to topic names, got {self.remap!r}"
+            )
         if self.restart not in ("never", "on_failure", "always"):
             raise LaunchError(
                 f"node {self.name!r}: restart must be never|on_failure|always, got {self.restart!r}"
@@ -232,6 +240,8 @@ class Launcher:
                 self.mode,
                 "--link-faults",
                 json.dumps(spec.link_faults),
+                "--remap",
+                json.dumps(spec.remap),
                 *common,
                 *spec.args,
             ]

@@ -64,7 +64,18 @@ def contact_offset_m(scenario: Scenario) -> float:
 
 
 def camera_extrinsic() -> list[list[float]]:
-    """T_base_camera of the simulated mount, for the policy node's parameters (a fresh copy)."""
+    """T_base_camera for the policy node: the robot description's (params.yaml), as on the robot.
+
+    The simulated camera is mounted from the same entries; :func:`simulated_camera_extrinsic`
+    reads the mount back from the compiled model, and a test holds the two equal.
+    """
+    from robots.scout_mini import T_base_camera
+
+    return [[round(v, 9) + 0.0 for v in row] for row in T_base_camera()]  # + 0.0: no -0.0
+
+
+def simulated_camera_extrinsic() -> list[list[float]]:
+    """T_base_camera of the simulated mount, read from MuJoCo's kinematics (a fresh copy)."""
     return [list(row) for row in _camera_extrinsic()]
 
 

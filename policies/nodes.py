@@ -30,13 +30,14 @@ CAMERA_TOPICS = {
     "depth": "camera/aligned_depth_to_color/image_raw",
 }
 DEFAULT_CONTACT_OFFSET_M = 0.326  # base_link -> dock mouth when docked (robot + dock geometry)
-# D455 optical frame -> base_link of the SCOUT Mini mount, used when no extrinsic is given.
-DEFAULT_T_BASE_CAMERA = [
-    [0.0, 0.0, 1.0, 0.31],
-    [-1.0, 0.0, 0.0, 0.0],
-    [0.0, -1.0, 0.0, 0.22],
-    [0.0, 0.0, 0.0, 1.0],
-]
+
+
+def default_T_base_camera() -> list[list[float]]:
+    """D455 optical frame -> base_link when no extrinsic is given: the robot description's
+    (robots/scout_mini/params.yaml), the same numbers the simulated camera is mounted with."""
+    from robots.scout_mini import T_base_camera
+
+    return T_base_camera()
 
 
 def _pose_at(history: deque, t: float) -> tuple[float, float, float] | None:
@@ -64,16 +65,23 @@ class PolicyNode(Node):
         T_base_camera: list[list[float]] | None = None,
         policy_args: dict[str, Any] | None = None,
         replan_period_s: float = 1.0,
+        heartbeat_period_s: float | None = None,
     ):
         from policies.registry import get_policy_config, list_policies
 
         self.replan_period_s = float(replan_period_s)
+        if heartbeat_period_s is not None and not float(heartbeat_period_s) > 0:
+            raise ValueError(f"PolicyNode: heartbeat_period_s={heartbeat_period_s!r} must be positive")
+        # While a docking request runs, say "alive" on dock/policy_event at least this often, so the
+        # controller can stop when the policy dies or hangs (ControllerNode(policy_timeout_s=...)).
+        self.heartbeat_period_s = None if heartbeat_period_s is None else float(heartbeat_period_s)
+        self._last_event_t = -math.inf
         self._last_replan = -math.inf
         if policy not in list_policies():
             raise ValueError(f"unknown policy {policy!r}; registered: {list_policies()}")
         self.policy = policy
         self.contact_offset_m = float(contact_offset_m)
-        self.T_base_camera = np.asarray(T_base_camera or DEFAULT_T_BASE_CAMERA, dtype=np.float64)
+        self.T_base_camera = np.asarray(T_base_camera or default_T_base_camera(), dtype=np.float64)
         args = dict(policy_args or {})
         self.inputs = [  # type: ignore[misc]
             Input("dock/start", msgs.DOCK_COMMAND, queue_size=4),
@@ -118,6 +126,14 @@ class PolicyNode(Node):
 
     def _event(self, io: NodeIO, **info: Any) -> None:
         io.publish("dock/policy_event", msgs.string(json.dumps(info)))
+        self._last_event_t = io.now
+
+    def _heartbeat(self, io: NodeIO) -> None:
+        if (
+            self.heartbeat_period_s is not None
+            and io.now - self._last_event_t >= self.heartbeat_period_s - 1e-9
+        ):
+            self._event(io, alive=True)
 
     def step(self, io: NodeIO) -> None:
         for od in io.take("odometry/filtered"):
@@ -139,6 +155,10 @@ class PolicyNode(Node):
         plan_request = int(status.plan_request) if status is not None else 1
         if status is not None and status.phase in ("docked", "failed", "idle"):
             return
+        self._plan_step(io, status, plan_request)
+        self._heartbeat(io)  # after the work: a step that hangs in it sends none
+
+    def _plan_step(self, io: NodeIO, status: Any, plan_request: int) -> None:
         wanted = (self.request_id, plan_request)
         if self.policy == "marker":
             self._step_marker(io, wanted)
@@ -359,9 +379,16 @@ class ControllerNode(Node):
         lidar_mount_xyz: list[float] | None = None,
         use_ekf: bool = True,
         docking: dict[str, Any] | None = None,
+        policy_timeout_s: float | None = None,
     ):
         from policies.control.docking import DockingParams
 
+        if policy_timeout_s is not None and not float(policy_timeout_s) > 0:
+            raise ValueError(f"ControllerNode: policy_timeout_s={policy_timeout_s!r} must be positive")
+        # None: the policy's liveness is not watched (simulation, where a killed policy is a fault
+        # under test); on the robot the launch file sets it with the policy's heartbeat_period_s.
+        self.policy_timeout_s = None if policy_timeout_s is None else float(policy_timeout_s)
+        self._policy_heard_t = -math.inf
         self.contact_offset_m = float(contact_offset_m)
         self.lidar_mount = np.asarray(lidar_mount_xyz or _default_lidar_mount(), dtype=np.float64)
         self.use_ekf = use_ekf
@@ -434,6 +461,7 @@ class ControllerNode(Node):
                 self._new_episode()
                 self.request_id = int(cmd.request_id)
                 start = True
+                self._policy_heard_t = io.now  # the policy's clock starts with the request
             elif cmd.command == "cancel":
                 cancel = True
         pose, velocity = self._estimate(io)
@@ -442,6 +470,7 @@ class ControllerNode(Node):
         obstacles = self._obstacles(io)
         plan = None
         for p in io.take("dock/plan"):
+            self._policy_heard_t = io.now
             xy, yaw = msgs.path_to_arrays(p)
             origin = _pose_at(self.history, msgs.stamp_s(p.header)) or pose
             if origin is not None:
@@ -449,9 +478,12 @@ class ControllerNode(Node):
                 plan = Plan(xy=xy, yaw=yaw, origin_odom=origin, plan_id=self.plan_id)
         visible = None
         for ev in io.take("dock/policy_event"):
+            self._policy_heard_t = io.now
             with contextlib.suppress(ValueError, AttributeError):
-                seen = json.loads(ev.data).get("visible")
-                visible = None if seen is None else bool(seen)
+                event = json.loads(ev.data)
+                if "visible" in event:  # a heartbeat ({"alive": true}) says nothing about the dock
+                    seen = event["visible"]
+                    visible = None if seen is None else bool(seen)
         battery = io.latest("battery_state")
         contact = (
             None if battery is None else battery.power_supply_status == msgs.POWER_SUPPLY_STATUS_CHARGING
@@ -465,6 +497,9 @@ class ControllerNode(Node):
             cancel=cancel,
             dock_visible=visible,
             contact=contact,
+            policy_alive=None
+            if self.policy_timeout_s is None
+            else io.now - self._policy_heard_t <= self.policy_timeout_s + 1e-9,
         )
         (v, w), status = self.sm.update(io.now, inputs)
         io.publish("cmd_vel", msgs.twist(v, w))
@@ -513,10 +548,6 @@ class ControllerNode(Node):
 
 
 def _default_lidar_mount() -> list[float]:
-    try:
-        from robots.scout_mini import load_params
+    from robots.scout_mini import lidar_mount_xyz
 
-        p = load_params()
-        return [p.sensors_mid360_x_m, p.sensors_mid360_y_m, p.sensors_mid360_z_m]
-    except Exception:  # robot description not installed: the mount of the reference robot
-        return [0.0, 0.0, 0.35]
+    return lidar_mount_xyz()

@@ -72,3 +72,30 @@ def test_robot_rests_on_its_wheels_at_the_right_height():
     assert d.ncon == 4  # one contact per tyre, chassis clear of the floor
     assert abs(d.qpos[2]) < 0.003  # loaded tyre deflection compensated (params wheels.static_deflection_m)
     assert np.linalg.norm(d.qvel[:3]) < 2e-3  # settled (3 s)
+
+
+def test_one_robot_description_for_camera_and_lidar_extrinsics():
+    """params.yaml is the one source: sim mount, policy default and robot launch agree."""
+    from pathlib import Path
+
+    import yaml
+
+    from cosim.runner import camera_extrinsic, simulated_camera_extrinsic
+    from policies.nodes import ControllerNode, PolicyNode
+    from robots.scout_mini import LAUNCH_PATH, T_base_camera, lidar_mount_xyz
+
+    sim = np.asarray(simulated_camera_extrinsic())
+    assert np.array_equal(np.asarray(camera_extrinsic()), sim)  # what `cosim run` hands the policy
+    assert np.allclose(T_base_camera(), sim, atol=1e-9)
+    p = load_params()
+    assert sim[2, 3] == pytest.approx(p.sensors_d455_z_m) and sim[0, 3] == pytest.approx(p.sensors_d455_x_m)
+    assert np.allclose(PolicyNode(policy="marker").T_base_camera, sim, atol=1e-9)
+    assert ControllerNode().lidar_mount.tolist() == lidar_mount_xyz()
+    # A pitched mount moves the same way in both (a tilted camera is what a real bracket may have).
+    tilted = load_params(sensors_d455_pitch_rad=0.2)
+    T = np.asarray(T_base_camera(tilted))
+    assert T[2, 2] == pytest.approx(-np.sin(0.2)) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
+    # The robot launch description repeats no extrinsic (it once said z = 0.22 m beside the 0.30 m here).
+    launch = yaml.safe_load(Path(LAUNCH_PATH).read_text())
+    for node in launch["nodes"]:
+        assert not {"T_base_camera", "lidar_mount_xyz"} & set(node.get("params", {})), node["name"]

@@ -409,7 +409,11 @@ class ScoutBaseNode(Node):
         if not self.track_m > 0:
             raise ValueError(f"ScoutBaseNode: odom_track_m={odom_track_m!r} must be positive")
         # Twist has no header: its time is when the runtime revealed it, i.e. our own clock.
-        self.inputs = [Input("cmd_vel", msgs.TWIST, staleness_s=self.cmd_timeout_s, queue_size=4)]  # type: ignore[misc]
+        self.inputs = [  # type: ignore[misc]
+            Input("cmd_vel", msgs.TWIST, staleness_s=self.cmd_timeout_s, queue_size=4),
+            # Latched software e-stop: every message counts (a press between two steps is not lost).
+            Input("estop", msgs.BOOL, queue_size=64),
+        ]
         if self.interface == CARRIER_INTERFACE:
             # The CAN frames themselves travel as can_msgs/Frame topics of this node.
             tx, rx = carrier_ports(self.channel, end="host")
@@ -419,7 +423,8 @@ class ScoutBaseNode(Node):
         self._reset_state()
 
     def _reset_state(self) -> None:
-        self.mode = "silent"  # active | stopping | silent
+        self.mode = "silent"  # active | stopping | silent | estop
+        self.estop_latched = False
         self.stop_until = -math.inf
         self.last_sent: tuple[float, float] | None = None
         self.frames_sent = 0
@@ -604,6 +609,7 @@ class ScoutBaseNode(Node):
             "t": round(io.now, 3),
             "mode": self.mode,
             "reason": reason,
+            "estop": self.estop_latched,
             "frames_sent": self.frames_sent,
             "send_errors": self.send_errors,
             "decode_errors": self.decode_errors,
@@ -629,6 +635,24 @@ class ScoutBaseNode(Node):
             return "holding zero after e-stop/exception"
         return None
 
+    def _software_estop(self, io: NodeIO) -> None:
+        """``estop`` (std_msgs/Bool): ``true`` latches, only an explicit ``false`` releases.
+
+        Latched means a publisher that goes away does not release it. After a release the node
+        holds zero for ``estop_release_hold_s`` like after the base's own e-stop, so the robot does
+        not lurch into a command from before.
+        """
+        for msg in io.take("estop"):
+            if msg.data and not self.estop_latched:
+                self.estop_latched = True
+                io.log.error("software e-stop (estop) latched: sending zero until it is released")
+                self._publish_state(io, "software e-stop")
+            elif not msg.data and self.estop_latched:
+                self.estop_latched = False
+                self.unsafe_until = io.now + self.estop_release_hold_s
+                io.log.warning("software e-stop released; holding zero for %.1f s", self.estop_release_hold_s)
+                self.mode = "silent"
+
     def step(self, io: NodeIO) -> None:
         if self.bus is None:
             return
@@ -643,9 +667,15 @@ class ScoutBaseNode(Node):
                 io.now - self.last_feedback_t,
                 level=logging.ERROR,
             )
+        self._software_estop(io)
         cmd = io.latest("cmd_vel")
         reason = None
-        if cmd is not None:
+        if self.estop_latched:
+            # Zero on every step while latched (not silence): the base holds still whatever else
+            # is on the bus, and its watchdog never has to.
+            v, w, reason = 0.0, 0.0, "software e-stop"
+            self.mode = "estop"
+        elif cmd is not None:
             if self.mode != "active":
                 io.log.info("cmd_vel live: commanding the base")
             self.mode = "active"
@@ -663,6 +693,9 @@ class ScoutBaseNode(Node):
                     self.zero_hold_s,
                 )
                 self.mode, self.stop_until = "stopping", io.now + self.zero_hold_s
+                # Said at once, not at the next periodic state: a supervisor reports a lost
+                # controller from it (cosim robot dock).
+                self._publish_state(io, "cmd_vel stale")
             if self.mode == "stopping" and io.now + 1e-9 >= self.stop_until:
                 self.mode = "silent"
         if self.mode != "silent" and self._send(io, self.protocol.motion_command(v, w)):

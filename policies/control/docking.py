@@ -54,6 +54,7 @@ class Failure(str, Enum):
     NO_CONTACT = "no_contact"
     CANCELLED = "cancelled"
     STALE_INPUTS = "stale_inputs"
+    POLICY_LOST = "policy_lost"
 
 
 RETRYABLE = frozenset({Failure.TIMEOUT, Failure.COLLISION_RISK, Failure.LOST_DOCK, Failure.NO_CONTACT})
@@ -67,6 +68,7 @@ NAV2_ERROR_CODES: dict[Failure | None, int] = {
     Failure.TIMEOUT: 905,  # FAILED_TO_CONTROL
     Failure.NO_CONTACT: 906,  # FAILED_TO_CHARGE
     Failure.STALE_INPUTS: 999,  # UNKNOWN
+    Failure.POLICY_LOST: 904,  # FAILED_TO_DETECT_DOCK: the perception side is gone
     Failure.CANCELLED: 999,  # (Nav2 reports CANCELED as the goal status, not an error code)
 }
 """Nav2 ``nav2_msgs/action/DockRobot`` error codes for each failure."""
@@ -97,6 +99,10 @@ class DockingParams:
     contact_offset_m: float = 0.35
     dock_depth_m: float = 0.4
     dock_width_m: float = 0.6
+    # On hardware docking succeeds only on the charger's contact signal: with this set, reaching
+    # the docked pose with no contact report at all (no battery_state) fails as no_contact after
+    # contact_wait_s instead of being reported docked, so a blind approach is never "docked".
+    require_contact: bool = False
     dwa: DwaParams = field(default_factory=DwaParams)
 
 
@@ -123,6 +129,8 @@ class DockingInputs:
     dock_visible: bool | None = None
     contact: bool | None = None
     policy_failure: str | None = None
+    # False: the policy stopped talking (dead or hung) beyond the node's limit; None: not watched.
+    policy_alive: bool | None = None
 
 
 @dataclass
@@ -238,6 +246,12 @@ class DockingStateMachine:
             return 0.0, 0.0
         if self.phase not in ACTIVE:
             return 0.0, 0.0
+        if inp.policy_alive is False:
+            # Not retryable: backing off and asking a dead policy for a new plan cannot help, and
+            # driving on along the last plan would be an approach without perception.
+            self.failure = Failure.POLICY_LOST
+            self._enter(now, Phase.FAILED, "policy_lost: the policy went silent during docking")
+            return 0.0, 0.0
 
         # Staleness: stop at once, fail if it lasts.
         need_obstacles = self.phase in DRIVING
@@ -313,7 +327,7 @@ class DockingStateMachine:
         )
         self._mode = info.get("mode")
         if info["goal_reached"]:
-            if inp.contact is False:
+            if inp.contact is False or (inp.contact is None and p.require_contact):
                 self._goal_since = now if self._goal_since is None else self._goal_since
                 if now - self._goal_since > p.contact_wait_s:
                     self._fail(now, Failure.NO_CONTACT, "at the docked pose but no charging contact", pose)

@@ -154,6 +154,31 @@ def load_params(path: Path | str = PARAMS_PATH, **overrides: float) -> ScoutMini
     return ScoutMiniParams(**flat)
 
 
+def T_base_camera(params: ScoutMiniParams | None = None) -> list[list[float]]:
+    """D455 colour optical frame (x right, y down, z forward) -> base_link, 4 x 4, from params.yaml.
+
+    The one source of the camera extrinsic: the simulated camera is mounted from the same
+    ``sensors.d455_*`` entries (robots/scout_mini/model.py) and the policy uses this matrix in
+    simulation and on the robot. ``d455_pitch_rad`` > 0 tilts the view down.
+    """
+    p = params or load_params()
+    c, s = math.cos(p.sensors_d455_pitch_rad), math.sin(p.sensors_d455_pitch_rad)
+    x, y, z = p.sensors_d455_x_m, p.sensors_d455_y_m, p.sensors_d455_z_m
+    # Columns: optical x = -y_base; optical y = down, tilted back by the pitch; optical z = forward, down.
+    return [
+        [0.0, -s, c, x],
+        [-1.0, 0.0, 0.0, y],
+        [0.0, -c, -s, z],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+
+
+def lidar_mount_xyz(params: ScoutMiniParams | None = None) -> list[float]:
+    """MID-360 optical centre (livox_frame origin) in base_link, from params.yaml (the one source)."""
+    p = params or load_params()
+    return [p.sensors_mid360_x_m, p.sensors_mid360_y_m, p.sensors_mid360_z_m]
+
+
 def load_hardware(path: Path | str = HARDWARE_PATH) -> dict[str, Any]:
     """Hardware profile (CAN ids, bitrate, limits) for the bridge's CAN driver."""
     with open(path, encoding="utf-8") as f:
@@ -165,6 +190,8 @@ __all__ = [
     "load_params",
     "load_params_raw",
     "load_hardware",
+    "T_base_camera",
+    "lidar_mount_xyz",
     "PARAMS_PATH",
     "HARDWARE_PATH",
     "LAUNCH_PATH",
