@@ -225,11 +225,59 @@ def cmd_replay(args: argparse.Namespace) -> int:
             speed=args.speed,
             prefix=args.prefix,
             as_recorded=args.as_recorded,
+            retime=args.retime,
         )
     except FileNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"replayed {n} messages from {args.file}")
+    return 0
+
+
+def _robot_launch_ok(path: str) -> str | None:
+    """Why the launch description cannot be used, or None."""
+    from cosim.launcher import LaunchError, load_launch
+
+    if not Path(path).is_file():
+        return f"{path}: no such launch file"
+    try:
+        load_launch(path)
+    except (LaunchError, TypeError, ValueError) as err:
+        return f"{path}: {err}"
+    except Exception as err:  # YAML syntax and the like
+        return f"{path}: cannot read the launch description: {type(err).__name__}: {err}"
+    return None
+
+
+def cmd_robot(args: argparse.Namespace) -> int:
+    from cosim import robot_cmd
+
+    connect = args.connect or ([] if args.robot_command == "up" else [robot_cmd.DEFAULT_ROUTER])
+    if args.robot_command in ("preflight", "up"):
+        err = _robot_launch_ok(args.launch)
+        if err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+    if args.robot_command == "preflight":
+        if not args.timeout > 0:
+            print(f"error: --timeout: expected seconds > 0, got {args.timeout}", file=sys.stderr)
+            return 2
+        rows, status = robot_cmd.preflight(args.launch, args.timeout, connect, args.namespace, args.prefix)
+        robot_cmd.print_rows(rows)
+        print("preflight: " + ("OK" if status == 0 else f"FAIL ({sum(not r.ok for r in rows)} checks)"))
+        return status
+    if args.robot_command == "up":
+        return robot_cmd.up(args.launch, connect, args.namespace)
+    if args.robot_command == "dock":
+        if not args.timeout > 0 or not args.silence_s > 0:
+            print("error: --timeout and --silence-s: expected seconds > 0", file=sys.stderr)
+            return 2
+        _, status = robot_cmd.dock(connect, args.timeout, args.silence_s, args.namespace, args.prefix)
+        return status
+    if args.duration is not None and not args.duration > 0:
+        print(f"error: --duration: expected seconds > 0, got {args.duration}", file=sys.stderr)
+        return 2
+    robot_cmd.record(args.out, connect, args.duration, args.namespace)
     return 0
 
 
@@ -385,7 +433,54 @@ def build_parser() -> argparse.ArgumentParser:
         help="publish compressed images as recorded, on their /compressed topics, instead of "
         "decompressed raw Image on the original topic",
     )
+    rp.add_argument(
+        "--retime",
+        action="store_true",
+        help="rebase header stamps to now (the first stamped message gets the host's time), so a "
+        "simulation recording feeds nodes running in realtime, e.g. `cosim robot up` on a bench",
+    )
     rp.set_defaults(func=cmd_replay)
+
+    from robots.scout_mini import LAUNCH_PATH
+
+    rb = sub.add_parser("robot", help="the real robot: preflight checks, start the stack, dock, record")
+    rbs = rb.add_subparsers(dest="robot_command", required=True)
+
+    def robot_common(p: argparse.ArgumentParser, launch: bool) -> None:
+        p.add_argument(
+            "--connect",
+            action="append",
+            default=[],
+            help="Zenoh router of the robot (zenoh-bridge-ros2dds); default tcp/127.0.0.1:7447"
+            + (" (up: none, it hosts its own router)" if p.prog.endswith(" up") else ""),
+        )
+        p.add_argument("--namespace", default="scout", help="robot namespace of the topics")
+        p.add_argument("--prefix", default="", help="key prefix in front of every topic (as the bridge's)")
+        if launch:
+            p.add_argument(
+                "--launch", default=str(LAUNCH_PATH), help="launch description (default: the SCOUT Mini's)"
+            )
+
+    pf = rbs.add_parser("preflight", help="check every topic, clocks, CAN and the extrinsic; OK/FAIL table")
+    robot_common(pf, launch=True)
+    pf.add_argument("--timeout", type=float, default=5.0, help="seconds to listen before judging (default 5)")
+    rup = rbs.add_parser("up", help="start base node, controller and policy in realtime mode, supervised")
+    robot_common(rup, launch=True)
+    dk = rbs.add_parser("dock", help="send the docking request and print the typed outcome (exit 0 docked)")
+    robot_common(dk, launch=False)
+    dk.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
+    dk.add_argument(
+        "--silence-s",
+        type=float,
+        default=0.5,
+        help="dock/status silent this long once docking runs: controller_lost (default 0.5)",
+    )
+    rec = rbs.add_parser("record", help="MCAP of every robot topic, base state and CAN frames included")
+    robot_common(rec, launch=False)
+    rec.add_argument("--out", required=True, help="folder for the MCAP file")
+    rec.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")
+    for p_ in (pf, rup, dk, rec):
+        p_.set_defaults(func=cmd_robot)
 
     d = sub.add_parser("dataset", help="expert rollouts -> docking dataset")
     ds = d.add_subparsers(dest="dataset_command", required=True)

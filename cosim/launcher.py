@@ -402,6 +402,28 @@ class Launcher:
             proc = self.procs[name]
         os.killpg(proc.popen.pid, sig)
 
+    def stop_node(self, name: str, timeout_s: float = 3.0) -> int | None:
+        """Stop one node on purpose (SIGTERM, SIGKILL after ``timeout_s``); not a failure, no restart.
+
+        ``cosim robot up`` stops the base this way before everything else, so the zero frame of
+        its exit path goes out while the rest of the stack is still there. Returns the exit code.
+        """
+        with self._lock:
+            proc = self.procs[name]
+            proc.stopped_on_purpose = True
+        if proc.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.popen.pid, signal.SIGCONT)
+                os.killpg(proc.popen.pid, signal.SIGTERM)
+            try:
+                proc.popen.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                log.error("%s did not stop within %.1f s: killing it", name, timeout_s)
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.popen.pid, signal.SIGKILL)
+                proc.popen.wait(timeout=2.0)
+        return proc.popen.returncode
+
     def pids(self) -> dict[str, int]:
         with self._lock:
             return {n: p.popen.pid for n, p in self.procs.items()}

@@ -62,6 +62,27 @@ def live_form(msg: RecordedMessage) -> tuple[str, bytes] | None:
         return None
 
 
+def _retimed(
+    msg: RecordedMessage, topic: str, data: bytes, offset_s: float | None
+) -> tuple[bytes, float | None]:
+    """``data`` with its header stamp moved by ``offset_s`` (fixed on the first stamped message)."""
+    msgtype = msgs.IMAGE if topic != msg.topic and msg.msgtype == COMPRESSED_IMAGE else msg.msgtype
+    if not msgtype or "/msg/" not in msgtype:  # JSON channels (events) carry no header
+        return data, offset_s
+    try:
+        decoded = msgs.deserialize(data, msgtype)
+    except (msgs.MessageError, KeyError):
+        return data, offset_s  # forwarded as recorded: the receiver counts the rejection
+    header = getattr(decoded, "header", None)
+    if header is None:
+        return data, offset_s
+    stamp = msgs.stamp_s(header)
+    if offset_s is None:
+        offset_s = time.time() - stamp
+    header.stamp = msgs.time_msg(stamp + offset_s)
+    return msgs.serialize(decoded, msgtype), offset_s
+
+
 def _with_transports(keys: list[str]) -> list[str]:
     """The topics ``keys`` plus the compressed forms of each (an image topic's recording)."""
     return [t for k in keys for t in (k, *(f"{normalize_topic(k)}/{tr}" for tr in TRANSPORTS))]
@@ -104,6 +125,7 @@ def replay(
     session=None,
     wait_s: float = 2.0,
     as_recorded: bool = False,
+    retime: bool = False,
 ) -> int:
     """Publishes ``file`` (or only the topics ``keys``, ROS names or Zenoh keys); returns the
     number of messages published.
@@ -113,6 +135,9 @@ def replay(
     loopback port. ``wait_s``: pause between opening an own router and the first message,
     so that subscribers can connect. ``as_recorded``: publish compressed camera images as
     they are in the file instead of decompressing them onto their original topics.
+    ``retime``: shift every header stamp by one offset so that the first stamped message is
+    stamped "now" (the host's clock, as a live driver stamps): a recording made in simulation
+    (stamps from 0) then passes the staleness and clock checks of nodes running in realtime.
     """
     import zenoh
 
@@ -140,6 +165,7 @@ def replay(
     count = 0
     t_first: int | None = None
     wall0 = 0.0
+    offset_s: float | None = None
     try:
         for msg in read_mcap(path, selected):
             if t_first is None:
@@ -153,6 +179,8 @@ def replay(
             if out is None:
                 continue
             topic, data = out
+            if retime:
+                data, offset_s = _retimed(msg, topic, data, offset_s)
             key = topic_key(topic, prefix)
             pub = publishers.get(key)
             if pub is None:

@@ -1,0 +1,448 @@
+"""``cosim robot``: the real-robot side of the harness (preflight, up, dock, record).
+
+* ``preflight``: before anything moves, listens for ``--timeout`` seconds and checks every topic the
+  robot stack needs (present, rate, encoding, size, frame id), the offset between sensor stamps
+  and this host's clock, the base's CAN state and control mode (from ``base/state``), and prints
+  the camera extrinsic in use. One OK/FAIL row each with the reason; exit 0 all OK, 1 any FAIL,
+  2 bad input.
+* ``up``: starts the launch description (base node, controller, policy) in realtime mode, supervised
+  as in simulation (:class:`cosim.launcher.Launcher`: deaths and hangs reported); Ctrl-C stops the
+  base first (its exit path sends zero), then the rest.
+* ``dock``: sends the docking request and follows ``dock/status`` to a typed result: ``docked``
+  (exit 0) or ``failed:<code>`` (exit 1), including ``controller_lost`` when the controller's
+  status stops for ``--silence-s`` or the base reports a stale ``cmd_vel``; Ctrl-C cancels.
+* ``record``: one MCAP of every known topic (base state and raw CAN frames included) until Ctrl-C
+  or ``--duration``.
+
+All of them join the Zenoh router of the robot (zenoh-bridge-ros2dds, ``--connect``); none opens a
+port of its own except ``up`` without ``--connect`` (it then hosts the router, as ``cosim run``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bridge import messages as msgs
+from bridge.transport import resolve_key, zenoh_config
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # zenoh-bridge-ros2dds's default listener
+CLOCK_OFFSET_MAX_S = 0.1  # the controller's staleness limits are 0.3-0.5 s (docs/hardware.md)
+
+
+@dataclass(frozen=True)
+class TopicCheck:
+    """What preflight expects of one topic."""
+
+    name: str  # relative to the namespace
+    msgtype: str
+    min_rate_hz: float
+    encoding: str | None = None
+    frame_id: str | None = None
+    stamped: bool = True
+
+
+ROBOT_TOPICS: tuple[TopicCheck, ...] = (
+    TopicCheck("camera/color/image_raw", msgs.IMAGE, 5.0, "rgb8", "camera_color_optical_frame"),
+    TopicCheck("camera/color/camera_info", msgs.CAMERA_INFO, 1.0, None, "camera_color_optical_frame"),
+    TopicCheck(
+        "camera/aligned_depth_to_color/image_raw", msgs.IMAGE, 5.0, "16UC1", "camera_color_optical_frame"
+    ),
+    TopicCheck("livox/lidar", msgs.POINTCLOUD2, 5.0, None, "livox_frame"),
+    TopicCheck("livox/imu", msgs.IMU, 50.0, None, "livox_frame"),
+    TopicCheck("odom", msgs.ODOMETRY, 20.0, None, None),
+    TopicCheck("base/state", msgs.STRING, 1.0, stamped=False),
+)
+
+
+@dataclass
+class _Seen:
+    wall: list[float] = field(default_factory=list)
+    offsets: list[float] = field(default_factory=list)  # host time - stamp at arrival
+    last: Any = None
+    rejected: str | None = None
+
+
+@dataclass(frozen=True)
+class Row:
+    check: str
+    ok: bool
+    reason: str
+
+
+def _collect(session, namespace: str, prefix: str, timeout_s: float) -> dict[str, _Seen]:
+    seen: dict[str, _Seen] = defaultdict(_Seen)
+    lock = threading.Lock()
+    subs = []
+    for check in ROBOT_TOPICS:
+
+        def on_sample(sample, check=check) -> None:
+            now = time.time()
+            entry = seen[check.name]
+            try:
+                msg = msgs.decode(sample.payload.to_bytes(), check.msgtype)
+            except msgs.MessageError as err:
+                with lock:
+                    entry.rejected = err.reason
+                return
+            with lock:
+                entry.wall.append(now)
+                entry.last = msg
+                if check.stamped:
+                    entry.offsets.append(now - msgs.stamp_s(msg.header))
+
+        subs.append(session.declare_subscriber(resolve_key(check.name, namespace, prefix), on_sample))
+    time.sleep(timeout_s)
+    for s in subs:
+        s.undeclare()
+    with lock:
+        return {k: v for k, v in seen.items()}
+
+
+def _topic_rows(seen: dict[str, _Seen], timeout_s: float, namespace: str) -> list[Row]:
+    rows = []
+    for c in ROBOT_TOPICS:
+        topic = f"/{namespace}/{c.name}"
+        e = seen.get(c.name)
+        if e is None or not e.wall:
+            why = (
+                f"rejected: {e.rejected}"
+                if e is not None and e.rejected
+                else f"no message within {timeout_s:g} s"
+            )
+            rows.append(Row(topic, False, f"missing ({why})"))
+            continue
+        span = e.wall[-1] - e.wall[0]
+        rate = (len(e.wall) - 1) / span if span > 0 else 0.0
+        problems = []
+        if rate < c.min_rate_hz:
+            problems.append(f"rate {rate:.1f} Hz < {c.min_rate_hz:g} Hz")
+        if c.encoding is not None and e.last.encoding != c.encoding:
+            problems.append(f"encoding {e.last.encoding!r}, expected {c.encoding!r}")
+        if c.frame_id is not None and e.last.header.frame_id != c.frame_id:
+            problems.append(f"frame_id {e.last.header.frame_id!r}, expected {c.frame_id!r}")
+        detail = f"{rate:.1f} Hz"
+        if c.msgtype == msgs.IMAGE:
+            detail += f", {e.last.width}x{e.last.height} {e.last.encoding}"
+        rows.append(Row(topic, not problems, "; ".join(problems) or detail))
+    # Size: depth aligned to colour, and both the size camera_info describes.
+    color, depth, info = (
+        seen.get(n)
+        for n in (
+            "camera/color/image_raw",
+            "camera/aligned_depth_to_color/image_raw",
+            "camera/color/camera_info",
+        )
+    )
+    if all(x is not None and x.last is not None for x in (color, depth, info)):
+        sizes = {(x.last.width, x.last.height) for x in (color, depth, info)}
+        rows.append(
+            Row(
+                "camera sizes",
+                len(sizes) == 1,
+                f"colour, aligned depth and camera_info agree: {sizes.pop()}"
+                if len(sizes) == 1
+                else f"colour/depth/camera_info sizes differ: {sorted(sizes)}",
+            )
+        )
+    return rows
+
+
+def _clock_rows(seen: dict[str, _Seen]) -> list[Row]:
+    rows = []
+    for c in ROBOT_TOPICS:
+        e = seen.get(c.name)
+        if not c.stamped or e is None or not e.offsets:
+            continue
+        # The smallest latency-inclusive offset is the closest to the true clock offset.
+        offset = min(e.offsets, key=abs) if min(e.offsets) < 0 else min(e.offsets)
+        ok = abs(offset) <= CLOCK_OFFSET_MAX_S
+        where = "ahead of" if offset < 0 else "behind"
+        rows.append(
+            Row(
+                f"clock /{c.name}",
+                ok,
+                f"stamps {abs(offset) * 1e3:.0f} ms {where} this host "
+                f"(limit {CLOCK_OFFSET_MAX_S * 1e3:.0f} ms)"
+                + ("" if ok else "; PTP/chrony not synchronised?"),
+            )
+        )
+    return rows
+
+
+def _base_rows(seen: dict[str, _Seen]) -> list[Row]:
+    e = seen.get("base/state")
+    if e is None or e.last is None:
+        return [Row("CAN state", False, "no base/state: is the base node running (cosim robot up)?")]
+    try:
+        st = json.loads(e.last.data)
+    except ValueError:
+        return [Row("CAN state", False, f"base/state is not JSON: {e.last.data[:60]!r}")]
+    rows = []
+    vs, mode = st.get("vehicle_state"), st.get("control_mode")
+    if vs is None:
+        rows.append(
+            Row("CAN state", False, "no feedback from the base over CAN yet (base on? bitrate? wiring?)")
+        )
+    else:
+        ok = vs == 0 and not st.get("estop") and st.get("send_errors", 0) == 0
+        rows.append(
+            Row(
+                "CAN state",
+                ok,
+                f"vehicle state {vs} (0 normal), software e-stop {'latched' if st.get('estop') else 'off'}, "
+                f"{st.get('send_errors', 0)} send errors, {st.get('decode_errors', 0)} bad frames, "
+                f"battery {st.get('battery_v')} V",
+            )
+        )
+        rows.append(
+            Row(
+                "control mode",
+                mode == 1,
+                "CAN (1)" if mode == 1 else f"{mode}, not CAN (1): transmitter SWB in command position?",
+            )
+        )
+    return rows
+
+
+def _extrinsic_row(launch_specs) -> Row:
+    from robots.scout_mini import PARAMS_PATH, T_base_camera
+
+    policy = next((s for s in launch_specs if s.name == "policy"), None)
+    given = None if policy is None else policy.params.get("T_base_camera")
+    T = given or T_base_camera()
+    pitch = math.degrees(math.asin(max(-1.0, min(1.0, -T[2][2]))))
+    source = "the launch file (overrides params.yaml)" if given else f"{PARAMS_PATH.name}"
+    return Row(
+        "camera extrinsic",
+        True,
+        f"T_base_camera from {source}: xyz ({T[0][3]:.3f}, {T[1][3]:.3f}, {T[2][3]:.3f}) m, "
+        f"pitch {pitch:.1f} deg",
+    )
+
+
+def preflight(
+    launch: str | Path, timeout_s: float, connect: list[str], namespace: str = "scout", prefix: str = ""
+) -> tuple[list[Row], int]:
+    """The checks' rows and the exit status (0 all OK, 1 any FAIL). Raises ``LaunchError``/``OSError``."""
+    import zenoh
+
+    from cosim.launcher import load_launch
+
+    specs = load_launch(launch)
+    try:
+        session = zenoh.open(zenoh_config(mode="client", connect=connect))
+    except Exception as err:  # zenoh.ZError: nothing listens there
+        rows = [
+            Row(
+                "zenoh router",
+                False,
+                f"cannot reach {', '.join(connect)}: is zenoh-bridge-ros2dds up? ({err})",
+            )
+        ]
+        return rows + _topic_rows({}, 0.0, namespace) + [_extrinsic_row(specs)], 1
+    try:
+        seen = _collect(session, namespace, prefix, timeout_s)
+    finally:
+        session.close()
+    rows = (
+        _topic_rows(seen, timeout_s, namespace)
+        + _clock_rows(seen)
+        + _base_rows(seen)
+        + [_extrinsic_row(specs)]
+    )
+    return rows, 0 if all(r.ok for r in rows) else 1
+
+
+def print_rows(rows: list[Row], out=None) -> None:
+    out = out or sys.stdout  # looked up at call time (a redirected stdout)
+    width = max(len(r.check) for r in rows)
+    for r in rows:
+        print(f"{'OK  ' if r.ok else 'FAIL'}  {r.check:<{width}}  {r.reason}", file=out)
+
+
+# --- up ---------------------------------------------------------------------------------------
+
+
+def up(
+    launch: str | Path, connect: list[str], namespace: str = "scout", ready: threading.Event | None = None
+) -> int:
+    """Run the launch description until Ctrl-C/SIGTERM, the base stopped first; 0, or 1 after failures."""
+    from cosim.launcher import Launcher, load_launch
+
+    specs = load_launch(launch)
+    router = connect[0] if connect else None
+
+    def on_failure(f) -> None:
+        print(f"FAIL  {f.code()}: {f.detail}", file=sys.stderr, flush=True)
+
+    launcher = Launcher(specs, mode="realtime", namespace=namespace, router=router, on_failure=on_failure)
+    try:
+        with launcher:
+            launcher.wait_alive(timeout_s=60)
+            print(
+                f"robot stack up: {', '.join(s.name for s in specs)} (Ctrl-C stops the base first)",
+                flush=True,
+            )
+            if ready is not None:
+                ready.set()
+            try:
+                while True:
+                    time.sleep(0.2)
+            except (KeyboardInterrupt, SystemExit):
+                pass
+            finally:
+                if "base" in launcher.procs:
+                    # The base first: its stop() sends a zero frame before the controller can vanish.
+                    launcher.stop_node("base", timeout_s=2.0)
+    except KeyboardInterrupt:
+        pass
+    return 1 if launcher.failures else 0
+
+
+# --- dock -------------------------------------------------------------------------------------
+
+
+def dock(
+    connect: list[str],
+    timeout_s: float = 300.0,
+    silence_s: float = 0.5,
+    namespace: str = "scout",
+    prefix: str = "",
+    request_id: int | None = None,
+) -> tuple[str, int]:
+    """Send ``dock/start`` and follow the status to a typed result; returns (result, exit status)."""
+    import zenoh
+
+    rid = request_id or (int(time.time() * 1000) & 0x7FFFFFFF)
+    session = zenoh.open(zenoh_config(mode="client", connect=connect))
+    state: dict[str, Any] = {"phase": None, "heard": None, "result": None}
+    cond = threading.Condition()
+
+    def on_status(sample) -> None:
+        try:
+            st = msgs.decode(sample.payload.to_bytes(), msgs.DOCK_STATUS)
+        except msgs.MessageError:
+            return
+        if st.request_id != rid:
+            return
+        with cond:
+            state["heard"] = time.monotonic()
+            if st.phase != state["phase"]:
+                state["phase"] = st.phase
+                print(f"dock: {st.phase} {st.message}", flush=True)
+            if st.phase == "docked":
+                state["result"] = "docked"
+            elif st.phase == "failed":
+                state["result"] = f"failed:{st.result_code or 'unknown'}"
+            cond.notify_all()
+
+    def on_base(sample) -> None:
+        try:
+            info = json.loads(msgs.decode(sample.payload.to_bytes(), msgs.STRING).data)
+        except (msgs.MessageError, ValueError):
+            return
+        with cond:
+            if (
+                state["heard"] is not None
+                and state["result"] is None
+                and info.get("reason") == "cmd_vel stale"
+            ):
+                state["result"] = "failed:controller_lost"
+                cond.notify_all()
+
+    subs = [
+        session.declare_subscriber(resolve_key("dock/status", namespace, prefix), on_status),
+        session.declare_subscriber(resolve_key("base/state", namespace, prefix), on_base),
+    ]
+    pub = session.declare_publisher(resolve_key("dock/start", namespace, prefix))
+    time.sleep(0.3)  # let the subscriptions reach the router before the request goes out
+    pub.put(msgs.serialize(msgs.make(msgs.DOCK_COMMAND, header=time.time(), command="start", request_id=rid)))
+    print(f"dock: request {rid} sent", flush=True)
+    deadline = time.monotonic() + timeout_s
+    try:
+        with cond:
+            while state["result"] is None:
+                now = time.monotonic()
+                if now > deadline:
+                    state["result"] = "failed:timeout"
+                    break
+                if state["heard"] is None and now > deadline - timeout_s + 5.0:
+                    state["result"] = "failed:controller_lost"  # nobody answered the request
+                    break
+                if state["heard"] is not None and now - state["heard"] > silence_s:
+                    state["result"] = "failed:controller_lost"
+                    break
+                cond.wait(0.05)
+    except KeyboardInterrupt:
+        pub.put(
+            msgs.serialize(msgs.make(msgs.DOCK_COMMAND, header=time.time(), command="cancel", request_id=rid))
+        )
+        state["result"] = "failed:cancelled"
+    finally:
+        for s in subs:
+            s.undeclare()
+        session.close()
+    result = state["result"]
+    print(f"dock: {result}", flush=True)
+    return result, 0 if result == "docked" else 1
+
+
+# --- record -----------------------------------------------------------------------------------
+
+
+def record(
+    out_dir: str | Path, connect: list[str], duration_s: float | None, namespace: str = "scout"
+) -> Path:
+    """One MCAP of every robot topic (the recorder's type table) until Ctrl-C or ``duration_s``."""
+    import zenoh
+
+    from bridge.record import McapRecorder
+    from cosim.recorder import topic_types
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"robot_{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+    types = topic_types(namespace)
+    rec = McapRecorder(path)
+    lock = threading.Lock()
+    counts: dict[str, int] = defaultdict(int)
+
+    def on_sample(sample) -> None:
+        key = str(sample.key_expr)
+        msgtype = types.get(key)
+        if msgtype is None:
+            return
+        now_ns = time.time_ns()
+        with lock:
+            rec.write(key, msgtype, sample.payload.to_bytes(), log_time_ns=now_ns, publish_time_ns=now_ns)
+            counts[key] += 1
+
+    session = zenoh.open(zenoh_config(mode="client", connect=connect))
+    sub = session.declare_subscriber("**", on_sample)
+    stop = threading.Event()
+    old = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        stop.wait(duration_s) if duration_s else stop.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        sub.undeclare()
+        session.close()
+        with lock:
+            rec.close()
+    log.info("recorded %s: %s", path, dict(counts))
+    print(f"recorded {sum(counts.values())} messages on {len(counts)} topics -> {path}")
+    return path

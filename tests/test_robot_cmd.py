@@ -1,0 +1,111 @@
+"""``cosim robot``: preflight names what is missing or wrong within its timeout; bad input exits 2."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from bridge import messages as msgs
+from cosim.cli import main
+from cosim.launcher import free_tcp_port
+from cosim.robot_cmd import ROBOT_TOPICS, preflight
+from robots.scout_mini import LAUNCH_PATH
+
+
+@pytest.fixture
+def router():
+    import zenoh
+
+    from bridge.transport import zenoh_config
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    session = zenoh.open(zenoh_config(mode="router", listen=[endpoint]))
+    yield session, endpoint
+    session.close()
+
+
+def test_with_nothing_publishing_every_missing_topic_is_named_within_the_timeout(router, capsys):
+    _, endpoint = router
+    t0 = time.monotonic()
+    status = main(["robot", "preflight", "--timeout", "1.0", "--connect", endpoint])
+    elapsed = time.monotonic() - t0
+    out = capsys.readouterr().out
+    assert status == 1 and elapsed < 1.0 + 3.0
+    for check in ROBOT_TOPICS:
+        line = next(x for x in out.splitlines() if f"/scout/{check.name} " in x)
+        assert line.startswith("FAIL") and "no message within 1 s" in line
+    assert "FAIL  CAN state" in out and "OK    camera extrinsic" in out and "0.290, 0.000, 0.300" in out
+
+
+def test_bad_input_exits_2_naming_what(tmp_path, capsys):
+    assert main(["robot", "preflight", "--launch", str(tmp_path / "none.yaml")]) == 2
+    assert "none.yaml: no such launch file" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("nodes:\n  - {name: base, node: x:Y, restart: sometimes}\n")
+    assert main(["robot", "preflight", "--launch", str(bad)]) == 2
+    assert "restart must be" in capsys.readouterr().err
+    assert main(["robot", "preflight", "--timeout", "0"]) == 2
+    assert "--timeout" in capsys.readouterr().err
+
+
+def _publish_robot_topics(session, stop: threading.Event, depth_encoding: str, skew_s: float) -> None:
+    pubs = {c.name: session.declare_publisher(f"scout/{c.name}") for c in ROBOT_TOPICS}
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    k = 0
+    while not stop.is_set():
+        t = time.time() + skew_s
+        pubs["livox/imu"].put(msgs.serialize(msgs.imu(t, np.zeros(3), np.array([0, 0, 9.81]))))
+        pubs["odom"].put(msgs.serialize(msgs.odometry(t, 0, 0, 0, 0, 0)))
+        if k % 5 == 0:
+            frame = "camera_color_optical_frame"
+            pubs["camera/color/image_raw"].put(msgs.serialize(msgs.image_from_array(rgb, t, frame)))
+            depth = np.zeros((48, 64), np.uint16 if depth_encoding == "16UC1" else np.float32)
+            pubs["camera/aligned_depth_to_color/image_raw"].put(
+                msgs.serialize(msgs.image_from_array(depth, t, frame, depth_encoding))
+            )
+            k_ = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+            pubs["camera/color/camera_info"].put(msgs.serialize(msgs.camera_info(t, frame, 64, 48, k_)))
+            cloud = msgs.pointcloud_from_array(np.ones((10, 4), np.float32), t)
+            pubs["livox/lidar"].put(msgs.serialize(cloud))
+            state = (
+                '{"vehicle_state": 0, "control_mode": 1, "estop": false, "send_errors": 0, "battery_v": 26.4}'
+            )
+            pubs["base/state"].put(msgs.serialize(msgs.string(state)))
+        k += 1
+        stop.wait(0.01)
+
+
+@pytest.mark.parametrize("fault", [None, "32FC1 depth", "clock 0.5 s ahead"])
+def test_preflight_passes_a_healthy_robot_and_names_each_fault(router, fault):
+    session, endpoint = router
+    stop = threading.Event()
+    th = threading.Thread(
+        target=_publish_robot_topics,
+        args=(
+            session,
+            stop,
+            "32FC1" if fault == "32FC1 depth" else "16UC1",
+            0.5 if fault and "clock" in fault else 0.0,
+        ),
+        daemon=True,
+    )
+    th.start()
+    try:
+        rows, status = preflight(LAUNCH_PATH, 1.5, [endpoint])
+    finally:
+        stop.set()
+        th.join()
+    failed = {r.check: r.reason for r in rows if not r.ok}
+    if fault is None:
+        assert status == 0 and not failed
+    elif fault == "32FC1 depth":
+        assert status == 1 and set(failed) == {"/scout/camera/aligned_depth_to_color/image_raw"}
+        assert (
+            "encoding '32FC1', expected '16UC1'" in failed["/scout/camera/aligned_depth_to_color/image_raw"]
+        )
+    else:
+        assert status == 1 and failed and all(k.startswith("clock /") for k in failed)
+        assert "ahead of this host" in failed["clock /odom"]
