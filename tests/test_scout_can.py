@@ -364,3 +364,36 @@ def test_launch_robot_description_loads_and_names_match():
     base = next(s for s in specs if s.name == "base")
     node = ScoutBaseNode(**base.params)
     assert node.interface == "socketcan" and node.channel == "can0" and node.bitrate == 500000
+
+
+def test_a_protocol_v1_base_is_named_as_such_and_never_commanded(host, caplog):
+    node = ScoutBaseNode(interface="virtual", channel=host.name)
+    rt = NodeRuntime(node, LocalBus().transport(), lockstep=False)
+    put = rt.transport.declare_publisher("scout/cmd_vel", QOS["command"], False)
+    with caplog.at_level("ERROR"):
+        for k in range(30):
+            t = k * 0.02
+            host.send(frame(0x151, [0, 1, 0x01, 0x08, 0, 0, 0, k & 0xFF]))  # v1 system state
+            host.send(frame(0x131, [0, 0, 0, 0, 0, 0, 0, 0]))  # v1 motion state
+            put(msgs.serialize(msgs.twist(0.3, 0.0)), 0)
+            rt.poll_realtime(t)
+    assert node.protocol_version == 1 and node.last_feedback_t is None
+    assert "protocol v1" in caplog.text and "v2 only" in caplog.text
+    sent = []
+    while (f := host.recv(timeout=0.0)) is not None:
+        if f.arbitration_id == 0x111:
+            sent.append(P.decode(f))
+    assert sent and all(m == MotionCommand(0.0, 0.0) for m in sent)
+    assert node.safety_reason(1.0) == "base speaks protocol v1"
+    rt.shutdown()
+
+
+def test_the_system_state_count_reveals_lost_and_repeated_frames(host):
+    node = ScoutBaseNode(interface="virtual", channel=host.name)
+    rt = NodeRuntime(node, LocalBus().transport(), lockstep=False)
+    for k, count in enumerate([7, 8, 9, 12, 12, 13, 255, 0]):  # 2 lost (10, 11), 1 repeat, a clean wrap
+        host.send(P.system_state(0, CONTROL_MODE_CAN, 26.4, 0, count))
+        rt.poll_realtime(k * 0.02)
+    assert node.protocol_version == 2
+    assert node.count_gaps == 2 + 241 and node.count_repeats == 1  # 13 -> 255 skips 241
+    rt.shutdown()

@@ -51,6 +51,12 @@ VEHICLE_ESTOP = 0x01
 VEHICLE_EXCEPTION = 0x02
 LIGHT_CONST_OFF, LIGHT_CONST_ON, LIGHT_BREATH, LIGHT_CUSTOM = 0, 1, 2, 3  # [TYP] LightMode
 
+# Protocol v1 (SCOUT firmware before late 2020) feedback ids, from ugv_sdk's agilex_protocol_v1.h as
+# recalled: motion state 0x131, light state 0x141, system state 0x151. UNVERIFIED against a v1 base;
+# they only serve to say "this is v1" instead of "no feedback" when such a base answers.
+PROTOCOL_V1_FEEDBACK_IDS = frozenset({0x131, 0x141, 0x151})
+V1_DETECT_FRAMES = 10  # v1 frames seen with no v2 feedback at all: the base speaks v1
+
 INT16 = struct.Struct(">hhhh")  # four big-endian int16 (motion command / motion state)
 ODOM = struct.Struct(">ii")  # two big-endian int32 (left, right wheel odometer)
 SYSTEM = struct.Struct(">BBHHBB")  # state, mode, battery 0.1 V, error code, reserved, count
@@ -430,6 +436,10 @@ class ScoutBaseNode(Node):
         self.frames_sent = 0
         self.send_errors = 0
         self.decode_errors = 0
+        self.protocol_version: int | None = None  # 2 once v2 feedback arrived, 1 if only v1 frames do
+        self.v1_frames = 0
+        self.count_gaps = 0  # 0x211 frames lost (rolling count skipped ahead)
+        self.count_repeats = 0  # 0x211 frames with the count of the previous one (firmware stuck?)
         self.system: SystemState | None = None
         self.motion: MotionState | None = None
         self.motion_t = -math.inf
@@ -526,8 +536,14 @@ class ScoutBaseNode(Node):
                 self.decode_errors += 1
                 self._warn(io, "decode", "%s (%d bad frames so far)", err, self.decode_errors)
                 continue
+            if item is None and frame.arbitration_id in PROTOCOL_V1_FEEDBACK_IDS and not frame.is_extended_id:
+                self._on_v1_frame(io)
+                continue
             if item is None or isinstance(item, (MotionCommand, ControlModeConfig, LightCommand, ErrorClear)):
                 continue  # our own frames (other host tools) and frames we do not use
+            if self.protocol_version != 2:
+                self.protocol_version = 2
+                io.log.info("base speaks AgileX CAN protocol v2")
             self.last_feedback_t = io.now
             if isinstance(item, SystemState):
                 self._on_system_state(io, item)
@@ -537,8 +553,42 @@ class ScoutBaseNode(Node):
                 new_odom |= self._on_odometry(io, item)
         return new_odom
 
+    def _on_v1_frame(self, io: NodeIO) -> None:
+        self.v1_frames += 1
+        if self.protocol_version is None and self.v1_frames >= V1_DETECT_FRAMES:
+            self.protocol_version = 1
+            io.log.error(
+                "the base on %s speaks AgileX CAN protocol v1 (feedback 0x131/0x151; firmware before late "
+                "2020): this driver speaks v2 only and will command nothing. Update the base firmware to "
+                "protocol v2 (AgileX service), or use ugv_sdk's v1 driver.",
+                self.channel,
+            )
+            self._publish_state(io, "protocol v1 base: unsupported")
+
+    def _check_count(self, io: NodeIO, prev: SystemState | None, st: SystemState) -> None:
+        """0x211 byte 7 counts up by one per frame: a skip is lost frames, a repeat a stuck sender."""
+        if prev is None:
+            return
+        step = (st.count - prev.count) & 0xFF
+        if step == 1:
+            return
+        if step == 0:
+            self.count_repeats += 1
+            self._warn(
+                io,
+                "count_repeat",
+                "0x211 count repeated (%d so far): base firmware stuck?",
+                self.count_repeats,
+            )
+        else:
+            self.count_gaps += step - 1
+            self._warn(
+                io, "count_gap", "0x211 count skipped %d frame(s) (%d lost so far)", step - 1, self.count_gaps
+            )
+
     def _on_system_state(self, io: NodeIO, st: SystemState) -> None:
         prev = self.system
+        self._check_count(io, prev, st)
         self.system = st
         if st.vehicle_state != VEHICLE_NORMAL:
             self.unsafe_until = io.now + self.estop_release_hold_s
@@ -613,6 +663,9 @@ class ScoutBaseNode(Node):
             "frames_sent": self.frames_sent,
             "send_errors": self.send_errors,
             "decode_errors": self.decode_errors,
+            "protocol_version": self.protocol_version,
+            "count_gaps": self.count_gaps,
+            "count_repeats": self.count_repeats,
             "last_cmd": self.last_sent,
             "vehicle_state": None if st is None else st.vehicle_state,
             "control_mode": None if st is None else st.control_mode,
@@ -626,7 +679,9 @@ class ScoutBaseNode(Node):
     def safety_reason(self, now: float) -> str | None:
         """Why commands must be zero now, or None when motion is allowed."""
         if self.last_feedback_t is None:
-            return "no feedback from the base yet"
+            return (
+                "base speaks protocol v1" if self.protocol_version == 1 else "no feedback from the base yet"
+            )
         if now - self.last_feedback_t > self.feedback_timeout_s:
             return f"no feedback for {now - self.last_feedback_t:.2f} s"
         if self.system is not None and self.system.vehicle_state != VEHICLE_NORMAL:
