@@ -28,6 +28,8 @@ from typing import Any, ClassVar
 import can
 
 from bridge import messages as msgs
+from bridge.hardware.can_carrier import INTERFACE as CARRIER_INTERFACE
+from bridge.hardware.can_carrier import TopicCanBus, carrier_ports
 from bridge.node import Input, Node, NodeIO, Output
 
 log = logging.getLogger(__name__)
@@ -48,6 +50,12 @@ VEHICLE_NORMAL = 0x00  # [TYP] VehicleState
 VEHICLE_ESTOP = 0x01
 VEHICLE_EXCEPTION = 0x02
 LIGHT_CONST_OFF, LIGHT_CONST_ON, LIGHT_BREATH, LIGHT_CUSTOM = 0, 1, 2, 3  # [TYP] LightMode
+
+# Protocol v1 (SCOUT firmware before late 2020) feedback ids, from ugv_sdk's agilex_protocol_v1.h as
+# recalled: motion state 0x131, light state 0x141, system state 0x151. UNVERIFIED against a v1 base;
+# they only serve to say "this is v1" instead of "no feedback" when such a base answers.
+PROTOCOL_V1_FEEDBACK_IDS = frozenset({0x131, 0x141, 0x151})
+V1_DETECT_FRAMES = 10  # v1 frames seen with no v2 feedback at all: the base speaks v1
 
 INT16 = struct.Struct(">hhhh")  # four big-endian int16 (motion command / motion state)
 ODOM = struct.Struct(">ii")  # two big-endian int32 (left, right wheel odometer)
@@ -296,12 +304,18 @@ def odometer_delta(new: int, old: int) -> int:
     return (new - old + 2**31) % 2**32 - 2**31
 
 
-def open_bus(interface: str, channel: str, bitrate: int | None) -> can.BusABC:
-    """A python-can bus; ``virtual`` for tests and bench checks, ``socketcan`` on the robot.
+def open_bus(interface: str, channel: str, bitrate: int | None, io: NodeIO | None = None) -> can.BusABC:
+    """A python-can bus; ``virtual`` for tests and bench checks, ``socketcan`` on the robot,
+    ``can_msgs`` for frames carried on the node's topics (:mod:`bridge.hardware.can_carrier`;
+    needs the node's ``io``).
 
     The error names the interface and channel, because the usual cause on the robot is a
     CAN link that was not brought up (``ip link set can0 up type can bitrate 500000``).
     """
+    if interface == CARRIER_INTERFACE:
+        if io is None:
+            raise RuntimeError(f"CAN interface {CARRIER_INTERFACE!r} is carried by a node and needs its io")
+        return TopicCanBus(channel, io, end="host")
     kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
     if bitrate and interface not in ("virtual", "socketcan"):
         kwargs["bitrate"] = int(bitrate)  # socketcan takes the bitrate from `ip link`
@@ -401,17 +415,31 @@ class ScoutBaseNode(Node):
         if not self.track_m > 0:
             raise ValueError(f"ScoutBaseNode: odom_track_m={odom_track_m!r} must be positive")
         # Twist has no header: its time is when the runtime revealed it, i.e. our own clock.
-        self.inputs = [Input("cmd_vel", msgs.TWIST, staleness_s=self.cmd_timeout_s, queue_size=4)]  # type: ignore[misc]
+        self.inputs = [  # type: ignore[misc]
+            Input("cmd_vel", msgs.TWIST, staleness_s=self.cmd_timeout_s, queue_size=4),
+            # Latched software e-stop: every message counts (a press between two steps is not lost).
+            Input("estop", msgs.BOOL, queue_size=64),
+        ]
+        if self.interface == CARRIER_INTERFACE:
+            # The CAN frames themselves travel as can_msgs/Frame topics of this node.
+            tx, rx = carrier_ports(self.channel, end="host")
+            self.outputs = [*type(self).outputs, tx]  # type: ignore[misc]
+            self.inputs.append(rx)
         self.bus: can.BusABC | None = None
         self._reset_state()
 
     def _reset_state(self) -> None:
-        self.mode = "silent"  # active | stopping | silent
+        self.mode = "silent"  # active | stopping | silent | estop
+        self.estop_latched = False
         self.stop_until = -math.inf
         self.last_sent: tuple[float, float] | None = None
         self.frames_sent = 0
         self.send_errors = 0
         self.decode_errors = 0
+        self.protocol_version: int | None = None  # 2 once v2 feedback arrived, 1 if only v1 frames do
+        self.v1_frames = 0
+        self.count_gaps = 0  # 0x211 frames lost (rolling count skipped ahead)
+        self.count_repeats = 0  # 0x211 frames with the count of the previous one (firmware stuck?)
         self.system: SystemState | None = None
         self.motion: MotionState | None = None
         self.motion_t = -math.inf
@@ -461,7 +489,7 @@ class ScoutBaseNode(Node):
 
     def start(self, io: NodeIO) -> None:
         self._reset_state()
-        self.bus = open_bus(self.interface, self.channel, self.bitrate)
+        self.bus = open_bus(self.interface, self.channel, self.bitrate, io=io)
         io.log.info(
             "SCOUT base on %s:%s, limits %.2f m/s %.2f rad/s, odom track %.4f m",
             self.interface,
@@ -508,8 +536,14 @@ class ScoutBaseNode(Node):
                 self.decode_errors += 1
                 self._warn(io, "decode", "%s (%d bad frames so far)", err, self.decode_errors)
                 continue
+            if item is None and frame.arbitration_id in PROTOCOL_V1_FEEDBACK_IDS and not frame.is_extended_id:
+                self._on_v1_frame(io)
+                continue
             if item is None or isinstance(item, (MotionCommand, ControlModeConfig, LightCommand, ErrorClear)):
                 continue  # our own frames (other host tools) and frames we do not use
+            if self.protocol_version != 2:
+                self.protocol_version = 2
+                io.log.info("base speaks AgileX CAN protocol v2")
             self.last_feedback_t = io.now
             if isinstance(item, SystemState):
                 self._on_system_state(io, item)
@@ -519,8 +553,42 @@ class ScoutBaseNode(Node):
                 new_odom |= self._on_odometry(io, item)
         return new_odom
 
+    def _on_v1_frame(self, io: NodeIO) -> None:
+        self.v1_frames += 1
+        if self.protocol_version is None and self.v1_frames >= V1_DETECT_FRAMES:
+            self.protocol_version = 1
+            io.log.error(
+                "the base on %s speaks AgileX CAN protocol v1 (feedback 0x131/0x151; firmware before late "
+                "2020): this driver speaks v2 only and will command nothing. Update the base firmware to "
+                "protocol v2 (AgileX service), or use ugv_sdk's v1 driver.",
+                self.channel,
+            )
+            self._publish_state(io, "protocol v1 base: unsupported")
+
+    def _check_count(self, io: NodeIO, prev: SystemState | None, st: SystemState) -> None:
+        """0x211 byte 7 counts up by one per frame: a skip is lost frames, a repeat a stuck sender."""
+        if prev is None:
+            return
+        step = (st.count - prev.count) & 0xFF
+        if step == 1:
+            return
+        if step == 0:
+            self.count_repeats += 1
+            self._warn(
+                io,
+                "count_repeat",
+                "0x211 count repeated (%d so far): base firmware stuck?",
+                self.count_repeats,
+            )
+        else:
+            self.count_gaps += step - 1
+            self._warn(
+                io, "count_gap", "0x211 count skipped %d frame(s) (%d lost so far)", step - 1, self.count_gaps
+            )
+
     def _on_system_state(self, io: NodeIO, st: SystemState) -> None:
         prev = self.system
+        self._check_count(io, prev, st)
         self.system = st
         if st.vehicle_state != VEHICLE_NORMAL:
             self.unsafe_until = io.now + self.estop_release_hold_s
@@ -591,9 +659,13 @@ class ScoutBaseNode(Node):
             "t": round(io.now, 3),
             "mode": self.mode,
             "reason": reason,
+            "estop": self.estop_latched,
             "frames_sent": self.frames_sent,
             "send_errors": self.send_errors,
             "decode_errors": self.decode_errors,
+            "protocol_version": self.protocol_version,
+            "count_gaps": self.count_gaps,
+            "count_repeats": self.count_repeats,
             "last_cmd": self.last_sent,
             "vehicle_state": None if st is None else st.vehicle_state,
             "control_mode": None if st is None else st.control_mode,
@@ -607,7 +679,9 @@ class ScoutBaseNode(Node):
     def safety_reason(self, now: float) -> str | None:
         """Why commands must be zero now, or None when motion is allowed."""
         if self.last_feedback_t is None:
-            return "no feedback from the base yet"
+            return (
+                "base speaks protocol v1" if self.protocol_version == 1 else "no feedback from the base yet"
+            )
         if now - self.last_feedback_t > self.feedback_timeout_s:
             return f"no feedback for {now - self.last_feedback_t:.2f} s"
         if self.system is not None and self.system.vehicle_state != VEHICLE_NORMAL:
@@ -615,6 +689,24 @@ class ScoutBaseNode(Node):
         if now < self.unsafe_until:
             return "holding zero after e-stop/exception"
         return None
+
+    def _software_estop(self, io: NodeIO) -> None:
+        """``estop`` (std_msgs/Bool): ``true`` latches, only an explicit ``false`` releases.
+
+        Latched means a publisher that goes away does not release it. After a release the node
+        holds zero for ``estop_release_hold_s`` like after the base's own e-stop, so the robot does
+        not lurch into a command from before.
+        """
+        for msg in io.take("estop"):
+            if msg.data and not self.estop_latched:
+                self.estop_latched = True
+                io.log.error("software e-stop (estop) latched: sending zero until it is released")
+                self._publish_state(io, "software e-stop")
+            elif not msg.data and self.estop_latched:
+                self.estop_latched = False
+                self.unsafe_until = io.now + self.estop_release_hold_s
+                io.log.warning("software e-stop released; holding zero for %.1f s", self.estop_release_hold_s)
+                self.mode = "silent"
 
     def step(self, io: NodeIO) -> None:
         if self.bus is None:
@@ -630,9 +722,15 @@ class ScoutBaseNode(Node):
                 io.now - self.last_feedback_t,
                 level=logging.ERROR,
             )
+        self._software_estop(io)
         cmd = io.latest("cmd_vel")
         reason = None
-        if cmd is not None:
+        if self.estop_latched:
+            # Zero on every step while latched (not silence): the base holds still whatever else
+            # is on the bus, and its watchdog never has to.
+            v, w, reason = 0.0, 0.0, "software e-stop"
+            self.mode = "estop"
+        elif cmd is not None:
             if self.mode != "active":
                 io.log.info("cmd_vel live: commanding the base")
             self.mode = "active"
@@ -650,6 +748,9 @@ class ScoutBaseNode(Node):
                     self.zero_hold_s,
                 )
                 self.mode, self.stop_until = "stopping", io.now + self.zero_hold_s
+                # Said at once, not at the next periodic state: a supervisor reports a lost
+                # controller from it (cosim robot dock).
+                self._publish_state(io, "cmd_vel stale")
             if self.mode == "stopping" and io.now + 1e-9 >= self.stop_until:
                 self.mode = "silent"
         if self.mode != "silent" and self._send(io, self.protocol.motion_command(v, w)):
