@@ -1,4 +1,4 @@
-"""Run report: report.json keys exactly as ARCHITECTURE.md, the verdict can fail and says
+"""Run report: report.json keys exactly as docs/architecture.md, the verdict can fail and says
 why, plots are real images, JUnit parses with one test case per scenario."""
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from cosim.report import (
 )
 from cosim.scenario import PassCriteria, parse_scenario
 
-ARCH = Path(__file__).resolve().parents[2] / "shared" / "ARCHITECTURE.md"
+ARCH = Path(__file__).resolve().parents[1] / "docs" / "architecture.md"
 ARCH_REPORT = (
     '{"scenario": "drift_yaw_bias", "policy": "expert", "seed": 7, "mode": "lockstep",'
     ' "episodes": [{"index": 0, "seed": 7, "success": true, "final_position_error_m": 0.012,'
@@ -39,11 +39,12 @@ ARCH_REPORT = (
 
 
 def _arch_report() -> dict:
-    if ARCH.exists():
-        m = re.search(r"## Report \(report.json\)\s*```json\n(.*?)```", ARCH.read_text(), re.S)
-        if m:
-            return json.loads(m.group(1))
-    return json.loads(ARCH_REPORT)
+    """The report.json example of docs/architecture.md (so a change there is seen)."""
+    m = re.search(r"### `report\.json`.*?```json\n(.*?)```", ARCH.read_text(), re.S)
+    assert m, f"{ARCH}: no report.json example"
+    ref = json.loads(m.group(1))
+    assert ref == json.loads(ARCH_REPORT)
+    return ref
 
 
 def _ep(i: int, ok: bool = True, pos: float = 0.02, yaw: float = 1.0, **kw) -> EpisodeResult:

@@ -1,4 +1,4 @@
-"""Scenario format: the ARCHITECTURE.md example parses; every kind of bad input is caught
+"""Scenario format: the docs/architecture.md example parses; every kind of bad input is caught
 with the file, the line and the field named; every fault type parses with its defaults."""
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from cosim.scenario import (
 )
 
 REPO = Path(__file__).resolve().parents[1]
-ARCH = REPO.parent / "shared" / "ARCHITECTURE.md"
+ARCH = REPO / "docs" / "architecture.md"
 
 ARCH_EXAMPLE = """\
 name: drift_yaw_bias            # required
@@ -56,13 +56,10 @@ pass:
 
 
 def _arch_yaml() -> str:
-    """The example from the shared ARCHITECTURE.md itself when present (so a change there is seen)."""
-    if ARCH.exists():
-        text = ARCH.read_text()
-        m = re.search(r"## Scenario file \(YAML\)\s*```yaml\n(.*?)```", text, re.S)
-        if m:
-            return m.group(1)
-    return ARCH_EXAMPLE
+    """The example of docs/architecture.md itself (so a change there is seen)."""
+    m = re.search(r"## Scenario file \(YAML\).*?```yaml\n(.*?)```", ARCH.read_text(), re.S)
+    assert m, f"{ARCH}: no scenario example"
+    return m.group(1)
 
 
 def test_architecture_example_parses_with_its_values():
@@ -71,6 +68,10 @@ def test_architecture_example_parses_with_its_values():
     assert s.world.scene == "living_room" and s.world.randomize.clutter == 4
     assert s.robot.start.distance_m == (1.5, 4.0)
     assert s.robot.start.bearing_deg == (-60.0, 60.0)
+    assert s.robot.namespace == "scout" and s.policy_args == {}
+    assert (s.sensors.camera.width, s.sensors.camera.height, s.sensors.camera.rate_hz) == (640, 480, 15.0)
+    assert (s.sensors.lidar.rate_hz, s.sensors.lidar.points_per_s) == (10.0, 200_000.0)
+    assert (s.record.images, s.record.jpeg_quality) == ("compressed", 90)
     assert [f.kind for f in s.faults] == ["odometry", "lighting", "depth", "link", "node"]
     odo = s.faults[0]
     assert odo.at_s == 2.0 and odo.duration_s is None and math.isinf(odo.end_s)
