@@ -2,7 +2,8 @@
 
 Absolute numbers depend on the machine and on what else runs on it (the development box has
 2 shared cores), so every figure comes with a baseline measured in the same call and the
-ratio between them; where an issue sets a goal, the goal and whether it was met are given.
+ratio between them; where the project sets a goal (:data:`GOALS`), the goal and whether it was
+met are given.
 Each section returns ``{"figures": [...], "detail": {...}}``; a figure is::
 
     {"name", "value", "unit", "baseline", "baseline_name", "ratio", "goal", "met"}

@@ -1,4 +1,4 @@
-"""``cosim``: the one entry point (subcommands fixed by ARCHITECTURE.md).
+"""``cosim``: the one entry point (subcommands fixed by docs/architecture.md).
 
 Exit status: 0 when a scenario's pass criteria hold (or a command succeeded), 1 when they
 do not, 2 on bad input, with a message that names the file, the field and what was expected.

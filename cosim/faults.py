@@ -1,10 +1,10 @@
-"""Fault injectors of the co-simulation (issue 6, section 2): seeded, composable, restorable.
+"""Fault injectors of the co-simulation: seeded, composable, restorable.
 
 No transport here. The world process calls :meth:`WorldFaults.apply` every tick after stepping
 the physics, the sensor processes call :meth:`SensorFaults.apply` every tick before rendering or
-casting; both return the :class:`FaultEvent` records of what started or ended, which the lead
-publishes as ``cosim_msgs/msg/Event`` (recorded in MCAP, marked in the report plots). ``link``
-faults live in ``bridge/link.py`` and ``node`` kills in the launcher; both are ignored here.
+casting; both return the :class:`FaultEvent` records of what started or ended, which the world
+process publishes as ``cosim_msgs/msg/Event`` (recorded in MCAP, marked in the report plots).
+``link`` faults live in ``bridge/link.py`` and ``node`` kills in the launcher; both are ignored here.
 
 Rules every injector keeps, and why:
 

@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-# Robot topics relative to the namespace, sim topics absolute (ARCHITECTURE.md table).
+# Robot topics relative to the namespace, sim topics absolute (docs/architecture.md, "Messages and keys").
 ROBOT_TOPICS = {
     "camera/color/image_raw": msgs.IMAGE,
     "camera/color/camera_info": msgs.CAMERA_INFO,

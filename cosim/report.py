@@ -1,7 +1,7 @@
-"""The run report: ``report.json`` (schema fixed by ARCHITECTURE.md), ``report.md``, plots, JUnit.
+"""The run report: ``report.json`` (schema fixed by docs/architecture.md), ``report.md``, plots, JUnit.
 
 Tools outside the repository read ``report.json``, so its keys are exactly those of
-ARCHITECTURE.md, in that order; anything more goes in *additional* keys (``extra``), never
+docs/architecture.md, in that order; anything more goes in *additional* keys (``extra``), never
 in place of a fixed one. :data:`EPISODE_KEYS` and :data:`REPORT_KEYS` are that schema.
 
 Whether a scenario passes is decided here and only here (:func:`evaluate_pass`), from the

@@ -1,4 +1,4 @@
-"""Scenario files: the YAML format of ``ARCHITECTURE.md``, parsed strictly and validated.
+"""Scenario files: the YAML format of ``docs/architecture.md``, parsed strictly and validated.
 
 A scenario file is what users and CI hand to ``cosim run``; tools outside the repository
 write them too, so a typo must never be silently ignored. Everything here therefore
@@ -206,7 +206,7 @@ class RobotSpec:
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """D455 stream settings (an extension of ARCHITECTURE.md's format; defaults = the real default mode)."""
+    """D455 stream settings (defaults = the real default mode)."""
 
     width: int = param(640, kind="int", lo=32, hi=1280, doc="colour and aligned-depth width (px)")
     height: int = param(480, kind="int", lo=24, hi=800, doc="colour and aligned-depth height (px)")
@@ -215,7 +215,7 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class LidarSpec:
-    """MID-360 settings (an extension of ARCHITECTURE.md's format; defaults = the device's)."""
+    """MID-360 settings (defaults = the device's)."""
 
     rate_hz: float = param(10.0, kind="float", lo=0.0, hi=50.0, lo_open=True, doc="frame (sweep) rate")
     points_per_s: float = param(
@@ -240,7 +240,7 @@ IMAGE_RECORDING = ("compressed", "raw")
 
 @dataclass(frozen=True)
 class RecordSpec:
-    """What the recorder writes (an extension of ARCHITECTURE.md's format)."""
+    """What the recorder writes (images compressed or raw)."""
 
     images: str = param(
         "compressed",
@@ -270,7 +270,7 @@ class PassCriteria:
     )
 
 
-# ---- fault parameter sets (issue 6, section 2) -----------------------------------------
+# ---- fault parameter sets -----------------------------------------
 
 
 @dataclass(frozen=True)
@@ -328,7 +328,7 @@ class LightingFault:
 
 @dataclass(frozen=True)
 class CameraFault:
-    """D455 colour stream imperfections, scaled or switched (sensors issue corruptors)."""
+    """D455 colour stream imperfections, scaled or switched (the corruptors of cosim.sensors)."""
 
     enabled: bool = param(True, kind="bool", doc="false: the colour stream stops publishing")
     noise_scale: float = param(1.0, kind="float", lo=0.0, hi=50.0, doc="multiplier on shot/read noise")

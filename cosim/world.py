@@ -1,6 +1,7 @@
 """Physics core of the world process (no transport): the SCOUT Mini base emulation in MuJoCo.
 
-The lead's Zenoh node wraps :class:`World`. What this class does and why:
+The world process's node (:class:`cosim.world_process.WorldNode`) wraps :class:`World`.
+What this class does and why:
 
 * Fixed physics step (``WorldParams.timestep``, 2 ms); ``step(dt)`` runs ``round(dt / timestep)``
   substeps so the control period is a whole number of physics steps.
@@ -425,7 +426,7 @@ class World:
 
     # ------------------------------------------------------------------------------------------
     def docking_state(self) -> DockingState:
-        """Plate contacts and the error to the docked pose; success per ARCHITECTURE (5 cm, 5 deg)."""
+        """Plate contacts and the error to the docked pose; success per docs/architecture.md (5 cm, 5 deg)."""
         d = self.data
         tol = self.params.plate_touch_tolerance_m
         touching = {}

@@ -22,11 +22,11 @@ test that passes by luck):
 
 - wide_start: no reachable start wider than the shipped one in its scene.
 - depth_noise and ir_interference (marker policy): where depth is bad the marker falls back to
-  its colour-only tag pose. Measured in the third session (multi-process, seeds 0/1/2): depth
-  noise x8 + 10 % dropouts docks 2 of 3; x50 + 5 % docks 2 of 3; IR tint 1.0 + 60 % dropouts +
-  lights x8 docks 1 of 3; tint 1.0 + 60 % dropouts + noise x50 docked at seed 0 (it had timed out
-  there before the LiDAR's noise stream changed, which is how the earlier harsher tests were
-  found to fail by chance).
+  its colour-only tag pose. Measured (multi-process, seeds 0/1/2): depth noise x8 + 10 %
+  dropouts docks 2 of 3; x50 + 5 % docks 2 of 3; IR tint 1.0 + 60 % dropouts + lights x8 docks
+  1 of 3; tint 1.0 + 60 % dropouts + noise x50 docks at seed 0. Whether such a run fails depends
+  on the noise realisation (a change in any noise stream, e.g. the LiDAR's, flips it), so none of
+  them is a test.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The sim-to-real seam (ARCHITECTURE.md): what robot-side code may import and subscribe to.
+"""The sim-to-real seam (docs/architecture.md): what robot-side code may import and subscribe to.
 
 ``policies/`` and ``bridge/`` never import ``cosim`` or ``mujoco`` and never subscribe to
 ``sim/**``; only the expert policy reads the privileged ``oracle/dock_pose``; nothing

@@ -248,7 +248,7 @@ def test_config_mismatch_gives_clear_error(tmp_path):
         return tmp_path / name
 
     good = dataclasses.asdict(cfg)
-    p = write("extra.safetensors", {**good, "dropout": 0.1})  # a field the code no longer has
+    p = write("extra.safetensors", {**good, "dropout": 0.1})  # a field the config does not have
     with pytest.raises(E.CheckpointError, match=r"extra\.safetensors: its config does not match the code"):
         E.load_checkpoint(p)
     p = write("shape.safetensors", {**good, "width": 4})  # config fine, weights from another width

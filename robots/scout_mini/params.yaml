@@ -22,7 +22,7 @@ body:
   ground_clearance_m: {value: 0.115, source: "[WR], [MAN] minimum ground clearance", verified: true}
   mass_kg: {value: 23.0, source: "[WR] 22.5-23.5 kg, midpoint", verified: true}
 wheels:
-  wheelbase_m: {value: 0.463951, source: "[XACRO]; the issue gives about 0.464", verified: true}
+  wheelbase_m: {value: 0.463951, source: "[XACRO]; about 0.464 nominal", verified: true}
   track_m: {value: 0.416503, source: "[XACRO] left-right wheel centre distance; fits 580 mm width with ~90 mm tyres", verified: false}
   radius_m: {value: 0.0875, source: "estimate: 175 mm tyre from photographs/proportions (tyre top below the 245 mm body height); the xacro's 0.16459 is SCOUT 2.0's", verified: false}
   width_m: {value: 0.09, source: "estimate from photographs", verified: false}
@@ -50,7 +50,7 @@ skid:
   # Track the emulated base firmware uses to turn (v, w) into wheel speeds. 1.0 = geometric track,
   # as a firmware that does not know the floor; the robot then turns slower than commanded, by
   # 1 / effective_track_factor, exactly as a real skid-steer base does.
-  cmd_track_factor: {value: 2.08, source: "choice: firmware compensates the measured effective track (so the commanded yaw rate is achieved on this floor; the lead chose this so closed loops are not dominated by a 2x turn-rate error)", verified: false}
+  cmd_track_factor: {value: 2.08, source: "choice: firmware compensates the measured effective track (so the commanded yaw rate is achieved on this floor; chosen so closed loops are not dominated by a 2x turn-rate error)", verified: false}
   # Track the wheel odometry uses (raw encoder odometry, geometric): rotation is over-reported.
   odom_track_factor: {value: 1.9, source: "choice: odometry calibrated with a slightly wrong track (a typical hand calibration); rotation is over-reported by ~9 % when skidding, which the EKF corrects with the gyro", verified: false}
 sensors:
