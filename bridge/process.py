@@ -30,6 +30,7 @@ from bridge.link import LinkFault
 from bridge.malloc import tune_malloc
 from bridge.node import Node, NodeRuntime
 from bridge.transport import ZenohTransport, resolve_key
+from bridge.zenoh_config_file import ZENOH_CONFIG_HELP, ZenohConfigError, overlay_from_arg
 
 log = logging.getLogger(__name__)
 
@@ -181,11 +182,19 @@ def main(argv: list[str] | None = None) -> int:
         "--connect", action="append", default=[], help="Zenoh endpoint, e.g. tcp/127.0.0.1:7447"
     )
     parser.add_argument("--prefix", default="", help="key prefix of this run")
-    parser.add_argument("--namespace", default="scout")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    parser.add_argument("--namespace", default="scout", help="robot namespace of relative topic names")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="the run's seed (the node's generator derives from it)"
+    )
+    parser.add_argument(
+        "--mode",
+        choices=["lockstep", "realtime"],
+        default="lockstep",
+        help="lockstep ticks or the wall clock",
+    )
     parser.add_argument("--link-faults", default="[]", help="JSON list of link faults this process applies")
-    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--zenoh-config", metavar="FILE", default=None, help=ZENOH_CONFIG_HELP)
+    parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING, ...)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     tune_malloc()
@@ -194,12 +203,16 @@ def main(argv: list[str] | None = None) -> int:
         params = json.loads(args.params)
         node = cls(**params)
         faults = [LinkFault(**f) for f in json.loads(args.link_faults)]
+        overlay = overlay_from_arg(args.zenoh_config)
+    except ZenohConfigError as err:
+        log.error("cannot start node %s: --zenoh-config %s", args.node, err)
+        return 2
     except (ValueError, TypeError, ImportError, json.JSONDecodeError) as err:
         log.error("cannot start node %s: %s", args.node, err)
         return 2
     stop = StopFlag()
     stop.install_signal_handlers()
-    transport = ZenohTransport.open(args.connect, prefix=args.prefix)
+    transport = ZenohTransport.open(args.connect, prefix=args.prefix, overlay=overlay)
     runtime = NodeRuntime(
         node,
         transport,

@@ -21,12 +21,15 @@ so ROS 2 tools bridged with zenoh-bridge-ros2dds read it unchanged and ignore th
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import struct
 import threading
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+
+from bridge.zenoh_config_file import ZenohOverlay, apply_overlay
 
 log = logging.getLogger(__name__)
 
@@ -82,15 +85,18 @@ def zenoh_config(
     listen: list[str] | tuple[str, ...] = (),
     multicast_scouting: bool = False,
     shm_pool_bytes: int = 64 * 1024 * 1024,
+    overlay: ZenohOverlay | None = None,
+    adminspace: bool = False,
 ):
     """The one place that builds a Zenoh config.
 
     Loopback tests and local runs: a router at ``tcp/127.0.0.1:PORT`` and clients that
     connect to it, scouting off. Multi-host: the same with the router's address. The SHM
-    pool holds several 640x480 RGB-D frames (0.9 MB + 0.6 MB each) in flight.
+    pool holds several 640x480 RGB-D frames (0.9 MB + 0.6 MB each) in flight. ``overlay``
+    (a ``--zenoh-config`` file, :mod:`bridge.zenoh_config_file`) is merged over all of this
+    last, so a file may change anything, endpoints included. ``adminspace``: lets the session
+    read its own listening locators back (:func:`listening_endpoints`, a router on port 0).
     """
-    import json
-
     import zenoh
 
     conf = zenoh.Config()
@@ -102,7 +108,34 @@ def zenoh_config(
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("transport/shared_memory/enabled", "true")
     conf.insert_json5("transport/shared_memory/transport_optimization/pool_size", str(int(shm_pool_bytes)))
+    if adminspace:
+        conf.insert_json5("adminspace/enabled", "true")
+    if overlay is not None:
+        apply_overlay(conf, overlay)
     return conf
+
+
+def listening_endpoints(session, timeout_s: float = 5.0) -> list[str]:
+    """The locators a session listens on, as bound (a ``:0`` port resolved), from its admin space.
+
+    Binding port 0 and reading the port back leaves no window between choosing a free port and
+    binding it, in which another run could take it. Needs ``zenoh_config(adminspace=True)``.
+    """
+    zid = session.info.zid()
+    for reply in session.get(f"@/{zid}/router", timeout=timeout_s):
+        if reply.ok is not None:
+            info = json.loads(reply.ok.payload.to_string())
+            return [str(loc) for loc in info.get("locators", [])]
+    return []
+
+
+def local_endpoint(locators: list[str]) -> str | None:
+    """The locator a process on this host should connect to: a loopback one if there is one."""
+    for loc in locators:
+        host = loc.split("/", 1)[-1].rsplit(":", 1)[0]
+        if host in ("127.0.0.1", "[::1]", "localhost"):
+            return loc
+    return locators[0] if locators else None
 
 
 class Transport:
@@ -161,10 +194,16 @@ class ZenohTransport(Transport):
         return buf
 
     @classmethod
-    def open(cls, connect: list[str] | tuple[str, ...], prefix: str = "", mode: str = "client"):
+    def open(
+        cls,
+        connect: list[str] | tuple[str, ...],
+        prefix: str = "",
+        mode: str = "client",
+        overlay: ZenohOverlay | None = None,
+    ):
         import zenoh
 
-        return cls(zenoh.open(zenoh_config(mode=mode, connect=connect)), prefix)
+        return cls(zenoh.open(zenoh_config(mode=mode, connect=connect, overlay=overlay)), prefix)
 
     def declare_publisher(self, key: str, qos: QoS, lockstep: bool) -> Callable[[bytes, int], None]:
         import zenoh

@@ -220,17 +220,19 @@ def master_process(
     lockstep: bool = True,
     realtime: bool = False,
     alive_timeout_s: float = 60.0,
+    overlay=None,
 ):
     """The Zenoh side of a master process: session, runtime, barrier, presence, cleanup on every exit.
 
     Yields ``(master, stop)``; raises :class:`ParticipantsMissing` naming who never came up.
+    ``overlay``: the process's ``--zenoh-config`` file (:class:`bridge.zenoh_config_file.ZenohOverlay`).
     """
     from bridge.process import ProcessPresence, StopFlag
     from bridge.transport import ZenohTransport
 
     stop = StopFlag()
     stop.install_signal_handlers()
-    transport = ZenohTransport.open(connect, prefix=prefix)
+    transport = ZenohTransport.open(connect, prefix=prefix, overlay=overlay)
     runtime = NodeRuntime(node, transport, namespace=namespace, seed=seed, lockstep=lockstep)
     barrier = ZenohBarrier(transport.session, prefix, participants, deadline_s=deadline_s)
     presence = ProcessPresence(transport, node.name)
@@ -256,6 +258,7 @@ def run_master_process(argv: list[str] | None = None) -> int:
 
     tune_malloc()
     from bridge.process import load_node_class
+    from bridge.zenoh_config_file import ZENOH_CONFIG_HELP, ZenohConfigError, overlay_from_arg
 
     parser = argparse.ArgumentParser(description="Lockstep master running a demo/master node over Zenoh.")
     parser.add_argument("--master", required=True, help="package.module:ClassName of the master node")
@@ -269,8 +272,14 @@ def run_master_process(argv: list[str] | None = None) -> int:
     parser.add_argument("--namespace", default="scout")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--report", default="", help="write a JSON summary here")
+    parser.add_argument("--zenoh-config", metavar="FILE", default=None, help=ZENOH_CONFIG_HELP)
     args = parser.parse_args(argv)
     logging.basicConfig(level="INFO", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        overlay = overlay_from_arg(args.zenoh_config)
+    except ZenohConfigError as err:
+        log.error("--zenoh-config %s", err)
+        return 2
     node = load_node_class(args.master)(**json.loads(args.params))
     participants = [p for p in args.participants.split(",") if p]
     try:
@@ -284,6 +293,7 @@ def run_master_process(argv: list[str] | None = None) -> int:
             namespace=args.namespace,
             seed=args.seed,
             alive_timeout_s=30.0,
+            overlay=overlay,
         ) as (master, stop):
             t0, cpu0 = time.perf_counter(), time.process_time()
             while master.tick_index < args.ticks and not stop.event.is_set():

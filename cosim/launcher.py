@@ -1,13 +1,15 @@
 """Launcher / supervisor: start a run's processes, watch them, stop them cleanly.
 
 The launcher holds the Zenoh router of a local run (a session in router mode listening on
-a free loopback port), starts every process of the launch description in its own process
-group with ``--connect`` pointing at that router, streams their logs with a ``[name]``
-prefix, and detects death (exit code or signal, within 0.1 s) and hangs (no heartbeat
-for 1.5 s after the first one, e.g. SIGSTOP; a process that never sends a first heartbeat
-is reported after ``startup_timeout_s``). On Ctrl-C / SIGTERM / exit it sends a shutdown
-message, then SIGTERM, then SIGKILL to each process group: no orphans. ``router=`` joins an
-existing router (``zenohd`` on another host, or another launcher) instead of hosting one.
+loopback port 0: the system picks a free port at bind time and the launcher reads it back, so
+two runs started at once never race for one port), starts every process of the launch
+description in its own process group with ``--connect`` pointing at that router, streams their
+logs with a ``[name]`` prefix, and detects death (exit code or signal, within 0.1 s) and hangs
+(no heartbeat for 1.5 s after the first one, e.g. SIGSTOP; a process that never sends a first
+heartbeat is reported after ``startup_timeout_s``). On Ctrl-C / SIGTERM / exit it sends a
+shutdown message, then SIGTERM, then SIGKILL to each process group: no orphans. ``router=``
+joins an existing router (``zenohd`` on another host, or another launcher) instead of hosting
+one.
 
 Launch description (YAML or dict)::
 
@@ -19,6 +21,12 @@ Launch description (YAML or dict)::
         params: {max_speed: 0.8}
         restart: on_failure         # never (default) | on_failure | always
         max_restarts: 2
+        zenoh_config: zenoh/controller.json5  # this process's --zenoh-config (relative: to this file)
+
+``zenoh_config=`` is the launcher's own session's configuration file (for a local run, the
+router's: TLS listener, access control); ``node_zenoh_config=`` is every child's, a file, or a
+folder holding ``<node name>.json5`` per node (each process its own certificate); a node's
+``zenoh_config`` entry wins over both. Every file is checked when the Launcher is made.
 """
 
 from __future__ import annotations
@@ -42,13 +50,15 @@ import yaml
 
 from bridge import messages as msgs
 from bridge.process import SHUTDOWN_KEY, control_key
-from bridge.transport import zenoh_config
+from bridge.transport import listening_endpoints, local_endpoint, zenoh_config
+from bridge.zenoh_config_file import ZenohOverlay, load_zenoh_overlay
 
 log = logging.getLogger(__name__)
 
 HANG_TIMEOUT_S = 1.5
 POLL_S = 0.05
 STARTUP_TIMEOUT_S = 30.0
+LOCAL_LISTEN = "tcp/127.0.0.1:0"  # port 0: bound by the system, read back after the session opens
 
 
 class LaunchError(ValueError):
@@ -65,6 +75,7 @@ class NodeSpec:
     restart: str = "never"
     max_restarts: int = 3
     link_faults: list[dict[str, Any]] = field(default_factory=list)
+    zenoh_config: str | None = None  # the process's --zenoh-config file
 
     def __post_init__(self) -> None:
         if (self.node is None) == (self.module is None):
@@ -84,7 +95,11 @@ def load_launch(source: str | Path | dict) -> list[NodeSpec]:
         unknown = set(entry) - set(NodeSpec.__dataclass_fields__)
         if unknown:
             raise LaunchError(f"{source}: nodes[{i}] has unknown keys {sorted(unknown)}")
-        specs.append(NodeSpec(**entry))
+        spec = NodeSpec(**entry)
+        if spec.zenoh_config and not isinstance(source, dict):
+            # Relative to the launch file, so a robot profile folder works from any directory.
+            spec.zenoh_config = str((Path(source).parent / spec.zenoh_config).resolve())
+        specs.append(spec)
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise LaunchError(f"{source}: duplicate node names in {names}")
@@ -92,6 +107,7 @@ def load_launch(source: str | Path | dict) -> list[NodeSpec]:
 
 
 def free_tcp_port() -> int:
+    """A port free now; it may be taken before it is bound (prefer listening on port 0)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -137,11 +153,16 @@ class Launcher:
         router: str | None = None,
         startup_timeout_s: float = STARTUP_TIMEOUT_S,
         handle_signals: bool = True,
+        zenoh_config: str | Path | None = None,
+        node_zenoh_config: str | Path | None = None,
     ):
         """``router``: endpoint of an existing Zenoh router to join (the launcher then holds a
         client session instead of a router). ``handle_signals``: when started from the main
         thread, SIGINT/SIGTERM raise there (KeyboardInterrupt / SystemExit) so a ``with``
-        block shuts every child down; repeated signals during shutdown are ignored."""
+        block shuts every child down; repeated signals during shutdown are ignored.
+        ``zenoh_config``: this session's configuration file; ``node_zenoh_config``: the
+        children's, a file or a folder of ``<name>.json5`` (module docstring). A bad file raises
+        :class:`bridge.zenoh_config_file.ZenohConfigError` here, before anything starts."""
         self.specs = specs
         self.prefix = prefix
         self.namespace = namespace
@@ -155,8 +176,13 @@ class Launcher:
         self.startup_timeout_s = startup_timeout_s
         self.handle_signals = handle_signals
         self._old_handlers: dict[int, Any] = {}
-        self.port = None if router else free_tcp_port()
-        self.endpoint = router or f"tcp/127.0.0.1:{self.port}"
+        self.overlay: ZenohOverlay | None = load_zenoh_overlay(zenoh_config) if zenoh_config else None
+        self.node_config_files = {s.name: self._node_config_file(s, node_zenoh_config) for s in specs}
+        for path in self.node_config_files.values():
+            if path is not None:
+                load_zenoh_overlay(path)  # checked now: a bad file must stop the run before it starts
+        self.port: int | None = None  # the router's port, known once start() has bound it
+        self.endpoint = router or ""  # what the children connect to; set by start() for our own router
         self.session = None
         self.procs: dict[str, _Proc] = {}
         self.failures: list[NodeFailure] = []
@@ -165,6 +191,36 @@ class Launcher:
         self._stop = threading.Event()
         self._monitor: threading.Thread | None = None
         self._subs: list[Any] = []
+
+    @staticmethod
+    def _node_config_file(spec: NodeSpec, default: str | Path | None) -> str | None:
+        if spec.zenoh_config:
+            return spec.zenoh_config
+        if default is None:
+            return None
+        default = Path(default)
+        if default.is_dir():
+            per_node = default / f"{spec.name}.json5"
+            if not per_node.is_file():
+                raise LaunchError(f"node {spec.name!r}: no {per_node} in the --node-zenoh-config folder")
+            return str(per_node.resolve())
+        return str(default.resolve())
+
+    def _open_router(self):
+        """Our own router: listening where the configuration says (loopback port 0 by default)."""
+        import zenoh
+
+        session = zenoh.open(
+            zenoh_config(mode="router", listen=[LOCAL_LISTEN], overlay=self.overlay, adminspace=True)
+        )
+        endpoint = local_endpoint(listening_endpoints(session))
+        if endpoint is None:
+            session.close()
+            raise LaunchError("the launcher's router listens on no endpoint (check listen/endpoints)")
+        self.endpoint = endpoint
+        with contextlib.suppress(ValueError):
+            self.port = int(endpoint.rsplit(":", 1)[1].split("#", 1)[0])
+        return session
 
     # --- lifecycle ---
 
@@ -183,9 +239,11 @@ class Launcher:
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
         try:
             if self.router:
-                self.session = zenoh.open(zenoh_config(mode="client", connect=[self.router]))
+                self.session = zenoh.open(
+                    zenoh_config(mode="client", connect=[self.router], overlay=self.overlay)
+                )
             else:
-                self.session = zenoh.open(zenoh_config(mode="router", listen=[self.endpoint]))
+                self.session = self._open_router()
             self._subs.append(
                 self.session.liveliness().declare_subscriber(
                     control_key("/_cosim/alive/*", self.prefix), self._on_alive, history=True
@@ -217,6 +275,9 @@ class Launcher:
 
     def command_for(self, spec: NodeSpec) -> list[str]:
         common = ["--connect", self.endpoint, "--prefix", self.prefix, "--seed", str(self.seed)]
+        config_file = self.node_config_files.get(spec.name)
+        if config_file:
+            common += ["--zenoh-config", config_file]
         if spec.node is not None:
             return [
                 sys.executable,

@@ -517,25 +517,30 @@ def main(argv: list[str] | None = None) -> int:
     from bridge.malloc import tune_malloc
 
     tune_malloc()
+    from bridge.zenoh_config_file import ZENOH_CONFIG_HELP, ZenohConfigError, overlay_from_arg
     from cosim.clock import ParticipantsMissing, master_process
     from cosim.scenario import ScenarioError, load_scenario
 
     parser = argparse.ArgumentParser(description="The world process (lockstep master) of a cosim run.")
-    parser.add_argument("--scenario", required=True)
-    parser.add_argument("--episodes", type=int, default=None)
-    parser.add_argument("--first-episode", type=int, default=0)
-    parser.add_argument("--participants", default="")
+    parser.add_argument("--scenario", required=True, help="scenario file (YAML)")
+    parser.add_argument("--episodes", type=int, default=None, help="override the scenario's episode count")
+    parser.add_argument("--first-episode", type=int, default=0, help="index of the first episode to run")
+    parser.add_argument("--participants", default="", help="comma-separated node names the ticks wait for")
     parser.add_argument("--results", required=True, help="JSON-lines file, one line per finished episode")
-    parser.add_argument("--deadline-s", type=float, default=10.0)
-    parser.add_argument("--connect", action="append", default=[])
-    parser.add_argument("--prefix", default="")
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument(
+        "--deadline-s", type=float, default=10.0, help="seconds a participant may take to acknowledge a tick"
+    )
+    parser.add_argument("--connect", action="append", default=[], help="Zenoh router endpoint to join")
+    parser.add_argument("--prefix", default="", help="run prefix in front of every key")
+    parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    parser.add_argument("--zenoh-config", metavar="FILE", default=None, help=ZENOH_CONFIG_HELP)
+    parser.add_argument("--log-level", default="INFO", help="logging level (DEBUG, INFO, WARNING, ...)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
         scenario = load_scenario(args.scenario).with_overrides(episodes=args.episodes, seed=args.seed)
-    except ScenarioError as err:
+        overlay = overlay_from_arg(args.zenoh_config)
+    except (ScenarioError, ZenohConfigError) as err:
         log.error("%s", err)
         return 2
     specs = [EpisodeSpec.from_scenario(scenario, i) for i in range(args.first_episode, scenario.episodes)]
@@ -553,6 +558,7 @@ def main(argv: list[str] | None = None) -> int:
             seed=scenario.seed,
             lockstep=scenario.mode == "lockstep",
             realtime=scenario.mode == "realtime",
+            overlay=overlay,
         ) as (master, stop):
             written = 0
             wall0 = time.perf_counter()
