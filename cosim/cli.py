@@ -53,6 +53,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     if err_text:
         print(f"error: {err_text}", file=sys.stderr)
         return 2
+    zenoh_err = _zenoh_files_preflight(args)
+    if zenoh_err:
+        print(f"error: {zenoh_err}", file=sys.stderr)
+        return 2
     if args.live is not None:
         if args.in_process:
             print(
@@ -67,20 +71,31 @@ def cmd_run(args: argparse.Namespace) -> int:
         except RuntimeError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
-    out = Path(args.out or f"runs/{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    with EpisodeProgress(
-        sc.episodes, enabled=progress_wanted(sys.stderr, args.json), stream=sys.stderr, desc=sc.name
-    ) as progress:
-        report = run_cmd.run_scenario(
-            sc,
-            policy=args.policy,
-            out_dir=out,
-            in_process=args.in_process,
-            record=not args.no_record,
-            echo_logs=args.verbose,
-            live_port=args.live,
-            progress=progress,
-        )
+    from bridge.zenoh_config_file import ZenohConfigError
+    from cosim.launcher import LaunchError
+
+    out = Path(args.out) if args.out else run_cmd.new_run_dir(Path("runs"), sc.name)
+    live_port = None if args.live is None else (DEFAULT_LIVE_PORT if args.live == LIVE_AUTO else args.live)
+    try:
+        with EpisodeProgress(
+            sc.episodes, enabled=progress_wanted(sys.stderr, args.json), stream=sys.stderr, desc=sc.name
+        ) as progress:
+            report = run_cmd.run_scenario(
+                sc,
+                policy=args.policy,
+                out_dir=out,
+                in_process=args.in_process,
+                record=not args.no_record,
+                echo_logs=args.verbose,
+                live_port=live_port,
+                live_any_port=args.live == LIVE_AUTO,
+                progress=progress,
+                zenoh_config=_path_or_none(args.zenoh_config),
+                node_zenoh_config=_path_or_none(args.node_zenoh_config),
+            )
+    except (run_cmd.RunDirBusy, ZenohConfigError, LaunchError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     d = report.to_dict()
     print(
         f"{sc.name}: {'PASS' if d['passed'] else 'FAIL'}  success {d['success_rate']:.0%} "
@@ -102,8 +117,12 @@ def cmd_suite(args: argparse.Namespace) -> int:
     if not files:
         print(f"error: {args.dir}: no *.yaml scenario files", file=sys.stderr)
         return 2
+    zenoh_err = _zenoh_files_preflight(args)
+    if zenoh_err:
+        print(f"error: {zenoh_err}", file=sys.stderr)
+        return 2
     cases = []
-    out_root = Path(args.out or "runs/suite")
+    out_root = Path(args.out) if args.out else run_cmd.new_run_dir(Path("runs"), "suite")
     # Every file is parsed first, so the progress bar knows how many episodes the suite has.
     loaded = []
     for f in files:
@@ -131,14 +150,21 @@ def cmd_suite(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             progress.set_description(sc.name)
             progress.start_source()
-            report = run_cmd.run_scenario(
-                sc,
-                policy=None,
-                out_dir=out_root / sc.name,
-                in_process=args.in_process,
-                record=not args.no_record,
-                progress=progress,
-            )
+            try:
+                report = run_cmd.run_scenario(
+                    sc,
+                    policy=None,
+                    out_dir=out_root / sc.name,
+                    in_process=args.in_process,
+                    record=not args.no_record,
+                    progress=progress,
+                    zenoh_config=_path_or_none(args.zenoh_config),
+                    node_zenoh_config=_path_or_none(args.node_zenoh_config),
+                )
+            except (run_cmd.RunDirBusy, ValueError) as err:  # ZenohConfigError, LaunchError are ValueErrors
+                cases.append(SuiteCase(name=sc.name, passed=False, error=str(err), file=str(f)))
+                progress.echo(f"{sc.name}: ERROR {err}")
+                continue
             case = SuiteCase.from_report(report)
             case.time_s = time.perf_counter() - t0
             case.file = str(f)
@@ -149,6 +175,30 @@ def cmd_suite(args: argparse.Namespace) -> int:
         write_junit(args.junit, cases)
     bad_input = any(c.error for c in cases)
     return 2 if bad_input else (0 if all(c.passed for c in cases) else 1)
+
+
+LIVE_AUTO = -1  # --live without a PORT: 8765, or any free port when another run holds it
+DEFAULT_LIVE_PORT = 8765
+
+
+def _path_or_none(value: str | None) -> Path | None:
+    return Path(value) if value else None
+
+
+def _zenoh_files_preflight(args: argparse.Namespace) -> str | None:
+    """What is wrong with --zenoh-config / --node-zenoh-config, before any process is spawned."""
+    from bridge.zenoh_config_file import ZenohConfigError, load_zenoh_overlay
+
+    if (args.zenoh_config or args.node_zenoh_config) and args.in_process:
+        return "--zenoh-config and --node-zenoh-config need the multi-process run, not --in-process"
+    try:
+        if args.zenoh_config:
+            load_zenoh_overlay(args.zenoh_config)
+    except ZenohConfigError as err:
+        return f"--zenoh-config {err}"
+    if args.node_zenoh_config and not Path(args.node_zenoh_config).exists():
+        return f"--node-zenoh-config {args.node_zenoh_config}: no such file or folder"
+    return None  # each node's file is checked by the Launcher, which knows the node names
 
 
 def _policy_preflight(sc) -> str | None:
@@ -277,6 +327,21 @@ def cmd_eval(argv: list[str]) -> int:
     return main(argv)
 
 
+def _zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="Zenoh configuration file (JSON5) of the run's router, merged over the built-in one: "
+        "TLS listener, access control (docs/security.md); relative paths from its folder",
+    )
+    parser.add_argument(
+        "--node-zenoh-config",
+        metavar="PATH",
+        help="every process's Zenoh configuration file, or a folder holding NODE.json5 for each "
+        "process (world, camera, lidar, policy, controller, recorder): per-process certificates",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="cosim",
@@ -293,7 +358,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--policy", help="override the scenario's policy (expert | marker | dvdp)")
     r.add_argument("--episodes", type=int, help="override the scenario's episode count")
     r.add_argument("--seed", type=int, help="override the scenario's seed (episode i uses seed + i)")
-    r.add_argument("--out", help="run folder (default runs/NAME-TIME)")
+    r.add_argument(
+        "--out",
+        help="run folder (default: a new runs/NAME-YYYYmmdd-HHMMSS-xxxxxx); a folder another run is "
+        "writing into is refused",
+    )
     r.add_argument(
         "--json",
         action="store_true",
@@ -312,18 +381,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--live",
         nargs="?",
         type=int,
-        const=8765,
+        const=LIVE_AUTO,
         default=None,
         metavar="PORT",
-        help="live view for Foxglove: ws://127.0.0.1:PORT (default 8765; needs the 'live' extra)",
+        help="live view for Foxglove on ws://127.0.0.1:PORT; without PORT 8765, or a free port when "
+        "another run holds 8765 (the URL is printed); 0: any free port (needs the 'live' extra)",
     )
+    _zenoh_arguments(r)
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("suite", help="run every scenario in DIR; pass/fail per scenario")
     s.add_argument("dir", help="folder of scenario files (*.yaml)")
     s.add_argument("--junit", help="write JUnit XML here")
     s.add_argument("--episodes", type=int, help="override every scenario's episode count")
-    s.add_argument("--out", help="root of the run folders, one per scenario (default runs/suite)")
+    s.add_argument(
+        "--out",
+        help="root of the run folders, one per scenario (default: a new runs/suite-YYYYmmdd-HHMMSS-xxxxxx)",
+    )
     s.add_argument("--in-process", action="store_true", help="all nodes in this process (no Zenoh), faster")
     s.add_argument("--no-record", action="store_true", help="no MCAP recording")
     s.add_argument(
@@ -332,6 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="camera images in the MCAP: compressed (the default) or raw; overrides each scenario's",
     )
+    _zenoh_arguments(s)
     s.set_defaults(func=cmd_suite)
 
     b = sub.add_parser("bench", help="performance figures, each with its baseline from the same run")

@@ -31,6 +31,7 @@ from bridge.image_transport import COMPRESSED_IMAGE, DEFAULT_JPEG_QUALITY, compr
 from bridge.process import ProcessPresence, StopFlag
 from bridge.record import McapRecorder
 from bridge.transport import ZenohTransport
+from bridge.zenoh_config_file import ZENOH_CONFIG_HELP, ZenohConfigError, overlay_from_arg
 
 if TYPE_CHECKING:
     from bridge.live import FoxgloveLive
@@ -200,6 +201,23 @@ class SampleQueue:
         self._thread.join()
 
 
+def _start_live(port: int, any_port: bool, url_file: str | None):
+    from bridge.live import FoxgloveLive
+
+    try:
+        live = FoxgloveLive(port)
+    except RuntimeError as err:  # the SDK's bind error: the port is taken
+        if not any_port:
+            raise
+        log.warning("live view: port %d unavailable (%s); serving on a free port", port, err)
+        live = FoxgloveLive(0)
+    if url_file:
+        tmp = Path(url_file).with_suffix(".tmp")
+        tmp.write_text(f"ws://127.0.0.1:{live.port}\n")
+        tmp.replace(url_file)  # whole or absent: the reader never sees half a URL
+    return live
+
+
 def main(argv: list[str] | None = None) -> int:
     from bridge.malloc import tune_malloc
 
@@ -228,19 +246,33 @@ def main(argv: list[str] | None = None) -> int:
         "--live-port",
         type=int,
         default=None,
-        help="also serve the messages to Foxglove on ws://127.0.0.1:PORT",
+        help="also serve the messages to Foxglove on ws://127.0.0.1:PORT (0: any free port)",
+    )
+    parser.add_argument(
+        "--live-any-port",
+        action="store_true",
+        help="when --live-port is taken (another run's live view), serve on a free port instead",
+    )
+    parser.add_argument(
+        "--live-url-file",
+        default=None,
+        help="write the live view's ws:// URL here once it serves (the port it really got)",
     )
     parser.add_argument("--no-mcap", action="store_true", help="live view only: write no MCAP")
+    parser.add_argument("--zenoh-config", metavar="FILE", default=None, help=ZENOH_CONFIG_HELP)
     args = parser.parse_args(argv)
     logging.basicConfig(level="INFO", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        overlay = overlay_from_arg(args.zenoh_config)
+    except ZenohConfigError as err:
+        log.error("recorder: --zenoh-config %s", err)
+        return 2
     stop = StopFlag()
     stop.install_signal_handlers()
-    transport = ZenohTransport.open(args.connect, prefix=args.prefix)
+    transport = ZenohTransport.open(args.connect, prefix=args.prefix, overlay=overlay)
     live = None
     if args.live_port is not None:
-        from bridge.live import FoxgloveLive
-
-        live = FoxgloveLive(args.live_port)
+        live = _start_live(args.live_port, args.live_any_port, args.live_url_file)
     out = None if args.no_mcap else Path(args.out)
     rec = EpisodeRecorder(
         out,

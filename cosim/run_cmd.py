@@ -8,11 +8,16 @@ and writes the run folder: report.json, report.md, plots, one MCAP per episode.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import logging
 import math
+import os
+import secrets
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,9 +32,54 @@ from cosim.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
+LIVE_URL_FILE = "live_url.txt"  # the recorder writes the live view's URL here once it serves
+LOCK_FILE = ".cosim-run.lock"
+
+
+class RunDirBusy(RuntimeError):
+    """Another run is writing into the same run folder."""
+
+
+def new_run_dir(root: Path, name: str) -> Path:
+    """``root/NAME-YYYYmmdd-HHMMSS-xxxxxx``, created exclusively: two runs started in the same
+    second (same scenario, same machine) never share a folder."""
+    root.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for _ in range(64):
+        path = root / f"{name}-{stamp}-{secrets.token_hex(3)}"
+        try:
+            path.mkdir()  # fails if the name exists: the folder is ours alone
+        except FileExistsError:
+            continue
+        return path
+    raise RunDirBusy(f"{root}: could not create a new run folder for {name!r}")
+
+
+@contextlib.contextmanager
+def run_dir_lock(out_dir: Path) -> Iterator[None]:
+    """Held for the whole run: a second run given the same ``--out`` stops with an error instead
+    of mixing its episodes into this one's (the lock goes with the process, even on SIGKILL)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise RunDirBusy(f"{out_dir}: another run (pid {holder}) is writing into this folder") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
 
 def launch_specs(
-    graph: GraphSpec, out_dir: Path, record: bool, live_port: int | None = None
+    graph: GraphSpec,
+    out_dir: Path,
+    record: bool,
+    live_port: int | None = None,
+    live_any_port: bool = False,
 ) -> list[NodeSpec]:
     sc = graph.scenario
     params = graph.node_params()
@@ -96,7 +146,9 @@ def launch_specs(
             str(sc.record.jpeg_quality),
         ]
         if live_port is not None:
-            args += ["--live-port", str(int(live_port))]
+            args += ["--live-port", str(int(live_port)), "--live-url-file", str(out_dir / LIVE_URL_FILE)]
+            if live_any_port:
+                args.append("--live-any-port")
         if not record:
             args.append("--no-mcap")
         specs.append(NodeSpec(name="recorder", module="cosim.recorder", args=args))
@@ -163,12 +215,16 @@ def run_processes(
     wall_limit_s: float | None = None,
     live_port: int | None = None,
     progress: EpisodeProgress | None = None,
+    live_any_port: bool = False,
+    zenoh_config: Path | None = None,
+    node_zenoh_config: Path | None = None,
 ) -> tuple[list[dict], list[NodeFailure], list[dict]]:
     sc = graph.scenario
     out_dir.mkdir(parents=True, exist_ok=True)
     results_path = out_dir / "episodes.jsonl"
     results_path.unlink(missing_ok=True)
-    specs = launch_specs(graph, out_dir, record, live_port)
+    (out_dir / LIVE_URL_FILE).unlink(missing_ok=True)
+    specs = launch_specs(graph, out_dir, record, live_port, live_any_port)
     wall_limit_s = wall_limit_s or sc.episodes * (sc.pass_.timeout_s * 4 + 60) + 120
     launcher = Launcher(
         specs,
@@ -177,13 +233,18 @@ def run_processes(
         mode=sc.mode,
         log_dir=out_dir / "logs",
         echo_logs=echo_logs,
+        zenoh_config=zenoh_config,
+        node_zenoh_config=node_zenoh_config,
     )
+    live_url: str | None = None
     with launcher:
         kills = KillScheduler(launcher, sc)
         world = launcher.procs["world"].popen
         deadline = time.monotonic() + wall_limit_s
         while world.poll() is None and time.monotonic() < deadline:
             time.sleep(0.1)
+            if live_port is not None and live_url is None:
+                live_url = _announce_live(out_dir / LIVE_URL_FILE, progress)
             if progress is not None:
                 progress.follow(results_path)
         if progress is not None:
@@ -197,6 +258,20 @@ def run_processes(
         [json.loads(line) for line in results_path.read_text().splitlines()] if results_path.exists() else []
     )
     return results, failures, events
+
+
+def _announce_live(url_file: Path, progress: EpisodeProgress | None) -> str | None:
+    """The live view's URL once the recorder serves it (the port it got, if 8765 was taken)."""
+    try:
+        url = url_file.read_text().strip()
+    except FileNotFoundError:
+        return None
+    text = f"live view: open {url} in Foxglove (Open connection > Foxglove WebSocket)"
+    if progress is not None and progress.enabled:
+        progress.echo(text)
+    else:
+        log.info("%s", text)
+    return url
 
 
 def plot_geometry(sc: Scenario) -> tuple[tuple[float, float], CameraView]:
@@ -319,11 +394,49 @@ def run_scenario(
     echo_logs: bool = False,
     live_port: int | None = None,
     progress: EpisodeProgress | None = None,
+    live_any_port: bool = False,
+    zenoh_config: Path | None = None,
+    node_zenoh_config: Path | None = None,
 ) -> RunReport:
-    """Run ``sc`` and write its run folder; ``live_port``: serve the run to Foxglove meanwhile;
-    ``progress``: counts each episode as it finishes (a terminal's progress bar)."""
+    """Run ``sc`` and write its run folder; ``live_port``: serve the run to Foxglove meanwhile
+    (``live_any_port``: on a free port if that one is taken); ``progress``: counts each episode as
+    it finishes (a terminal's progress bar); ``zenoh_config`` / ``node_zenoh_config``: the
+    launcher's and the processes' Zenoh configuration files (:class:`cosim.launcher.Launcher`).
+    Raises :class:`RunDirBusy` when another run holds ``out_dir``."""
     if in_process and live_port is not None:
         raise ValueError("run_scenario: the live view needs the multi-process run (the recorder serves it)")
+    if in_process and (zenoh_config or node_zenoh_config):
+        raise ValueError("run_scenario: Zenoh configuration files need the multi-process run")
+    with run_dir_lock(out_dir):
+        return _run_scenario(
+            sc,
+            policy=policy,
+            out_dir=out_dir,
+            in_process=in_process,
+            record=record,
+            echo_logs=echo_logs,
+            live_port=live_port,
+            progress=progress,
+            live_any_port=live_any_port,
+            zenoh_config=zenoh_config,
+            node_zenoh_config=node_zenoh_config,
+        )
+
+
+def _run_scenario(
+    sc: Scenario,
+    *,
+    policy: str | None,
+    out_dir: Path,
+    in_process: bool,
+    record: bool,
+    echo_logs: bool,
+    live_port: int | None,
+    progress: EpisodeProgress | None,
+    live_any_port: bool,
+    zenoh_config: Path | None,
+    node_zenoh_config: Path | None,
+) -> RunReport:
     policy = policy or sc.policy
     graph = GraphSpec(sc, policy, str(Path(sc.source).resolve()) if sc.source else None)
     t0 = time.perf_counter()
@@ -336,7 +449,15 @@ def run_scenario(
         results, kills = run_in_process(sc, policy, results_path=results_path, on_tick=on_tick), []
     else:
         results, failures, kills = run_processes(
-            graph, out_dir, record, echo_logs, live_port=live_port, progress=progress
+            graph,
+            out_dir,
+            record,
+            echo_logs,
+            live_port=live_port,
+            progress=progress,
+            live_any_port=live_any_port,
+            zenoh_config=zenoh_config,
+            node_zenoh_config=node_zenoh_config,
         )
     wall = time.perf_counter() - t0
     mcap_dir = out_dir / "mcap" if record and not in_process else None
