@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from bridge.malloc import tune_malloc
+from cosim.bench_soak import add_arguments as add_soak_arguments
 
 log = logging.getLogger("cosim")
 
@@ -108,7 +109,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_suite(args: argparse.Namespace) -> int:
+    from bridge.zenoh_config_file import ZenohConfigError
     from cosim import run_cmd
+    from cosim.launcher import LaunchError
     from cosim.progress import EpisodeProgress, progress_wanted
     from cosim.report import SuiteCase, write_junit
     from cosim.scenario import ScenarioError, load_scenario
@@ -161,7 +164,7 @@ def cmd_suite(args: argparse.Namespace) -> int:
                     zenoh_config=_path_or_none(args.zenoh_config),
                     node_zenoh_config=_path_or_none(args.node_zenoh_config),
                 )
-            except (run_cmd.RunDirBusy, ValueError) as err:  # ZenohConfigError, LaunchError are ValueErrors
+            except (run_cmd.RunDirBusy, ZenohConfigError, LaunchError) as err:
                 cases.append(SuiteCase(name=sc.name, passed=False, error=str(err), file=str(f)))
                 progress.echo(f"{sc.name}: ERROR {err}")
                 continue
@@ -246,6 +249,16 @@ def cmd_scenario_reference(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.what in ("soak", "chaos"):
+        from cosim import bench_soak
+
+        try:
+            result = bench_soak.run(args.what, args)
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        print(json.dumps(result) if args.json else json.dumps(result, indent=2))
+        return 0 if result["passed"] else 1
     from cosim.bench import run_bench
 
     result = run_bench(args.what, quick=args.quick)
@@ -414,10 +427,24 @@ def build_parser() -> argparse.ArgumentParser:
         "what",
         nargs="?",
         default="all",
-        choices=["all", "transport", "world", "sensors", "policy", "controller", "dataset", "run"],
+        choices=[
+            "all",
+            "transport",
+            "world",
+            "sensors",
+            "policy",
+            "controller",
+            "dataset",
+            "run",
+            "soak",
+            "chaos",
+        ],
+        help="section (all: every one but soak and chaos); soak: memory, descriptors and orphans over "
+        "many episodes; chaos: a random node killed in every episode (cosim/bench_soak.py)",
     )
-    b.add_argument("--json", action="store_true")
+    b.add_argument("--json", action="store_true", help="one line of JSON")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
+    add_soak_arguments(b)
     b.set_defaults(func=cmd_bench)
 
     sc = sub.add_parser("scenario", help="scenario file tools")

@@ -17,7 +17,7 @@ import os
 import secrets
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,7 @@ from cosim.launcher import Launcher, NodeFailure, NodeSpec
 from cosim.progress import EpisodeProgress
 from cosim.report import CameraView, EpisodeResult, EpisodeTrace, RunReport, write_report
 from cosim.runner import PARTICIPANTS, GraphSpec, run_in_process
-from cosim.scenario import Scenario
+from cosim.scenario import KILL_RANDOM, Scenario
 
 log = logging.getLogger(__name__)
 
@@ -89,19 +89,30 @@ def launch_specs(
         link_faults.append(
             {"at_s": f.at_s, "duration_s": f.duration_s if f.duration_s is not None else math.inf, **d}
         )
-    restart = {
-        f.params.kill: ("on_failure" if getattr(f.params, "restart", None) else "never")
-        for f in sc.faults_of("node")
-    }
+    restart: dict[str, str] = {}
+    max_restarts: dict[str, int] = {}
+    for f in sc.faults_of("node"):
+        for name in f.params.candidates():
+            restart[name] = "on_failure" if f.params.restart else restart.get(name, "never")
+            if f.params.kill == KILL_RANDOM:
+                # At most one kill of this fault per episode: it may restart every episode.
+                max_restarts[name] = max(max_restarts.get(name, 3), sc.episodes)
     specs = [
         NodeSpec(
             name="camera",
             node="cosim.sensor_nodes:CameraNode",
             params=params["camera"],
             link_faults=link_faults,
+            restart=restart.get("camera", "never"),
+            max_restarts=max_restarts.get("camera", 3),
         ),
         NodeSpec(
-            name="lidar", node="cosim.sensor_nodes:LidarNode", params=params["lidar"], link_faults=link_faults
+            name="lidar",
+            node="cosim.sensor_nodes:LidarNode",
+            params=params["lidar"],
+            link_faults=link_faults,
+            restart=restart.get("lidar", "never"),
+            max_restarts=max_restarts.get("lidar", 3),
         ),
         NodeSpec(
             name="policy",
@@ -109,6 +120,7 @@ def launch_specs(
             params=params["policy"],
             link_faults=link_faults,
             restart=restart.get("policy", "never"),
+            max_restarts=max_restarts.get("policy", 3),
         ),
         NodeSpec(
             name="controller",
@@ -116,6 +128,7 @@ def launch_specs(
             params=params["controller"],
             link_faults=link_faults,
             restart=restart.get("controller", "never"),
+            max_restarts=max_restarts.get("controller", 3),
         ),
         NodeSpec(
             name="world",
@@ -151,16 +164,30 @@ def launch_specs(
                 args.append("--live-any-port")
         if not record:
             args.append("--no-mcap")
-        specs.append(NodeSpec(name="recorder", module="cosim.recorder", args=args))
+        specs.append(
+            NodeSpec(
+                name="recorder",
+                module="cosim.recorder",
+                args=args,
+                restart=restart.get("recorder", "never"),
+                max_restarts=max_restarts.get("recorder", 3),
+            )
+        )
     return specs
 
 
 class KillScheduler:
-    """Kills nodes at their scenario sim time (episode-relative), watching sim/clock and sim/episode."""
+    """Kills nodes at their scenario sim time (episode-relative), watching sim/clock and sim/episode.
+
+    A ``kill: random`` fault's process and time are drawn again at each episode's begin
+    (:meth:`cosim.scenario.NodeFault.draw`), so a chaos run kills a different node at a
+    different time in every episode, the same ones for the same seed."""
 
     def __init__(self, launcher: Launcher, scenario: Scenario):
         self.launcher = launcher
         self.faults = [f for f in scenario.faults_of("node")]
+        self.seed = scenario.seed
+        self.plan: list[tuple[str, float]] = [(f.params.kill, f.at_s) for f in self.faults]
         self.t0 = None
         self.episode = -1
         self.done: set[tuple[int, int]] = set()
@@ -182,17 +209,19 @@ class KillScheduler:
             with self.lock:
                 self.episode = int(ep.episode)
                 self.t0 = json.loads(ep.config_json)["t0"]
+                self.plan = [
+                    f.params.draw(self.seed, self.episode, i, f.at_s) for i, f in enumerate(self.faults)
+                ]
 
     def _on_clock(self, sample) -> None:
         t = msgs.stamp_s(msgs.deserialize(sample.payload.to_bytes(), msgs.CLOCK).clock)
         with self.lock:
             if self.t0 is None:
                 return
-            for i, f in enumerate(self.faults):
+            for i, (name, at_s) in enumerate(self.plan):
                 key = (self.episode, i)
-                if key not in self.done and t - self.t0 >= f.at_s:
+                if key not in self.done and t - self.t0 >= at_s:
                     self.done.add(key)
-                    name = f.params.kill
                     log.warning("fault: killing %s at episode %d t=%.2f s", name, self.episode, t - self.t0)
                     self.events.append(
                         {"episode": self.episode, "t_s": t - self.t0, "kind": "node", "node": name}
@@ -218,7 +247,10 @@ def run_processes(
     live_any_port: bool = False,
     zenoh_config: Path | None = None,
     node_zenoh_config: Path | None = None,
+    monitor: Callable[[Launcher], None] | None = None,
 ) -> tuple[list[dict], list[NodeFailure], list[dict]]:
+    """``monitor(launcher)``: called every 0.1 s while the world runs (``cosim.bench_soak``
+    samples the processes with it)."""
     sc = graph.scenario
     out_dir.mkdir(parents=True, exist_ok=True)
     results_path = out_dir / "episodes.jsonl"
@@ -247,6 +279,10 @@ def run_processes(
                 live_url = _announce_live(out_dir / LIVE_URL_FILE, progress)
             if progress is not None:
                 progress.follow(results_path)
+            if monitor is not None:
+                monitor(launcher)
+        if monitor is not None:
+            monitor(launcher)  # the last episode's line may have come with the world's exit
         if progress is not None:
             progress.follow(results_path)
         if world.poll() is None:
@@ -397,6 +433,7 @@ def run_scenario(
     live_any_port: bool = False,
     zenoh_config: Path | None = None,
     node_zenoh_config: Path | None = None,
+    monitor: Callable[[Launcher], None] | None = None,
 ) -> RunReport:
     """Run ``sc`` and write its run folder; ``live_port``: serve the run to Foxglove meanwhile
     (``live_any_port``: on a free port if that one is taken); ``progress``: counts each episode as
@@ -420,6 +457,7 @@ def run_scenario(
             live_any_port=live_any_port,
             zenoh_config=zenoh_config,
             node_zenoh_config=node_zenoh_config,
+            monitor=monitor,
         )
 
 
@@ -436,6 +474,7 @@ def _run_scenario(
     live_any_port: bool,
     zenoh_config: Path | None,
     node_zenoh_config: Path | None,
+    monitor: Callable[[Launcher], None] | None,
 ) -> RunReport:
     policy = policy or sc.policy
     graph = GraphSpec(sc, policy, str(Path(sc.source).resolve()) if sc.source else None)
@@ -458,6 +497,7 @@ def _run_scenario(
             live_any_port=live_any_port,
             zenoh_config=zenoh_config,
             node_zenoh_config=node_zenoh_config,
+            monitor=monitor,
         )
     wall = time.perf_counter() - t0
     mcap_dir = out_dir / "mcap" if record and not in_process else None
@@ -490,6 +530,7 @@ def _run_scenario(
         realtime_factor=sim_total / wall if wall > 0 else None,
         extra={
             "node_failures": [vars(f) for f in failures],
+            "node_kills": kills,  # node faults as injected: episode, sim time, process
             "episodes_missing": missing,
             "in_process": in_process,
         },

@@ -410,15 +410,59 @@ class LinkFault:
             fail("key", f"expected a key expression ({problem}), got {_short(self.key)}")
 
 
+KILL_RANDOM = "random"
+CHAOS_PROCESSES = "camera,lidar,policy,controller"  # the lockstep participants, all restartable
+
+
 @dataclass(frozen=True)
 class NodeFault:
-    """Kill one process of the graph at at_s."""
+    """Kill one process of the graph at at_s; ``kill: random`` draws the process and the time anew
+    in every episode (seeded by the scenario seed, the episode and the fault's place): chaos."""
 
-    kill: str = param(kind="choice", choices=PROCESS_NAMES, doc="the process to kill")
+    kill: str = param(
+        kind="choice",
+        choices=(*PROCESS_NAMES, KILL_RANDOM),
+        doc="the process to kill; random: one of among, drawn per episode",
+    )
     restart: bool | None = param(
         kind="bool", optional=True, doc="restart it (null: per the launch description)"
     )
     restart_delay_s: float = param(0.0, kind="float", lo=0.0, hi=600.0, doc="sim time before the restart")
+    among: str = param(
+        CHAOS_PROCESSES,
+        kind="str",
+        doc="kill: random: the processes to draw from, comma-separated (world ends the run)",
+    )
+    window_s: float = param(
+        0.0, kind="float", lo=0.0, hi=600.0, doc="kill: random: the time is drawn in [at_s, at_s + window_s]"
+    )
+
+    def among_names(self) -> tuple[str, ...]:
+        return tuple(n.strip() for n in self.among.split(",") if n.strip())
+
+    def candidates(self) -> tuple[str, ...]:
+        """The processes this fault may kill."""
+        return self.among_names() if self.kill == KILL_RANDOM else (self.kill,)
+
+    def draw(self, seed: int, episode: int, index: int, at_s: float) -> tuple[str, float]:
+        """(process, episode-relative sim time) of this fault's kill in ``episode``; a function of
+        the scenario seed, the episode and the fault's index in the file."""
+        if self.kill != KILL_RANDOM:
+            return self.kill, at_s
+        import numpy as np
+
+        rng = np.random.default_rng([seed, episode, index])
+        names = self.among_names()
+        return names[int(rng.integers(len(names)))], at_s + float(rng.uniform(0.0, self.window_s))
+
+    def _validate(self, fail: _Fail) -> None:
+        names = self.among_names()
+        if not names or any(n not in PROCESS_NAMES for n in names) or len(set(names)) != len(names):
+            fail(
+                "among",
+                f"expected distinct names of {', '.join(PROCESS_NAMES)}, comma-separated, "
+                f"got {_short(self.among)}",
+            )
 
 
 @dataclass(frozen=True)
@@ -1286,7 +1330,10 @@ dates, binary, sets, merge keys (`<<`) and custom tags are refused (quote a date
 | `robot.namespace` | names of letters, digits and `_` (not starting with a digit) joined by `/` |
 | `faults[i].link.key` | at most {MAX_KEY_LENGTH} characters: chunks of letters, digits, `_ -`, or `*` \
 or `**`, joined by `/`, in Zenoh's canonical form (no `**/**`) |
-| `faults[i].node.kill` | one of {", ".join(PROCESS_NAMES)} |
+| `faults[i].node.kill` | one of {", ".join(PROCESS_NAMES)}, or {KILL_RANDOM}: a process of \
+`among` and a time in `[at_s, at_s + window_s]` drawn anew each episode from the scenario seed, the \
+episode and the fault's place in the list (chaos; `restart: true` restarts whichever was killed) |
+| `faults[i].node.among` | distinct names of {", ".join(PROCESS_NAMES)}, comma-separated |
 | `policy_args` | at most {MAX_POLICY_ARGS_BYTES} bytes as JSON, finite numbers; for `expert` and \
 `marker` only fields of the policy's config (`policies/registry.py`) of the field's type; \
 `contact_offset_m` comes from the robot model; the expert ignores `ckpt` |

@@ -1,0 +1,134 @@
+"""Soak and chaos: the /proc measurements, the random kill fault, and a short chaos run."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+
+import pytest
+
+from cosim import bench_soak
+from cosim.bench_soak import ProcSample, processes_in_groups, sample_process, summarize_growth
+from cosim.scenario import parse_scenario
+
+CHAOS_SCENARIO = """
+name: chaos_unit
+seed: 1
+episodes: 4
+world: {scene: bedroom}
+robot: {start: {distance_m: [1.2, 1.4], bearing_deg: [-10, 10], heading_deg: [-15, 15]}}
+policy: expert
+faults:
+  - {at_s: 1.0, node: {kill: random, window_s: 6.0, restart: true}}
+  - {at_s: 2.0, node: {kill: lidar}}
+"""
+
+
+def test_sample_process_counts_descriptors_and_memory():
+    before = sample_process(os.getpid())
+    with contextlib.ExitStack() as stack:
+        for _ in range(5):
+            stack.enter_context(tempfile.TemporaryFile())
+        during = sample_process(os.getpid())
+    assert before is not None and during is not None
+    assert during.fds == before.fds + 5
+    assert before.rss_kb > 10_000  # a Python process with numpy holds well over 10 MB
+    assert sample_process(2**22 + 12345) is None  # above pid_max: no such process
+
+
+def test_orphans_are_found_by_process_group_until_they_are_gone():
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], start_new_session=True)
+    try:
+        found = processes_in_groups({child.pid})
+        assert [p["pid"] for p in found] == [child.pid]
+    finally:
+        os.killpg(child.pid, signal.SIGKILL)
+        child.wait(timeout=10)
+    assert processes_in_groups({child.pid}) == []
+    assert bench_soak.wait_for_no_orphans({child.pid}, timeout_s=1.0) == []
+
+
+def _rows(series: dict[str, list[tuple[int, int]]]) -> list[dict]:
+    episodes = sorted({e for s in series.values() for e, _ in s})
+    return [
+        {
+            "episodes": e,
+            "procs": {n: ProcSample(rss, fds) for n, s in series.items() for ee, (rss, fds) in s if ee == e},
+        }
+        for e in episodes
+    ]
+
+
+def test_growth_is_measured_from_the_warm_up_sample_and_projected():
+    rows = _rows(
+        {
+            # grows 1 MB an episode from 100 MB at episode 2: +4 % by episode 6, +98 % projected to 100
+            "leaky": [(e, (100_000 + 1_000 * max(0, e - 2), 20)) for e in range(1, 7)],
+            "steady": [(e, (80_000 + (5_000 if e == 1 else 0), 30 + (e == 6))) for e in range(1, 7)],
+            # the world exits with its last line: no sample at episode 6
+            "world": [(e, (50_000, 12)) for e in range(1, 6)],
+        }
+    )
+    got = summarize_growth(rows, warmup=2)
+    assert got["leaky"]["rss_growth"] == pytest.approx(0.04)
+    assert got["leaky"]["rss_kb_per_episode"] == pytest.approx(1_000)
+    assert got["leaky"]["rss_growth_projected_100"] == pytest.approx(0.98)
+    assert got["steady"]["rss_growth"] == 0.0  # the warm-up sample, not episode 1's, is the baseline
+    assert (got["steady"]["fds_warm"], got["steady"]["fds_last"]) == (30, 31)
+    assert got["world"]["last_sample_after_episodes"] == 5
+    assert "error" in summarize_growth(rows[:2], warmup=2)
+
+
+def test_random_kill_draws_a_process_and_time_per_episode_from_the_seed():
+    sc = parse_scenario(CHAOS_SCENARIO, "chaos_unit.yaml")
+    chaos, fixed = (f.params for f in sc.faults_of("node"))
+    draws = [chaos.draw(sc.seed, ep, 0, 1.0) for ep in range(40)]
+    assert draws == [chaos.draw(sc.seed, ep, 0, 1.0) for ep in range(40)]  # a function of the seed
+    assert draws != [chaos.draw(sc.seed + 1, ep, 0, 1.0) for ep in range(40)]
+    assert {name for name, _ in draws} == {"camera", "lidar", "policy", "controller"}
+    assert all(1.0 <= t <= 7.0 for _, t in draws) and len({t for _, t in draws}) == 40
+    assert fixed.draw(sc.seed, 3, 1, 2.0) == ("lidar", 2.0)
+
+
+def test_random_kill_restarts_every_candidate_as_often_as_there_are_episodes(tmp_path):
+    from cosim.run_cmd import launch_specs
+    from cosim.runner import GraphSpec
+
+    sc = parse_scenario(CHAOS_SCENARIO, "chaos_unit.yaml").with_overrides(episodes=30)
+    specs = {s.name: s for s in launch_specs(GraphSpec(sc, "expert", None), tmp_path, record=True)}
+    for name in ("camera", "policy", "controller"):
+        assert (specs[name].restart, specs[name].max_restarts) == ("on_failure", 30)
+    # lidar is also the fixed fault's, which does not restart; the random one's restart wins.
+    assert specs["lidar"].restart == "on_failure"
+    assert specs["world"].restart == "never" and specs["recorder"].restart == "never"
+
+
+@pytest.mark.parametrize("among", ["camera,bogus", "", "policy,policy"], ids=["unknown", "empty", "repeated"])
+def test_random_kill_refuses_a_bad_among(among):
+    from cosim.scenario import ScenarioError
+
+    text = CHAOS_SCENARIO.replace("restart: true}", f"restart: true, among: '{among}'}}")
+    with pytest.raises(ScenarioError, match="among"):
+        parse_scenario(text, "bad.yaml")
+
+
+def test_chaos_run_kills_a_node_every_episode_and_every_episode_ends_typed(tmp_path):
+    """Two short episodes with a random kill each (a projection of what N episodes do: each
+    episode is independent, the kill drawn anew)."""
+    result = bench_soak.chaos(2, seed=4, out=tmp_path / "chaos")
+    assert result["goals"] == {
+        "every_episode_typed": True,
+        "no_hang": True,
+        "report_complete": True,
+        "a_kill_every_episode": True,
+        "no_orphans": True,
+    }, result
+    assert [k["episode"] for k in result["kills"]] == [0, 1]
+    assert all(k["node"] in ("camera", "lidar", "policy", "controller") for k in result["kills"])
+    # A killed node shows in its episode's result, or it came back in time to dock.
+    for r in result["results"]:
+        assert r["success"] or r["failure"]
