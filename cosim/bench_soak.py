@@ -274,11 +274,13 @@ def chaos(
     slow = [e["index"] for e in eps if e.get("wall_time_s") is not None and e["wall_time_s"] > limit]
     files = ["report.json", "report.md", *[f"plots/episode_{e['index']:03d}.png" for e in eps]]
     missing_files = [f for f in files if not (out / f).is_file()]
+    drawn = _drawn_kills(sc, eps)
+    done = sorted((k["episode"], k["node"]) for k in kills)
     goals = {
         "every_episode_typed": len(eps) == episodes and not untyped,
         "no_hang": not slow and report.get("episodes_missing", 0) == 0,
         "report_complete": not missing_files,
-        "a_kill_every_episode": sorted({k["episode"] for k in kills}) == list(range(episodes)),
+        "kills_as_drawn": done == sorted((d["episode"], d["node"]) for d in drawn if d["reached"]),
         "no_orphans": not orphans,
     }
     return {
@@ -289,6 +291,7 @@ def chaos(
         "run_dir": str(out),
         "wall_s": round(wall, 1),
         "kills": kills,
+        "drawn_kills": drawn,
         "results": [{"index": e["index"], "success": e["success"], "failure": e["failure"]} for e in eps],
         "untyped_episodes": untyped,
         "episodes_over_limit": slow,
@@ -298,6 +301,18 @@ def chaos(
         "goals": goals,
         "passed": all(goals.values()),
     }
+
+
+def _drawn_kills(sc, episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each episode's planned kills; ``reached``: the episode lasted until the drawn time (an
+    episode that ended earlier, docked or aborted, is rightly left alone)."""
+    out = []
+    for e in episodes:
+        for i, f in enumerate(sc.faults_of("node")):
+            node, at_s = f.params.draw(sc.seed, e["index"], i, f.at_s)
+            reached = e["sim_time_s"] >= at_s
+            out.append({"episode": e["index"], "node": node, "t_s": round(at_s, 3), "reached": reached})
+    return out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -216,7 +216,10 @@ class Launcher:
         endpoint = local_endpoint(listening_endpoints(session))
         if endpoint is None:
             session.close()
-            raise LaunchError("the launcher's router listens on no endpoint (check listen/endpoints)")
+            raise LaunchError(
+                "cannot tell where the launcher's router listens: no listen/endpoints, or its admin "
+                "space (which reports the bound port) was turned off by the Zenoh configuration"
+            )
         self.endpoint = endpoint
         with contextlib.suppress(ValueError):
             self.port = int(endpoint.rsplit(":", 1)[1].split("#", 1)[0])

@@ -124,11 +124,14 @@ def test_chaos_run_kills_a_node_every_episode_and_every_episode_ends_typed(tmp_p
         "every_episode_typed": True,
         "no_hang": True,
         "report_complete": True,
-        "a_kill_every_episode": True,
+        "kills_as_drawn": True,
         "no_orphans": True,
     }, result
+    # Seed 4 draws kills in both episodes early enough that each is reached.
+    assert [(k["episode"], k["node"]) for k in result["kills"]] == [
+        (d["episode"], d["node"]) for d in result["drawn_kills"]
+    ]
     assert [k["episode"] for k in result["kills"]] == [0, 1]
-    assert all(k["node"] in ("camera", "lidar", "policy", "controller") for k in result["kills"])
     # A killed node shows in its episode's result, or it came back in time to dock.
     for r in result["results"]:
         assert r["success"] or r["failure"]
