@@ -270,6 +270,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from bridge.zenoh_config_file import ZenohConfigError
     from cosim.replay import replay
 
     try:
@@ -280,8 +281,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
             speed=args.speed,
             prefix=args.prefix,
             as_recorded=args.as_recorded,
+            zenoh_config_file=args.zenoh_config,
         )
-    except FileNotFoundError as err:
+    except (FileNotFoundError, ZenohConfigError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"replayed {n} messages from {args.file}")
@@ -470,6 +472,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="publish compressed images as recorded, on their /compressed topics, instead of "
         "decompressed raw Image on the original topic",
+    )
+    rp.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="Zenoh configuration file (JSON5) merged over the built-in one, e.g. a TLS identity "
+        "(docs/security.md)",
     )
     rp.set_defaults(func=cmd_replay)
 

@@ -36,7 +36,8 @@ import numpy as np
 from bridge import messages as msgs
 from bridge.image_transport import COMPRESSED_IMAGE, TRANSPORTS, decompress_image, split_transport_topic
 from bridge.record import RecordedMessage, normalize_topic, read_mcap
-from bridge.transport import zenoh_config
+from bridge.transport import listening_endpoints, local_endpoint, zenoh_config
+from bridge.zenoh_config_file import load_zenoh_overlay
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +105,7 @@ def replay(
     session=None,
     wait_s: float = 2.0,
     as_recorded: bool = False,
+    zenoh_config_file: str | Path | None = None,
 ) -> int:
     """Publishes ``file`` (or only the topics ``keys``, ROS names or Zenoh keys); returns the
     number of messages published.
@@ -113,6 +115,8 @@ def replay(
     loopback port. ``wait_s``: pause between opening an own router and the first message,
     so that subscribers can connect. ``as_recorded``: publish compressed camera images as
     they are in the file instead of decompressing them onto their original topics.
+    ``zenoh_config_file``: a Zenoh configuration file merged over the built-in one (e.g. the
+    ``operator`` identity of docs/security.md); raises ZenohConfigError when it is bad.
     """
     import zenoh
 
@@ -124,16 +128,18 @@ def replay(
     wanted = None if not keys else list(keys)
     selected = wanted if wanted is None or as_recorded else _with_transports(wanted)
     connect = list(connect)
+    overlay = load_zenoh_overlay(zenoh_config_file) if zenoh_config_file else None
     own = session is None
     if own:
         if connect:
-            session = zenoh.open(zenoh_config(mode="client", connect=connect))
+            session = zenoh.open(zenoh_config(mode="client", connect=connect, overlay=overlay))
             log.info("replay: client of %s", ", ".join(connect))
         else:
-            from cosim.launcher import free_tcp_port
-
-            endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-            session = zenoh.open(zenoh_config(mode="router", listen=[endpoint]))
+            # Port 0, read back once bound: no other process can take the port in between.
+            session = zenoh.open(
+                zenoh_config(mode="router", listen=["tcp/127.0.0.1:0"], overlay=overlay, adminspace=True)
+            )
+            endpoint = local_endpoint(listening_endpoints(session))
             log.info("replay: router listening on %s (join with --connect %s)", endpoint, endpoint)
             time.sleep(wait_s)
     publishers: dict[str, object] = {}

@@ -144,3 +144,14 @@ def test_launcher_checks_every_node_file_up_front(tmp_path):
     _write(folder, "{transport: {link: {tls: {connect_certificate: 'missing.pem'}}}}", "controller.json5")
     with pytest.raises(ZenohConfigError, match="connect_certificate: no such file"):
         Launcher(specs, node_zenoh_config=folder)
+
+
+def test_cosim_replay_refuses_a_bad_file(tmp_path, capsys):
+    from cosim.cli import main
+
+    bad = _write(tmp_path, "{connect: {endpoints: 'tcp/127.0.0.1:7447'}}")  # a string, not a list
+    recording = tmp_path / "episode_000.mcap"
+    recording.write_bytes(b"")
+    assert main(["replay", str(recording), "--zenoh-config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "connect/endpoints" in err
