@@ -8,11 +8,16 @@ and writes the run folder: report.json, report.md, plots, one MCAP per episode.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import logging
 import math
+import os
+import secrets
 import threading
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,13 +28,58 @@ from cosim.launcher import Launcher, NodeFailure, NodeSpec
 from cosim.progress import EpisodeProgress
 from cosim.report import CameraView, EpisodeResult, EpisodeTrace, RunReport, write_report
 from cosim.runner import CAN_CHANNEL, GraphSpec, participants, run_in_process
-from cosim.scenario import Scenario
+from cosim.scenario import KILL_RANDOM, Scenario
 
 log = logging.getLogger(__name__)
 
+LIVE_URL_FILE = "live_url.txt"  # the recorder writes the live view's URL here once it serves
+LOCK_FILE = ".cosim-run.lock"
+
+
+class RunDirBusy(RuntimeError):
+    """Another run is writing into the same run folder."""
+
+
+def new_run_dir(root: Path, name: str) -> Path:
+    """``root/NAME-YYYYmmdd-HHMMSS-xxxxxx``, created exclusively: two runs started in the same
+    second (same scenario, same machine) never share a folder."""
+    root.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for _ in range(64):
+        path = root / f"{name}-{stamp}-{secrets.token_hex(3)}"
+        try:
+            path.mkdir()  # fails if the name exists: the folder is ours alone
+        except FileExistsError:
+            continue
+        return path
+    raise RunDirBusy(f"{root}: could not create a new run folder for {name!r}")
+
+
+@contextlib.contextmanager
+def run_dir_lock(out_dir: Path) -> Iterator[None]:
+    """Held for the whole run: a second run given the same ``--out`` stops with an error instead
+    of mixing its episodes into this one's (the lock goes with the process, even on SIGKILL)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise RunDirBusy(f"{out_dir}: another run (pid {holder}) is writing into this folder") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
 
 def launch_specs(
-    graph: GraphSpec, out_dir: Path, record: bool, live_port: int | None = None
+    graph: GraphSpec,
+    out_dir: Path,
+    record: bool,
+    live_port: int | None = None,
+    live_any_port: bool = False,
 ) -> list[NodeSpec]:
     sc = graph.scenario
     params = graph.node_params()
@@ -39,19 +89,30 @@ def launch_specs(
         link_faults.append(
             {"at_s": f.at_s, "duration_s": f.duration_s if f.duration_s is not None else math.inf, **d}
         )
-    restart = {
-        f.params.kill: ("on_failure" if getattr(f.params, "restart", None) else "never")
-        for f in sc.faults_of("node")
-    }
+    restart: dict[str, str] = {}
+    max_restarts: dict[str, int] = {}
+    for f in sc.faults_of("node"):
+        for name in f.params.candidates():
+            restart[name] = "on_failure" if f.params.restart else restart.get(name, "never")
+            if f.params.kill == KILL_RANDOM:
+                # At most one kill of this fault per episode: it may restart every episode.
+                max_restarts[name] = max(max_restarts.get(name, 3), sc.episodes)
     specs = [
         NodeSpec(
             name="camera",
             node="cosim.sensor_nodes:CameraNode",
             params=params["camera"],
             link_faults=link_faults,
+            restart=restart.get("camera", "never"),
+            max_restarts=max_restarts.get("camera", 3),
         ),
         NodeSpec(
-            name="lidar", node="cosim.sensor_nodes:LidarNode", params=params["lidar"], link_faults=link_faults
+            name="lidar",
+            node="cosim.sensor_nodes:LidarNode",
+            params=params["lidar"],
+            link_faults=link_faults,
+            restart=restart.get("lidar", "never"),
+            max_restarts=max_restarts.get("lidar", 3),
         ),
         NodeSpec(
             name="policy",
@@ -59,6 +120,7 @@ def launch_specs(
             params=params["policy"],
             link_faults=link_faults,
             restart=restart.get("policy", "never"),
+            max_restarts=max_restarts.get("policy", 3),
         ),
         NodeSpec(
             name="controller",
@@ -66,6 +128,7 @@ def launch_specs(
             params=params["controller"],
             link_faults=link_faults,
             restart=restart.get("controller", "never"),
+            max_restarts=max_restarts.get("controller", 3),
         ),
         NodeSpec(
             name="world",
@@ -111,19 +174,35 @@ def launch_specs(
             str(sc.record.jpeg_quality),
         ]
         if live_port is not None:
-            args += ["--live-port", str(int(live_port))]
+            args += ["--live-port", str(int(live_port)), "--live-url-file", str(out_dir / LIVE_URL_FILE)]
+            if live_any_port:
+                args.append("--live-any-port")
         if not record:
             args.append("--no-mcap")
-        specs.append(NodeSpec(name="recorder", module="cosim.recorder", args=args))
+        specs.append(
+            NodeSpec(
+                name="recorder",
+                module="cosim.recorder",
+                args=args,
+                restart=restart.get("recorder", "never"),
+                max_restarts=max_restarts.get("recorder", 3),
+            )
+        )
     return specs
 
 
 class KillScheduler:
-    """Kills nodes at their scenario sim time (episode-relative), watching sim/clock and sim/episode."""
+    """Kills nodes at their scenario sim time (episode-relative), watching sim/clock and sim/episode.
+
+    A ``kill: random`` fault's process and time are drawn again at each episode's begin
+    (:meth:`cosim.scenario.NodeFault.draw`), so a chaos run kills a different node at a
+    different time in every episode, the same ones for the same seed."""
 
     def __init__(self, launcher: Launcher, scenario: Scenario):
         self.launcher = launcher
         self.faults = [f for f in scenario.faults_of("node")]
+        self.seed = scenario.seed
+        self.plan: list[tuple[str, float]] = [(f.params.kill, f.at_s) for f in self.faults]
         self.t0 = None
         self.episode = -1
         self.done: set[tuple[int, int]] = set()
@@ -145,17 +224,19 @@ class KillScheduler:
             with self.lock:
                 self.episode = int(ep.episode)
                 self.t0 = json.loads(ep.config_json)["t0"]
+                self.plan = [
+                    f.params.draw(self.seed, self.episode, i, f.at_s) for i, f in enumerate(self.faults)
+                ]
 
     def _on_clock(self, sample) -> None:
         t = msgs.stamp_s(msgs.deserialize(sample.payload.to_bytes(), msgs.CLOCK).clock)
         with self.lock:
             if self.t0 is None:
                 return
-            for i, f in enumerate(self.faults):
+            for i, (name, at_s) in enumerate(self.plan):
                 key = (self.episode, i)
-                if key not in self.done and t - self.t0 >= f.at_s:
+                if key not in self.done and t - self.t0 >= at_s:
                     self.done.add(key)
-                    name = f.params.kill
                     log.warning("fault: killing %s at episode %d t=%.2f s", name, self.episode, t - self.t0)
                     self.events.append(
                         {"episode": self.episode, "t_s": t - self.t0, "kind": "node", "node": name}
@@ -178,12 +259,19 @@ def run_processes(
     wall_limit_s: float | None = None,
     live_port: int | None = None,
     progress: EpisodeProgress | None = None,
+    live_any_port: bool = False,
+    zenoh_config: Path | None = None,
+    node_zenoh_config: Path | None = None,
+    monitor: Callable[[Launcher], None] | None = None,
 ) -> tuple[list[dict], list[NodeFailure], list[dict]]:
+    """``monitor(launcher)``: called every 0.1 s while the world runs (``cosim.bench_soak``
+    samples the processes with it)."""
     sc = graph.scenario
     out_dir.mkdir(parents=True, exist_ok=True)
     results_path = out_dir / "episodes.jsonl"
     results_path.unlink(missing_ok=True)
-    specs = launch_specs(graph, out_dir, record, live_port)
+    (out_dir / LIVE_URL_FILE).unlink(missing_ok=True)
+    specs = launch_specs(graph, out_dir, record, live_port, live_any_port)
     wall_limit_s = wall_limit_s or sc.episodes * (sc.pass_.timeout_s * 4 + 60) + 120
     launcher = Launcher(
         specs,
@@ -192,15 +280,24 @@ def run_processes(
         mode=sc.mode,
         log_dir=out_dir / "logs",
         echo_logs=echo_logs,
+        zenoh_config=zenoh_config,
+        node_zenoh_config=node_zenoh_config,
     )
+    live_url: str | None = None
     with launcher:
         kills = KillScheduler(launcher, sc)
         world = launcher.procs["world"].popen
         deadline = time.monotonic() + wall_limit_s
         while world.poll() is None and time.monotonic() < deadline:
             time.sleep(0.1)
+            if live_port is not None and live_url is None:
+                live_url = _announce_live(out_dir / LIVE_URL_FILE, progress)
             if progress is not None:
                 progress.follow(results_path)
+            if monitor is not None:
+                monitor(launcher)
+        if monitor is not None:
+            monitor(launcher)  # the last episode's line may have come with the world's exit
         if progress is not None:
             progress.follow(results_path)
         if world.poll() is None:
@@ -212,6 +309,20 @@ def run_processes(
         [json.loads(line) for line in results_path.read_text().splitlines()] if results_path.exists() else []
     )
     return results, failures, events
+
+
+def _announce_live(url_file: Path, progress: EpisodeProgress | None) -> str | None:
+    """The live view's URL once the recorder serves it (the port it got, if 8765 was taken)."""
+    try:
+        url = url_file.read_text().strip()
+    except FileNotFoundError:
+        return None
+    text = f"live view: open {url} in Foxglove (Open connection > Foxglove WebSocket)"
+    if progress is not None and progress.enabled:
+        progress.echo(text)
+    else:
+        log.info("%s", text)
+    return url
 
 
 def plot_geometry(sc: Scenario) -> tuple[tuple[float, float], CameraView]:
@@ -335,12 +446,53 @@ def run_scenario(
     live_port: int | None = None,
     progress: EpisodeProgress | None = None,
     base: str = "direct",
+    live_any_port: bool = False,
+    zenoh_config: Path | None = None,
+    node_zenoh_config: Path | None = None,
+    monitor: Callable[[Launcher], None] | None = None,
 ) -> RunReport:
-    """Run ``sc`` and write its run folder; ``live_port``: serve the run to Foxglove meanwhile;
-    ``progress``: counts each episode as it finishes (a terminal's progress bar); ``base``:
-    ``direct`` (the world obeys cmd_vel) or ``can`` (the robot's base node on a virtual SCOUT)."""
+    """Run ``sc`` and write its run folder; ``live_port``: serve the run to Foxglove meanwhile
+    (``live_any_port``: on a free port if that one is taken); ``progress``: counts each episode as
+    it finishes (a terminal's progress bar); ``base``: ``direct`` (the world obeys cmd_vel) or
+    ``can`` (the robot's base node on a virtual SCOUT); ``zenoh_config`` / ``node_zenoh_config``:
+    the launcher's and the processes' Zenoh configuration files (:class:`cosim.launcher.Launcher`).
+    Raises :class:`RunDirBusy` when another run holds ``out_dir``."""
     if in_process and live_port is not None:
         raise ValueError("run_scenario: the live view needs the multi-process run (the recorder serves it)")
+    if in_process and (zenoh_config or node_zenoh_config):
+        raise ValueError("run_scenario: Zenoh configuration files need the multi-process run")
+    with run_dir_lock(out_dir):
+        return _run_scenario(
+            sc,
+            policy=policy,
+            out_dir=out_dir,
+            in_process=in_process,
+            record=record,
+            echo_logs=echo_logs,
+            live_port=live_port,
+            progress=progress,
+            live_any_port=live_any_port,
+            zenoh_config=zenoh_config,
+            node_zenoh_config=node_zenoh_config,
+            monitor=monitor,
+        )
+
+
+def _run_scenario(
+    sc: Scenario,
+    *,
+    policy: str | None,
+    out_dir: Path,
+    in_process: bool,
+    record: bool,
+    echo_logs: bool,
+    live_port: int | None,
+    progress: EpisodeProgress | None,
+    live_any_port: bool,
+    zenoh_config: Path | None,
+    node_zenoh_config: Path | None,
+    monitor: Callable[[Launcher], None] | None,
+) -> RunReport:
     policy = policy or sc.policy
     graph = GraphSpec(sc, policy, str(Path(sc.source).resolve()) if sc.source else None, base=base)
     t0 = time.perf_counter()
@@ -354,7 +506,16 @@ def run_scenario(
         kills = []
     else:
         results, failures, kills = run_processes(
-            graph, out_dir, record, echo_logs, live_port=live_port, progress=progress
+            graph,
+            out_dir,
+            record,
+            echo_logs,
+            live_port=live_port,
+            progress=progress,
+            live_any_port=live_any_port,
+            zenoh_config=zenoh_config,
+            node_zenoh_config=node_zenoh_config,
+            monitor=monitor,
         )
     wall = time.perf_counter() - t0
     mcap_dir = out_dir / "mcap" if record and not in_process else None
@@ -387,6 +548,7 @@ def run_scenario(
         realtime_factor=sim_total / wall if wall > 0 else None,
         extra={
             "node_failures": [vars(f) for f in failures],
+            "node_kills": kills,  # node faults as injected: episode, sim time, process
             "episodes_missing": missing,
             "in_process": in_process,
             "base": base,
