@@ -475,6 +475,7 @@ def run_scenario(
             zenoh_config=zenoh_config,
             node_zenoh_config=node_zenoh_config,
             monitor=monitor,
+            base=base,
         )
 
 
@@ -492,6 +493,7 @@ def _run_scenario(
     zenoh_config: Path | None,
     node_zenoh_config: Path | None,
     monitor: Callable[[Launcher], None] | None,
+    base: str,
 ) -> RunReport:
     policy = policy or sc.policy
     graph = GraphSpec(sc, policy, str(Path(sc.source).resolve()) if sc.source else None, base=base)
