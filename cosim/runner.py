@@ -94,7 +94,11 @@ class GraphSpec:
                 "T_base_camera": camera_extrinsic(),
                 "policy_args": dict(self.scenario.policy_args),
             },
-            "controller": {"contact_offset_m": off},
+            # A perception policy starts blind when the dock is out of view: the controller first
+            # turns the robot until the policy reports it in view (docking acquire phase).
+            "controller": {"contact_offset_m": off}
+            if self.policy == "expert"
+            else {"contact_offset_m": off, "docking": {"acquire": True}},
         }
 
 

@@ -108,6 +108,14 @@ class PolicyNode(Node):
             model, self.model_cfg = load_checkpoint(self.learned.checkpoint_path())
             # Folded BatchNorm + channels_last: same outputs, faster on CPU (never saved).
             self.model = inference_copy(model.eval())
+        self.sighting = None
+        if policy not in ("expert", "marker"):
+            # No tag, no privileged pose: the dock's plates say when it is in view (acquire phase).
+            from policies.dock_sighting import DockSightingDetector, default_sighting_config
+
+            self.sighting = DockSightingDetector(default_sighting_config())
+        self._sighting_stamp: float | None = None
+        self._sighting_event: dict[str, Any] | None = None
         self._plan_end_odom: tuple[float, float] | None = None  # where the newest plan ends (odom)
         self.request_id: int | None = None
         self.planned_for_request: tuple[int, int] | None = None
@@ -142,6 +150,10 @@ class PolicyNode(Node):
         wanted = (self.request_id, plan_request)
         if self.policy == "marker":
             self._step_marker(io, wanted)
+        elif self.sighting is not None and status is not None and status.phase == "acquiring":
+            # The controller turns the robot until the dock is in view; the network plans from
+            # the frame that shows it (waiting_for_plan), not from a view of the wall.
+            self._report_sighting(io)
         elif self.planned_for_request != wanted:
             planned = self._plan_expert(io) if self.policy == "expert" else self._plan_learned(io)
             if planned:
@@ -249,6 +261,25 @@ class PolicyNode(Node):
         seen = True if result.visible else (False if result.expected_in_view else None)
         self._marker_event = {"visible": seen, "failure": result.failure}
         self._event(io, **self._marker_event)
+
+    def _report_sighting(self, io: NodeIO) -> None:
+        """``visible`` of the newest colour frame from the plates detector (once per frame)."""
+        frames = self._camera(io)
+        if frames is None:
+            return
+        color, info, depth = frames
+        stamp = msgs.stamp_s(color.header)
+        if stamp != self._sighting_stamp:
+            self._sighting_stamp = stamp
+            depth_m = None if depth is None else msgs.image_to_array(depth).astype(np.float32) / 1000.0
+            K = np.asarray(info.k, dtype=np.float64).reshape(3, 3)
+            seen = self.sighting.detect(msgs.image_to_array(color), depth_m, K, self.T_base_camera)
+            self._sighting_event = {
+                "visible": seen.visible,
+                "failure": None if seen.visible else "dock_plates_not_seen",
+            }
+        if self._sighting_event is not None:
+            self._event(io, **self._sighting_event)
 
     def _plan_learned(self, io: NodeIO) -> bool:
         import torch

@@ -163,3 +163,116 @@ def test_invalid_plan_rejected() -> None:
     bad = Plan(np.zeros((1, 2)), np.zeros(1), r.pose, 3)
     cmd, st = sm.update(0.1, _inputs(r, plan=bad))
     assert st.failure == "invalid_plan" and cmd == (0.0, 0.0)
+
+
+# ---- acquire phase (perception policies start blind when the dock is out of view) ----------
+
+
+def _acquire_sm(**kw) -> DockingStateMachine:
+    return DockingStateMachine(DockingParams(acquire=True, **kw))
+
+
+def _run_acquire(sm, robot, visible_when=lambda r, t: None, steps=2000, moves=True):
+    """Step the machine from a start request; returns (commands, statuses, final time)."""
+    t = 0.0
+    cmd, st = sm.update(t, _inputs(robot, start=True))
+    cmds, sts = [cmd], [st]
+    for _ in range(steps):
+        if st.phase != "acquiring":
+            break
+        if moves:
+            robot.apply(cmd)
+        t += DT
+        cmd, st = sm.update(t, _inputs(robot, dock_visible=visible_when(robot, t)))
+        cmds.append(cmd)
+        sts.append(st)
+    return cmds, sts, t
+
+
+def test_acquire_turns_in_place_until_the_dock_is_in_view_then_waits_for_a_plan() -> None:
+    sm = _acquire_sm()
+    r = _Robot((2.0, 0.0, 0.0))  # dock at the origin, behind the robot
+    # The policy sees the dock once the robot faces within 20 deg of it (yaw pi).
+    in_view = lambda rb, _t: abs(math.remainder(rb.pose[2] - math.pi, 2 * math.pi)) < math.radians(20)  # noqa: E731
+    cmds, sts, _ = _run_acquire(sm, r, in_view)
+    assert sts[0].phase == "acquiring" and cmds[0] == (0.0, 0.0)
+    turning = [c for c, s in zip(cmds, sts, strict=True) if s.phase == "acquiring" and c != (0.0, 0.0)]
+    assert turning and all(v == 0.0 and 0.0 < w <= sm.params.acquire_rate_rad_s for v, w in turning)
+    assert sts[-1].phase == "waiting_for_plan" and cmds[-1] == (0.0, 0.0)
+    assert abs(math.remainder(r.pose[2] - math.pi, 2 * math.pi)) < math.radians(25)
+    assert math.hypot(r.pose[0] - 2.0, r.pose[1]) < 1e-9  # in place
+    # From here the ordinary path: a plan drives the approach.
+    cmd, st = sm.update(50.0, _inputs(r, plan=_plan(r.pose)))
+    assert st.phase == "approach"
+
+
+def test_acquire_gives_up_after_one_full_turn_with_dock_not_found() -> None:
+    sm = _acquire_sm(acquire_timeout_s=120.0)
+    r = _Robot((2.0, 0.0, 0.0))
+    cmds, sts, t = _run_acquire(sm, r)
+    assert sts[-1].phase == "failed" and sts[-1].failure == "dock_not_found"
+    assert cmds[-1] == (0.0, 0.0) and sts[-1].nav2_error_code == 904
+    turned = r.pose[2]  # the unicycle integrates yaw without wrapping
+    assert 2 * math.pi <= turned < 2 * math.pi + math.radians(5)
+    # Bounded by the turn, not the (long) timeout: about 2 pi / rate plus the look and the ramp.
+    assert t < 2 * math.pi / sm.params.acquire_rate_rad_s + sm.params.acquire_look_s + 1.0
+
+
+def test_acquire_times_out_when_the_robot_does_not_turn() -> None:
+    sm = _acquire_sm(acquire_timeout_s=5.0)
+    r = _Robot((2.0, 0.0, 0.0))
+    cmds, sts, t = _run_acquire(sm, r, moves=False)  # wheels spin, the robot stays put
+    assert sts[-1].failure == "dock_not_found" and cmds[-1] == (0.0, 0.0)
+    assert 5.0 < t <= 5.0 + 2 * DT and "turning 0 deg" in sts[-1].detail
+
+
+def test_acquire_does_not_move_when_the_dock_is_already_in_view() -> None:
+    sm = _acquire_sm()
+    r = _Robot((2.0, 0.0, math.pi))
+    seen_after = 0.3  # a few camera frames, inside acquire_look_s
+    cmds, sts, _ = _run_acquire(sm, r, lambda _r, t: True if t >= seen_after else None)
+    assert all(c == (0.0, 0.0) for c in cmds)
+    assert sts[-1].phase == "waiting_for_plan" and r.pose == (2.0, 0.0, math.pi)
+
+
+def test_a_plan_while_acquiring_starts_the_approach() -> None:
+    sm = _acquire_sm()
+    r = _Robot((2.0, 0.0, math.pi))
+    sm.update(0.0, _inputs(r, start=True))
+    _, st = sm.update(0.05, _inputs(r, plan=_plan(r.pose)))
+    assert st.phase == "approach" and st.plan_id == 1
+
+
+@pytest.mark.parametrize("how", ["cancel", "stale"])
+def test_acquire_exits_with_zero_velocity(how: str) -> None:
+    sm = _acquire_sm(stale_fail_s=0.5)
+    r = _Robot((2.0, 0.0, 0.0))
+    sm.update(0.0, _inputs(r, start=True))
+    cmd, st = sm.update(1.5, _inputs(r))
+    assert st.phase == "acquiring" and cmd[1] > 0.0  # turning by now
+    if how == "cancel":
+        cmd, st = sm.update(1.55, _inputs(r, cancel=True))
+        assert cmd == (0.0, 0.0) and st.failure == "cancelled"
+    else:
+        cmd, st = sm.update(1.55, _inputs(r, obstacles_xy=None))  # LiDAR silent: stop at once
+        assert cmd == (0.0, 0.0) and st.phase == "acquiring"
+        cmd, st = sm.update(2.2, _inputs(r, obstacles_xy=None))
+        assert cmd == (0.0, 0.0) and st.failure == "stale_inputs"
+
+
+def test_acquire_does_not_turn_into_an_obstacle_at_a_corner() -> None:
+    sm = _acquire_sm(blocked_fail_s=1.0, max_retries=0)
+    r = _Robot((2.0, 0.0, 0.0))
+    p = sm.params.dwa
+    # A post just outside the front-left corner: turning left sweeps the corner into it.
+    corner = np.array(
+        [[p.footprint_length_m / 2 + p.footprint_offset_x_m + 0.01, p.footprint_width_m / 2 + 0.02]]
+    )
+    t, cmd, st = 0.0, *sm.update(0.0, _inputs(r, start=True, obstacles_xy=corner))
+    cmds = [cmd]
+    while st.phase == "acquiring" and t < 5.0:
+        t += DT
+        cmd, st = sm.update(t, _inputs(r, obstacles_xy=corner))
+        cmds.append(cmd)
+    assert all(c == (0.0, 0.0) for c in cmds)
+    assert st.phase == "failed" and st.failure == "collision_risk"

@@ -193,3 +193,63 @@ def test_receding_horizon_replans_on_the_newest_frame_while_far_from_the_plan_en
     end = float(np.hypot(*msgs.path_to_arrays(plans[0])[0][-1]))
     few, _ = run({"replan_period_s": 0.4, "replan_min_remaining_m": end + 1.0})
     assert len(few) == 1
+
+
+def test_while_the_controller_searches_the_policy_reports_the_dock_and_does_not_plan(tmp_path):
+    """Acquire phase: the learned policy reports what its plates detector sees on each new frame
+    and plans only once the controller waits for a plan (from the frame that shows the dock)."""
+    import json
+
+    from tests.test_dock_sighting import K as K_FULL
+    from tests.test_dock_sighting import _frame
+
+    ckpt, _ = _tiny_checkpoint(tmp_path / "model.safetensors")
+    wall, wall_depth = _frame([])
+    dock, dock_depth = _frame([(0.06, 0.16, 1.0), (-0.06, 0.16, 1.0)])
+    to_mm = lambda d: (d * 1000).astype(np.uint16)  # noqa: E731
+
+    class Searching(_Feeder):
+        inputs = [Input("dock/plan", msgs.PATH), Input("dock/policy_event", msgs.STRING, queue_size=64)]
+        outputs = [*_Feeder.outputs, Output("dock/status", msgs.DOCK_STATUS)]
+
+        def __init__(self, plan_from_tick):
+            super().__init__(wall, to_mm(wall_depth), K_FULL)
+            self.plan_from_tick = plan_from_tick
+            self.events = []
+
+        def step(self, io):
+            self.events += [json.loads(e.data) for e in io.take("dock/policy_event")]
+            if io.tick == 4:  # the turn brings the dock into view
+                self.rgb, self.depth = dock, to_mm(dock_depth)
+            super().step(io)
+            phase = "waiting_for_plan" if io.tick >= self.plan_from_tick else "acquiring"
+            io.publish(
+                "dock/status",
+                msgs.make(
+                    msgs.DOCK_STATUS,
+                    header=io.now,
+                    request_id=1,
+                    phase=phase,
+                    result_code="",
+                    message="",
+                    retries=0,
+                    plan_request=1,
+                ),
+            )
+
+    def run(plan_from_tick, ticks=10):
+        bus = LocalBus()
+        feeder = Searching(plan_from_tick)
+        pol = PolicyNode(policy="dvdp", policy_args={"ckpt": str(ckpt)})
+        rts = [NodeRuntime(feeder, bus.transport()), NodeRuntime(pol, bus.transport())]
+        for k in range(ticks):
+            for rt in rts:
+                rt.handle_tick(k, round(k * 0.04, 6), {}, k + 1)
+        return feeder
+
+    searching = run(plan_from_tick=100)
+    seen = [e["visible"] for e in searching.events]
+    assert not searching.plans
+    assert seen[0] is False and seen[-1] is True and seen == sorted(seen)  # wall first, then the dock
+    planned = run(plan_from_tick=7)
+    assert len(planned.plans) == 1 and msgs.stamp_s(planned.plans[0].header) >= 0.24

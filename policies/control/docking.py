@@ -1,13 +1,20 @@
 """Docking state machine, shaped like Nav2's docking server (opennav_docking), without transport.
 
-Phases: ``idle -> waiting_for_plan -> approach -> final_alignment -> docked | failed``, plus
-``backing_off`` between a recoverable failure and the re-plan. Each phase has a timeout;
+Phases: ``idle -> [acquiring ->] waiting_for_plan -> approach -> final_alignment -> docked | failed``,
+plus ``backing_off`` between a recoverable failure and the re-plan. Each phase has a timeout;
 recoverable failures (``timeout``, ``collision_risk``, ``lost_dock``, ``no_contact``) are
 retried at most ``max_retries`` times by backing straight off to a staging pose
 ``backoff_distance_m`` behind the robot and asking the policy for a new plan (the status'
 ``plan_request`` counter increments). Failures are typed (:class:`Failure`); their string
 values are the ``failure`` codes of the run report, and :data:`NAV2_ERROR_CODES` maps them to
 the ``DockRobot`` action's error codes for a ROS 2 bridge.
+
+``acquiring`` (``DockingParams.acquire``, set for every perception policy): a camera policy starts
+blind when the dock is out of view, so the robot first rotates in place (after standing still for
+``acquire_look_s`` so that a dock already in view is reported before anything moves) until the policy
+reports the dock in view (``dock_visible`` true) or sends a plan; at most ``acquire_turn_rad`` (one
+full turn) and ``acquire_timeout_s``, then the typed failure ``dock_not_found``. The expert reads the
+dock pose and never needs it.
 
 Why a pure class: ``update(now, inputs) -> (cmd, status)`` is a function of its inputs and
 its own state, so every path (timeouts, retries, cancel, stale inputs) is unit-testable with a
@@ -37,6 +44,7 @@ log = logging.getLogger(__name__)
 
 class Phase(str, Enum):
     IDLE = "idle"
+    ACQUIRING = "acquiring"
     WAITING_FOR_PLAN = "waiting_for_plan"
     APPROACH = "approach"
     FINAL_ALIGNMENT = "final_alignment"
@@ -54,6 +62,7 @@ class Failure(str, Enum):
     NO_CONTACT = "no_contact"
     CANCELLED = "cancelled"
     STALE_INPUTS = "stale_inputs"
+    DOCK_NOT_FOUND = "dock_not_found"
 
 
 RETRYABLE = frozenset({Failure.TIMEOUT, Failure.COLLISION_RISK, Failure.LOST_DOCK, Failure.NO_CONTACT})
@@ -61,6 +70,7 @@ RETRYABLE = frozenset({Failure.TIMEOUT, Failure.COLLISION_RISK, Failure.LOST_DOC
 NAV2_ERROR_CODES: dict[Failure | None, int] = {
     None: 0,  # NONE
     Failure.NO_PLAN: 904,  # FAILED_TO_DETECT_DOCK
+    Failure.DOCK_NOT_FOUND: 904,  # FAILED_TO_DETECT_DOCK
     Failure.INVALID_PLAN: 902,  # DOCK_NOT_VALID
     Failure.LOST_DOCK: 904,  # FAILED_TO_DETECT_DOCK
     Failure.COLLISION_RISK: 905,  # FAILED_TO_CONTROL
@@ -71,8 +81,14 @@ NAV2_ERROR_CODES: dict[Failure | None, int] = {
 }
 """Nav2 ``nav2_msgs/action/DockRobot`` error codes for each failure."""
 
-ACTIVE = (Phase.WAITING_FOR_PLAN, Phase.APPROACH, Phase.FINAL_ALIGNMENT, Phase.BACKING_OFF)
-DRIVING = (Phase.APPROACH, Phase.FINAL_ALIGNMENT, Phase.BACKING_OFF)
+ACTIVE = (
+    Phase.ACQUIRING,
+    Phase.WAITING_FOR_PLAN,
+    Phase.APPROACH,
+    Phase.FINAL_ALIGNMENT,
+    Phase.BACKING_OFF,
+)
+DRIVING = (Phase.ACQUIRING, Phase.APPROACH, Phase.FINAL_ALIGNMENT, Phase.BACKING_OFF)
 
 
 @dataclass(frozen=True)
@@ -97,6 +113,17 @@ class DockingParams:
     contact_offset_m: float = 0.35
     dock_depth_m: float = 0.4
     dock_width_m: float = 0.6
+    acquire: bool = False
+    """Rotate in place until the policy sees the dock before waiting for a plan (perception policies)."""
+    acquire_look_s: float = 0.6
+    """Stand still this long first: a dock already in view is reported within a few camera frames."""
+    acquire_rate_rad_s: float = 0.35
+    """Turn rate while searching: at 10-15 camera frames/s the view moves 1.3-2 deg a frame, so a
+    tag or the dock's plates are not smeared by motion blur and stay in view for several frames."""
+    acquire_turn_rad: float = 2 * math.pi
+    """How far to turn (one full turn) before giving up with ``dock_not_found``."""
+    acquire_timeout_s: float = 30.0
+    """Time limit of the search (a full turn at the rate takes 18 s plus acceleration)."""
     dwa: DwaParams = field(default_factory=DwaParams)
 
 
@@ -165,6 +192,8 @@ class DockingStateMachine:
         self._backoff_from: tuple[float, float] | None = None
         self._pending: Failure | None = None
         self._mode: str | None = None
+        self._turned_rad = 0.0
+        self._last_yaw: float | None = None
 
     # ------------------------------------------------------------------ transitions
     def _enter(self, now: float, phase: Phase, detail: str = "") -> None:
@@ -193,7 +222,11 @@ class DockingStateMachine:
         self._plan_id = None
         self.controller.reset()
         self.plan_request += 1
-        self._enter(now, Phase.WAITING_FOR_PLAN, "start requested")
+        if self.params.acquire:
+            self._turned_rad, self._last_yaw = 0.0, None
+            self._enter(now, Phase.ACQUIRING, "start requested; looking for the dock")
+        else:
+            self._enter(now, Phase.WAITING_FOR_PLAN, "start requested")
 
     def _accept_plan(self, plan: Plan) -> str | None:
         xy = np.asarray(plan.xy, dtype=np.float64)
@@ -255,6 +288,13 @@ class DockingStateMachine:
         self._stale_since = None
         pose, vel = inp.pose, inp.velocity
         elapsed = now - self._phase_t0
+
+        if self.phase == Phase.ACQUIRING:
+            if inp.plan is None:
+                return self._acquire(now, pose, inp, elapsed)
+            # A plan means the policy has found the dock: take it as in waiting_for_plan.
+            self._enter(now, Phase.WAITING_FOR_PLAN, "dock in view (plan received)")
+            elapsed = 0.0
 
         if self.phase == Phase.WAITING_FOR_PLAN:
             if inp.plan is not None:
@@ -330,6 +370,52 @@ class DockingStateMachine:
         if self.phase == Phase.APPROACH and info["remaining_m"] <= p.final_alignment_dist_m:
             self._enter(now, Phase.FINAL_ALIGNMENT, "final alignment")
         return v, w
+
+    def _acquire(self, now: float, pose, inp: DockingInputs, elapsed: float) -> tuple[float, float]:
+        """Rotate in place until the policy reports the dock in view; bounded by turn and time."""
+        p = self.params
+        if self._last_yaw is not None:
+            self._turned_rad += abs(math.remainder(pose[2] - self._last_yaw, 2 * math.pi))
+        self._last_yaw = pose[2]
+        if inp.dock_visible is True:
+            self._enter(
+                now,
+                Phase.WAITING_FOR_PLAN,
+                f"dock in view after turning {math.degrees(self._turned_rad):.0f} deg",
+            )
+            return 0.0, 0.0
+        if self._turned_rad >= p.acquire_turn_rad or elapsed > p.acquire_timeout_s:
+            why = f" (policy: {inp.policy_failure})" if inp.policy_failure else ""
+            self.failure = Failure.DOCK_NOT_FOUND
+            self._enter(
+                now,
+                Phase.FAILED,
+                f"dock_not_found: not in view after turning {math.degrees(self._turned_rad):.0f} deg "
+                f"in {elapsed:.1f} s{why}",
+            )
+            return 0.0, 0.0
+        if elapsed < p.acquire_look_s:
+            return 0.0, 0.0
+        if inp.obstacles_xy is not None and len(inp.obstacles_xy):
+            # Turning sweeps the footprint's corners: stop where the next few degrees would touch.
+            pts = np.asarray(inp.obstacles_xy, dtype=np.float64)[:, :2]
+            probe = np.array([[0.0, 0.0, a] for a in (0.05, 0.1, 0.15)])
+            if float(footprint_distance(pts, probe, p.dwa).min()) <= p.dwa.clearance_margin_m:
+                self._blocked_since = now if self._blocked_since is None else self._blocked_since
+                if now - self._blocked_since > p.blocked_fail_s:
+                    self._fail(
+                        now, Failure.COLLISION_RISK, "turning in place to find the dock is blocked", pose
+                    )
+                return 0.0, 0.0
+        self._blocked_since = None
+        self._mode = "acquiring"
+        return 0.0, self._ramped_turn_rate(inp.velocity)
+
+    def _ramped_turn_rate(self, velocity: tuple[float, float] | None) -> float:
+        """The search rate, reached within the controller's angular acceleration limit."""
+        p = self.params
+        w_now = velocity[1] if velocity is not None else 0.0
+        return min(p.acquire_rate_rad_s, max(0.0, w_now) + p.dwa.acc_ang * p.dwa.control_period_s)
 
     def _dock_region(self, pose) -> BoxRegion:
         """The dock, as a box in base_link, located from the plan's last pose (the docked pose)."""
