@@ -265,6 +265,63 @@ def cmd_compare_experts(args: argparse.Namespace) -> int:
     return 0
 
 
+def _episode_bar(json_mode: bool, desc: str):
+    """A progress bar over episodes (a terminal only, never with --json); total set later."""
+    from cosim.progress import EpisodeProgress, progress_wanted
+
+    return EpisodeProgress(0, enabled=progress_wanted(sys.stderr, json_mode), stream=sys.stderr, desc=desc)
+
+
+def _quiet_episode_logs(verbose: bool) -> None:
+    """Many in-process episodes: the nodes' per-phase INFO lines would bury the result (-v keeps them)."""
+    if not verbose:
+        for name in ("policies", "cosim.world_process", "cosim.sensors", "node", "bridge"):
+            logging.getLogger(name).setLevel(logging.WARNING)
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from cosim.compare import CompareInputError, compare, parse_policies, parse_policy_args
+    from cosim.scenario import ScenarioError
+
+    _quiet_episode_logs(args.verbose)
+    try:
+        policies = parse_policies(args.policies)
+        policy_args = parse_policy_args(args.policy_args, policies)
+        _check_counts(args)
+        out = Path(args.out or f"runs/compare-{time.strftime('%Y%m%d-%H%M%S')}")
+        with _episode_bar(args.json, "compare") as bar:
+            result = compare(
+                args.scenarios,
+                policies,
+                out=out,
+                episodes=args.episodes,
+                seed=args.seed,
+                policy_args=policy_args,
+                workers=args.workers,
+                ray_address=args.ray,
+                on_done=lambda rec: bar.episode_finished(rec["success"]),
+                on_total=bar.set_total,
+            )
+    except (CompareInputError, ScenarioError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result, separators=(",", ":"), allow_nan=False))
+    else:
+        print(f"{out}/compare.md, compare.json, compare.png")
+        sys.stdout.write((out / "compare.md").read_text())
+    return 0 if any(c["status"] == "ran" for c in result["cells"]) else 1
+
+
+def _check_counts(args: argparse.Namespace) -> None:
+    from cosim.compare import CompareInputError
+
+    for name in ("episodes", "workers"):
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            raise CompareInputError(f"--{name}: expected an integer >= 1, got {value}")
+
+
 def cmd_train(argv: list[str]) -> int:
     from policies.train import main
 
@@ -408,6 +465,46 @@ def build_parser() -> argparse.ArgumentParser:
     ce.add_argument("--out", required=True, help="folder for compare_experts.json and the per-episode rows")
     ce.add_argument("--no-progress", action="store_true", help="no progress bar")
     ce.set_defaults(func=cmd_compare_experts)
+
+    cp = sub.add_parser(
+        "compare",
+        help="every policy on every scenario with the same seeds: success / errors / failures matrix",
+        description="Runs each policy on each scenario (episode i on seed + i for every policy) as "
+        "independent in-process episodes on local workers (or Ray) and writes compare.json, "
+        "compare.md and a heat map compare.png. The expert is the privileged reference (it reads "
+        "the true dock pose). A policy that cannot start is reported as not run. Rerun the same "
+        "command to resume: finished episodes are kept in OUT/episodes/.",
+    )
+    cp.add_argument(
+        "scenarios", nargs="+", metavar="SCENARIO_OR_DIR", help="scenario files or folders of them"
+    )
+    cp.add_argument(
+        "--policies",
+        default="expert,marker,dvdp",
+        help="comma-separated policies, rows of the matrix (default expert,marker,dvdp)",
+    )
+    cp.add_argument(
+        "--policy-args",
+        action="append",
+        metavar="NAME=MAPPING|FILE",
+        help="arguments of one policy as inline YAML/JSON, e.g. dvdp='{ckpt: runs/x}', or a YAML file "
+        "mapping policy names to arguments; repeatable; replaces the scenario's policy_args for it",
+    )
+    cp.add_argument("--episodes", type=int, help="episodes per cell (default: each scenario's count)")
+    cp.add_argument("--seed", type=int, help="override every scenario's seed (episode i uses seed + i)")
+    cp.add_argument(
+        "--workers", type=int, default=1, help="local worker processes, one episode each at a time"
+    )
+    cp.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        default=None,
+        help="run the episodes as Ray tasks: 'local' starts a private instance, "
+        "else ray.init(address=ADDRESS)",
+    )
+    cp.add_argument("--out", help="output folder (default runs/compare-TIME); rerun with it to resume")
+    cp.add_argument("--json", action="store_true", help="print compare.json on stdout (and no progress bar)")
+    cp.set_defaults(func=cmd_compare)
 
     sub.add_parser("train", help="train a registered policy (see `cosim train --help`)", add_help=False)
     sub.add_parser("eval", help="the paper's offline metrics table (see `cosim eval --help`)", add_help=False)

@@ -89,6 +89,13 @@ class EpisodeProgress:
         if self._bar is not None:
             self._bar.set_description_str(f"{desc}: ", refresh=True)
 
+    def set_total(self, total: int) -> None:
+        """The number of episodes, once known (compare and sweep count their tasks after parsing)."""
+        self.total = int(total)
+        if self._bar is not None:
+            self._bar.total = self.total
+            self._bar.refresh()
+
     def episode_finished(self, success: bool) -> None:
         self.done += 1
         self.docked += int(bool(success))

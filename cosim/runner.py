@@ -102,6 +102,17 @@ class GraphSpec:
         }
 
 
+def link_faults(scenario: Scenario) -> list:
+    """The scenario's ``link`` faults as the transport's shaper takes them (as ``cosim run`` passes them)."""
+    from bridge.link import LinkFault
+
+    out = []
+    for f in scenario.faults_of("link"):
+        params = {k: v for k, v in vars(f.params).items() if v is not None}
+        out.append(LinkFault.from_dict(params, at_s=f.at_s, duration_s=f.duration_s))
+    return out
+
+
 def run_in_process(
     scenario: Scenario,
     policy: str | None = None,
@@ -113,6 +124,7 @@ def run_in_process(
     results_path: Path | None = None,
     with_lidar: bool = True,
     controller_factory: Callable[..., Node] | None = None,
+    with_link_faults: bool = False,
 ) -> list[dict[str, Any]]:
     """Run episodes of ``scenario`` with every node in this process on the in-memory bus.
 
@@ -121,6 +133,8 @@ def run_in_process(
     ``controller_factory(world_node, **controller_params)`` replaces the robot's controller node
     (the dataset's privileged expert: :class:`cosim.privileged.PrivilegedControllerNode`);
     ``with_lidar=False`` leaves the LiDAR node out (for a controller that does not read it).
+    ``with_link_faults``: apply the scenario's ``link`` faults (latency, loss) on the in-memory bus
+    with the sender-side shaper a process uses; off by default, as before it existed.
     """
     from cosim.sensor_nodes import CameraNode, LidarNode
     from policies.nodes import ControllerNode, PolicyNode
@@ -148,8 +162,10 @@ def run_in_process(
         parts.append(ControllerNode(**params["controller"]))
     else:
         parts.append(controller_factory(world, **params["controller"]))
+    links = link_faults(scenario) if with_link_faults else []
+    # As in cosim run: the robot-side and sensor processes shape what they send, the world does not.
     master_rt = NodeRuntime(world, bus.transport(), namespace=ns, seed=seed)
-    part_rts = [NodeRuntime(n, bus.transport(), namespace=ns, seed=seed) for n in parts]
+    part_rts = [NodeRuntime(n, bus.transport(), namespace=ns, seed=seed, link_faults=links) for n in parts]
     master = LockstepMaster(master_rt, LocalBarrier(part_rts), TICK_DT_S)
     wall0 = time.perf_counter()
     done = 0
