@@ -305,12 +305,79 @@ def cmd_compare(args: argparse.Namespace) -> int:
     except (CompareInputError, ScenarioError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if args.markdown:
+        Path(args.markdown).write_text((out / "compare.md").read_text())
     if args.json:
         print(json.dumps(result, separators=(",", ":"), allow_nan=False))
     else:
         print(f"{out}/compare.md, compare.json, compare.png")
         sys.stdout.write((out / "compare.md").read_text())
     return 0 if any(c["status"] == "ran" for c in result["cells"]) else 1
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from cosim.compare import CompareInputError, parse_policies, parse_policy_args
+    from cosim.scenario import ScenarioError
+    from cosim.sweep import combined_markdown, expand_sweeps, load_sweep, run_sweep, sweep_tasks
+
+    _quiet_episode_logs(args.verbose)
+    try:
+        sweeps = [load_sweep(f) for f in expand_sweeps(args.sweeps)]
+        names = [sw.name for sw in sweeps]
+        if len(set(names)) != len(names):
+            raise CompareInputError(
+                f"two sweep files have the same name among {names}; names label the output"
+            )
+        policies = parse_policies(args.policies) if args.policies else None
+        policy_args = parse_policy_args(args.policy_args, policies or [])
+        _check_counts(args)
+    except (CompareInputError, ScenarioError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.validate_only:
+        for sw in sweeps:
+            print(
+                f"{sw.source}: ok ({sw.name}, {len(sw.levels)} values x "
+                f"{len(policies or sw.policies)} policies)"
+            )
+        return 0
+    out = Path(args.out or f"runs/sweep-{time.strftime('%Y%m%d-%H%M%S')}")
+    results = []
+    total = sum(
+        len(sweep_tasks(sw, policies or list(sw.policies), args.episodes, policy_args)[0]) for sw in sweeps
+    )
+    try:
+        with _episode_bar(args.json, "sweep") as bar:
+            bar.set_total(total)
+            for sw in sweeps:
+                bar.set_description(sw.name)
+                results.append(
+                    run_sweep(
+                        sw,
+                        out=out / sw.name,
+                        policies=policies,
+                        episodes=args.episodes,
+                        policy_args=policy_args,
+                        workers=args.workers,
+                        ray_address=args.ray,
+                        on_done=lambda rec: bar.episode_finished(rec["success"]),
+                    )
+                )
+    except ValueError as err:  # --ray without the package
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    command = (
+        "cosim sweep " + " ".join(args.sweeps) + (f" --episodes {args.episodes}" if args.episodes else "")
+    )
+    if args.markdown:
+        Path(args.markdown).write_text(combined_markdown(results, command))
+    if args.json:
+        print(json.dumps(results if len(results) > 1 else results[0], separators=(",", ":"), allow_nan=False))
+    else:
+        for r in results:
+            print(f"{out / r['sweep']}: sweep.md, sweep.json, sweep.csv, sweep.png")
+        sys.stdout.write(combined_markdown(results, command))
+    return 0
 
 
 def _check_counts(args: argparse.Namespace) -> None:
@@ -503,8 +570,49 @@ def build_parser() -> argparse.ArgumentParser:
         "else ray.init(address=ADDRESS)",
     )
     cp.add_argument("--out", help="output folder (default runs/compare-TIME); rerun with it to resume")
+    cp.add_argument(
+        "--markdown", metavar="FILE", help="also write the matrix (compare.md) here, e.g. docs/compare.md"
+    )
     cp.add_argument("--json", action="store_true", help="print compare.json on stdout (and no progress bar)")
     cp.set_defaults(func=cmd_compare)
+
+    sw = sub.add_parser(
+        "sweep",
+        help="success and final errors per value of one or two scenario parameters, and the envelope",
+        description="Runs each policy at each value of a sweep file's parameters (episode i on seed + i "
+        "everywhere) as independent in-process episodes; writes OUT/NAME/sweep.csv, sweep.json, sweep.md "
+        "and sweep.png (a curve per policy), and the envelope: the last value up to which the success rate "
+        "stays >= the threshold, with an interval from Wilson 95 %% bounds. Rerun the same command to "
+        "resume. The file format: cosim/sweep.py and docs/sweeps.md.",
+    )
+    sw.add_argument("sweeps", nargs="+", metavar="SWEEP_OR_DIR", help="sweep files (YAML) or folders of them")
+    sw.add_argument(
+        "--policies", help="comma-separated policies (default: the sweep file's, else expert,marker)"
+    )
+    sw.add_argument(
+        "--policy-args",
+        action="append",
+        metavar="NAME=MAPPING|FILE",
+        help="arguments of one policy (inline YAML/JSON or a YAML file of policy: args), as in cosim compare",
+    )
+    sw.add_argument("--episodes", type=int, help="episodes per value and policy (default: the sweep file's)")
+    sw.add_argument(
+        "--workers", type=int, default=1, help="local worker processes, one episode each at a time"
+    )
+    sw.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        default=None,
+        help="run the episodes as Ray tasks: 'local' starts a private instance, "
+        "else ray.init(address=ADDRESS)",
+    )
+    sw.add_argument(
+        "--out", help="output root, one folder per sweep (default runs/sweep-TIME); rerun to resume"
+    )
+    sw.add_argument("--markdown", metavar="FILE", help="also write the envelope table of all sweeps here")
+    sw.add_argument("--json", action="store_true", help="print sweep.json on stdout (and no progress bar)")
+    sw.add_argument("--validate-only", action="store_true", help="check the sweep files and exit (0, or 2)")
+    sw.set_defaults(func=cmd_sweep)
 
     sub.add_parser("train", help="train a registered policy (see `cosim train --help`)", add_help=False)
     sub.add_parser("eval", help="the paper's offline metrics table (see `cosim eval --help`)", add_help=False)
