@@ -306,7 +306,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.markdown:
-        Path(args.markdown).write_text((out / "compare.md").read_text())
+        from cosim.compare import render_markdown
+
+        Path(args.markdown).write_text(render_markdown(result, command=_command_line(args)))
     if args.json:
         print(json.dumps(result, separators=(",", ":"), allow_nan=False))
     else:
@@ -378,6 +380,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             print(f"{out / r['sweep']}: sweep.md, sweep.json, sweep.csv, sweep.png")
         sys.stdout.write(combined_markdown(results, command))
     return 0
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    import shlex
+
+    return "cosim " + " ".join(shlex.quote(a) for a in getattr(args, "argv", []))
 
 
 def _check_counts(args: argparse.Namespace) -> None:
@@ -627,6 +635,7 @@ def main(argv: list[str] | None = None) -> int:
         _setup_logging(False)
         return cmd_train(argv[1:]) if argv[0] == "train" else cmd_eval(argv[1:])
     args = build_parser().parse_args(argv)
+    args.argv = list(argv)  # generated tables say which command made them
     _setup_logging(args.verbose)
     return args.func(args)
 

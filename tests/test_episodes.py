@@ -92,3 +92,23 @@ def test_summary_counts_failures_and_medians() -> None:
     assert (s["episodes"], s["successes"]) == (3, 2) and s["failures"] == {"timeout": 1}
     assert s["final_position_error_m"]["median"] == pytest.approx(0.02)
     assert s["final_position_error_m"]["max"] == pytest.approx(0.03)
+
+
+def test_link_faults_act_in_an_in_process_episode() -> None:
+    """Packet loss on cmd_vel reaches the in-memory bus (the sweeps of latency and loss need it)."""
+    from cosim.episodes import run_episode
+
+    text = """\
+name: lossy
+world: {scene: living_room, randomize: {textures: false, lighting: false, clutter: 0}}
+robot: {start: {distance_m: 1.4, bearing_deg: 0, heading_deg: 0}}
+sensors: {camera: {width: 160, height: 120, rate_hz: 5}, lidar: {points_per_s: 20000}}
+pass: {timeout_s: 4}
+faults:
+  - {at_s: 0, link: {key: scout/cmd_vel, drop: DROP}}
+"""
+    moved = {}
+    for drop in (0.0, 1.0):
+        sc = parse_scenario(text.replace("DROP", str(drop)))
+        moved[drop] = run_episode(EpisodeTask(f"lossy{drop}", sc, "expert", 0))["path_length_m"]
+    assert moved[0.0] > 0.1 and moved[1.0] < 0.01, moved
