@@ -399,12 +399,14 @@ def sweep_tasks(
     tasks, not_run = [], {}
     n = episodes or sw.episodes
     for pol in policies:
+        # Whether a policy can start depends on its arguments, the same at every value: check once
+        # (a learned policy loads its checkpoint to check it).
+        problem = policy_start_problem(cell_scenario(sw.levels[0].scenario, pol, policy_args, n), pol)
+        if problem is not None:
+            not_run[pol] = problem
+            continue
         for level in sw.levels:
             sc = cell_scenario(level.scenario, pol, policy_args, n)
-            problem = policy_start_problem(sc, pol)
-            if problem is not None:
-                not_run[pol] = problem
-                break
             tasks += [
                 EpisodeTask(f"L{level.index:03d}__{pol}__{i:04d}", sc, pol, i, {"level": level.index})
                 for i in range(sc.episodes)

@@ -188,3 +188,12 @@ def test_ray_path_gives_the_records_of_local_workers(files) -> None:
     run_sweep(sw, out=files / "local")
     run_sweep(sw, out=files / "ray", ray_address="local", workers=1)
     assert _strip(files / "local" / "episodes") == _strip(files / "ray" / "episodes")
+
+
+def test_a_policy_that_cannot_start_is_reported_not_run_and_adds_no_episodes(files) -> None:
+    from cosim.sweep import sweep_tasks
+
+    sw = load_sweep(files / "tiny.yaml")
+    tasks, not_run = sweep_tasks(sw, ["expert", "dvdp"], None, {})
+    assert {t.policy for t in tasks} == {"expert"} and len(tasks) == 2
+    assert "ckpt" in not_run["dvdp"]
