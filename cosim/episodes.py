@@ -91,6 +91,8 @@ def run_episode(task: EpisodeTask) -> dict[str, Any]:
         # Passed the scenario's criteria (cosim run's verdict), not only the world's docking test.
         "success": not reasons,
         "reasons": reasons,
+        "plates_touching": r.get("plates_touching"),
+        "collided_with": r.get("collided_with"),
         "dock_phase": status.get("phase"),
         "dock_message": status.get("message"),
         "start_pose": r.get("start_pose"),
