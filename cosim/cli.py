@@ -590,7 +590,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Runs each policy at each value of a sweep file's parameters (episode i on seed + i "
         "everywhere) as independent in-process episodes; writes OUT/NAME/sweep.csv, sweep.json, sweep.md "
         "and sweep.png (a curve per policy), and the envelope: the last value up to which the success rate "
-        "stays >= the threshold, with an interval from Wilson 95 %% bounds. Rerun the same command to "
+        "stays >= the threshold, with an interval from Wilson 95 % bounds. Rerun the same command to "
         "resume. The file format: cosim/sweep.py and docs/sweeps.md.",
     )
     sw.add_argument("sweeps", nargs="+", metavar="SWEEP_OR_DIR", help="sweep files (YAML) or folders of them")
