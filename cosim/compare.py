@@ -283,8 +283,10 @@ def render_markdown(
     not_run = [c for c in result["cells"] if c["status"] != "ran"]
     if not_run:
         lines += ["", "## Not run", ""]
+        root = str(Path(__file__).resolve().parents[1]) + "/"
         for c in not_run:
-            lines.append(f"- {c['scenario']} x {c['policy']}: {c['error']}")
+            # Paths inside the checkout relative to it: the table goes into the docs.
+            lines.append(f"- {c['scenario']} x {c['policy']}: {c['error'].replace(root, '')}")
     return "\n".join(lines) + "\n"
 
 
