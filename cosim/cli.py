@@ -275,7 +275,7 @@ def _episode_bar(json_mode: bool, desc: str):
 def _quiet_episode_logs(verbose: bool) -> None:
     """Many in-process episodes: the nodes' per-phase INFO lines would bury the result (-v keeps them)."""
     if not verbose:
-        for name in ("policies", "cosim.world_process", "cosim.sensors", "node", "bridge"):
+        for name in ("policies", "cosim.world_process", "cosim.sensors", "cosim.faults", "node", "bridge"):
             logging.getLogger(name).setLevel(logging.WARNING)
 
 
