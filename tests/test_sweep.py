@@ -197,3 +197,16 @@ def test_a_policy_that_cannot_start_is_reported_not_run_and_adds_no_episodes(fil
     tasks, not_run = sweep_tasks(sw, ["expert", "dvdp"], None, {})
     assert {t.policy for t in tasks} == {"expert"} and len(tasks) == 2
     assert "ckpt" in not_run["dvdp"]
+
+
+def test_every_shipped_sweep_file_is_valid_and_the_stress_test_reaches_large_errors() -> None:
+    shipped = sorted(Path("scenarios/sweeps").glob("*.yaml"))
+    assert len(shipped) >= 9
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert cli.main(["sweep", "scenarios/sweeps", "--validate-only"]) == 0
+    assert out.getvalue().count(": ok (") == len(shipped)
+    stress = load_sweep("scenarios/sweeps/odometry_drift.yaml")
+    last = stress.levels[-1].scenario.faults_of("odometry")[0].params
+    assert stress.fields == ("faults.odometry.wheel_scale_error", "faults.odometry.yaw_rate_bias_dps")
+    assert last.wheel_scale_error == 0.45 and last.yaw_rate_bias_dps == 60.0
