@@ -368,9 +368,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except ValueError as err:  # --ray without the package
         print(f"error: {err}", file=sys.stderr)
         return 2
-    command = (
-        "cosim sweep " + " ".join(args.sweeps) + (f" --episodes {args.episodes}" if args.episodes else "")
-    )
+    command = _command_line(args)
     if args.markdown:
         Path(args.markdown).write_text(combined_markdown(results, command))
     if args.json:
