@@ -128,11 +128,26 @@ class GraphSpec:
                 "T_base_camera": camera_extrinsic(),
                 "policy_args": dict(self.scenario.policy_args),
             },
-            "controller": {"contact_offset_m": off},
+            # A perception policy starts blind when the dock is out of view: the controller first
+            # turns the robot until the policy reports it in view (docking acquire phase).
+            "controller": {"contact_offset_m": off}
+            if self.policy == "expert"
+            else {"contact_offset_m": off, "docking": {"acquire": True}},
         }
         if self.base == "can":
             params["base"] = sim_base_params()
         return params
+
+
+def link_faults(scenario: Scenario) -> list:
+    """The scenario's ``link`` faults as the transport's shaper takes them (as ``cosim run`` passes them)."""
+    from bridge.link import LinkFault
+
+    out = []
+    for f in scenario.faults_of("link"):
+        params = {k: v for k, v in vars(f.params).items() if v is not None}
+        out.append(LinkFault.from_dict(params, at_s=f.at_s, duration_s=f.duration_s))
+    return out
 
 
 def run_in_process(
@@ -147,6 +162,7 @@ def run_in_process(
     with_lidar: bool = True,
     controller_factory: Callable[..., Node] | None = None,
     base: str = "direct",
+    with_link_faults: bool = False,
 ) -> list[dict[str, Any]]:
     """Run episodes of ``scenario`` with every node in this process on the in-memory bus.
 
@@ -157,6 +173,8 @@ def run_in_process(
     ``with_lidar=False`` leaves the LiDAR node out (for a controller that does not read it).
     ``base="can"``: the world answers on CAN and the robot's base node runs beside it
     (:mod:`cosim.virtual_base`).
+    ``with_link_faults``: apply the scenario's ``link`` faults (latency, loss) on the in-memory bus
+    with the sender-side shaper a process uses; off by default, as before it existed.
     """
     from cosim.sensor_nodes import CameraNode, LidarNode
     from policies.nodes import ControllerNode, PolicyNode
@@ -193,8 +211,10 @@ def run_in_process(
         from bridge.hardware.scout_can import ScoutBaseNode
 
         parts.append(ScoutBaseNode(**params["base"]))
+    links = link_faults(scenario) if with_link_faults else []
+    # As in cosim run: the robot-side and sensor processes shape what they send, the world does not.
     master_rt = NodeRuntime(world, bus.transport(), namespace=ns, seed=seed)
-    part_rts = [NodeRuntime(n, bus.transport(), namespace=ns, seed=seed) for n in parts]
+    part_rts = [NodeRuntime(n, bus.transport(), namespace=ns, seed=seed, link_faults=links) for n in parts]
     master = LockstepMaster(master_rt, LocalBarrier(part_rts), TICK_DT_S)
     wall0 = time.perf_counter()
     done = 0
