@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from policies.dock_sighting import DockSightingConfig, DockSightingDetector
-from policies.nodes import DEFAULT_T_BASE_CAMERA
+from robots.scout_mini import T_base_camera
 
 W, H, F = 640, 480, 377.0
 K = np.array([[F, 0.0, W / 2], [0.0, F, H / 2], [0.0, 0.0, 1.0]])
-T_BC = np.asarray(DEFAULT_T_BASE_CAMERA)
+T_BC = np.asarray(T_base_camera())  # the robot description's mount (level)
 ORANGE = (217, 140, 51)  # the plates' material colour, lit
 
 
