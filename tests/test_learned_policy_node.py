@@ -200,8 +200,8 @@ def test_while_the_controller_searches_the_policy_reports_the_dock_and_does_not_
     and plans only once the controller waits for a plan (from the frame that shows the dock)."""
     import json
 
-    from tests.test_dock_sighting import K as K_FULL
-    from tests.test_dock_sighting import _frame
+    from test_dock_sighting import K as K_FULL  # tests/ is on sys.path (as for dvdp_tiny)
+    from test_dock_sighting import _frame
 
     ckpt, _ = _tiny_checkpoint(tmp_path / "model.safetensors")
     wall, wall_depth = _frame([])

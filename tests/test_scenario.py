@@ -474,10 +474,17 @@ def test_files_are_bounded_before_they_are_read(tmp_path):
 
 
 def test_every_shipped_scenario_still_validates():
+    from cosim.sweep import load_sweep
+
+    sweeps = REPO / "scenarios" / "sweeps"
     files = sorted((REPO / "scenarios").rglob("*.yaml"))
     assert len(files) >= 10
     for f in files:
-        load_scenario(f)
+        # sweep files (not their base scenarios) are their own format, checked by their own parser
+        if f.parent == sweeps:
+            load_sweep(f)
+        else:
+            load_scenario(f)
 
 
 def test_validate_command_exits_2_with_the_reason(tmp_path, capsys):
