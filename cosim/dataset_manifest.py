@@ -75,6 +75,8 @@ def _runs(root: Path) -> list[dict[str, Any]]:
                 "workers": ev.get("workers"),
                 "commit": ev.get("commit"),
             }
+        elif ev.get("event") == "paused" and open_run is not None:  # e.g. SIGSTOP while the box did else
+            open_run.setdefault("paused", []).append({"from": ev["time"], "to": ev.get("resumed")})
         elif ev.get("event") == "end" and open_run is not None:
             open_run.update(ended=ev["time"], generated=ev.get("generated"), wall_s=ev.get("wall_s"))
             runs.append(open_run)
