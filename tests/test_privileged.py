@@ -109,3 +109,41 @@ def test_privileged_attempt_runs_without_lidar_or_render_state_and_matches_the_s
     assert diff["mean_m"] < 0.03 and diff["final_m"] < 0.03, diff
     # the start frame is the same picture: the experts differ only after docking starts
     assert sample.rgb.tobytes() == ref.rgb.tobytes() and sample.depth.tobytes() == ref.depth.tobytes()
+
+
+def test_compare_summary_counts_outcomes_costs_and_label_differences():
+    from cosim.expert_compare import summarise
+
+    path = np.stack([np.linspace(0.1, 2.0, 32), np.zeros(32)], 1)
+    yaw = np.zeros(32)
+
+    def row(i, expert, ok=True, shift=0.0, cpu=1.0, failure=None):
+        r = {"id": i, "expert": expert, "scene": "study", "cpu_s": cpu, "wall_s": cpu, "success": ok}
+        r["failure"] = failure
+        if ok:
+            r.update(
+                sim_s=10.0,
+                final_position_error_m=0.01,
+                final_heading_error_deg=0.5,
+                path_xy=(path + [0.0, shift]).tolist(),
+                path_yaw=(yaw + shift).tolist(),
+            )
+        return r
+
+    rows = [
+        row(0, "privileged", cpu=1.0),
+        row(0, "sensors", shift=0.01, cpu=2.0),
+        row(1, "privileged", cpu=1.0),
+        row(1, "sensors", shift=0.05, cpu=2.0),
+        row(2, "privileged", cpu=1.0),
+        row(2, "sensors", ok=False, cpu=4.0, failure="stalled"),
+    ]
+    s = summarise(rows)
+    assert s["plans"] == 3 and s["both_docked"] == 2
+    assert s["outcome_differs"] == [{"id": 2, "privileged": None, "sensors": "stalled"}]
+    assert s["experts"]["sensors"]["failures"] == {"stalled": 1}
+    assert s["mean_label_difference_m"] == pytest.approx(0.03)  # (1 cm + 5 cm) / 2, every point shifted
+    assert s["label_difference"]["max_m"]["max"] == pytest.approx(0.05)
+    assert s["privileged_meets_label_goal"] is False  # 3 cm is not under 2 cm
+    # CPU per docked sample: 3 s / 3 vs 8 s / 2
+    assert s["cpu_ratio_privileged_over_sensors"] == pytest.approx(1.0 / 4.0)
