@@ -872,32 +872,19 @@ def _run_ray(
     on_event: Callable[[dict[str, Any]], None],
 ) -> None:
     """Same work on a Ray cluster: one task per chunk of ids, each writing its own shards."""
-    try:
-        import ray
-    except ImportError as err:
-        raise ValueError("generate: --ray needs the optional 'ray' package (pip install 'ray>=2.9')") from err
-    local = address == "local"  # start a private single-machine Ray instance (tests, one box)
-    started = not ray.is_initialized()
-    ray.init(
-        address=None if local else address,
-        num_cpus=workers if local else None,
-        ignore_reinit_error=True,
-        runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}},
-    )
-    remote = ray.remote(num_cpus=1)(generate_ids)
-    chunk = max(1, int(cfg["settings"]["chunk_size"]))
-    pending = [
-        remote.remote(str(out), todo[k : k + chunk], cfg, f"r{k:06d}") for k in range(0, len(todo), chunk)
-    ]
-    log.info("ray: %d task(s) on %s (%s)", len(pending), address, workers)
-    try:
+    from cosim.ray_session import ray_session
+
+    with ray_session(address, workers, "generate") as ray:
+        remote = ray.remote(num_cpus=1)(generate_ids)
+        chunk = max(1, int(cfg["settings"]["chunk_size"]))
+        pending = [
+            remote.remote(str(out), todo[k : k + chunk], cfg, f"r{k:06d}") for k in range(0, len(todo), chunk)
+        ]
+        log.info("ray: %d task(s) on %s (%s)", len(pending), address, workers)
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             for ev in ray.get(ready[0]):
                 on_event(ev)
-    finally:
-        if started and local:
-            ray.shutdown()
 
 
 # --------------------------------------------------------------------------------------------

@@ -237,31 +237,20 @@ def _run_ray(
     runner: Callable[[EpisodeTask], dict[str, Any]],
     finished: Callable[[EpisodeTask, dict[str, Any]], None],
 ) -> None:
-    try:
-        import ray
-    except ImportError as err:
-        raise ValueError("--ray needs the optional 'ray' package (pip install 'ray>=2.9')") from err
-    local = address == "local"
-    started = not ray.is_initialized()
-    ray.init(
-        address=None if local else address,
-        num_cpus=workers if local else None,
-        ignore_reinit_error=True,
-        runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}},
-    )
-    remote = ray.remote(num_cpus=1)(_ray_task)
-    pending = {remote.remote(runner, t): t for t in todo}
-    log.info("ray: %d episode task(s) on %s", len(pending), address)
-    try:
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for ref in ready:
-                finished(pending.pop(ref), ray.get(ref))
-    finally:
-        for ref in pending:
-            ray.cancel(ref)
-        if started and local:
-            ray.shutdown()
+    from cosim.ray_session import ray_session
+
+    with ray_session(address, workers, "episodes") as ray:
+        remote = ray.remote(num_cpus=1)(_ray_task)
+        pending = {remote.remote(runner, t): t for t in todo}
+        log.info("ray: %d episode task(s) on %s", len(pending), address)
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    finished(pending.pop(ref), ray.get(ref))
+        finally:
+            for ref in pending:
+                ray.cancel(ref)
 
 
 def _ray_task(runner: Callable[[EpisodeTask], dict[str, Any]], task: EpisodeTask) -> dict[str, Any]:
