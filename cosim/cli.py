@@ -543,6 +543,12 @@ def cmd_eval(argv: list[str]) -> int:
     return main(argv)
 
 
+def cmd_ship(argv: list[str]) -> int:
+    from policies.ship import main
+
+    return main(argv)
+
+
 def _zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--zenoh-config",
@@ -864,6 +870,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("train", help="train a registered policy (see `cosim train --help`)", add_help=False)
     sub.add_parser("eval", help="the paper's offline metrics table (see `cosim eval --help`)", add_help=False)
+    sub.add_parser(
+        "ship", help="a training run's checkpoint as one release file (`cosim ship --help`)", add_help=False
+    )
     return p
 
 
@@ -871,9 +880,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     os.environ.setdefault("MUJOCO_GL", "egl")
     tune_malloc()
-    if argv and argv[0] in ("train", "eval"):
+    passthrough = {"train": cmd_train, "eval": cmd_eval, "ship": cmd_ship}
+    if argv and argv[0] in passthrough:
         _setup_logging(False)
-        return cmd_train(argv[1:]) if argv[0] == "train" else cmd_eval(argv[1:])
+        return passthrough[argv[0]](argv[1:])
     args = build_parser().parse_args(argv)
     args.argv = list(argv)  # generated tables say which command made them
     _setup_logging(args.verbose)
