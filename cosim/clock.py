@@ -119,11 +119,14 @@ class ZenohBarrier(Barrier):
         """Registered participants, alive and not excluded, whose ack is not in ``got``."""
         return [p for p in self.registered if p in self.alive and p not in self.excluded and p not in got]
 
-    def wait_alive(self, timeout_s: float) -> list[str]:
+    def wait_alive(self, timeout_s: float, names: list[str] | None = None) -> list[str]:
+        """Wait until ``names`` (default: every registered participant) hold their liveliness
+        token, at most ``timeout_s`` wall seconds; returns those still missing."""
         deadline = time.monotonic() + timeout_s
+        wanted = self.registered if names is None else list(names)
         with self._cond:
             while True:
-                missing = [p for p in self.registered if p not in self.alive]
+                missing = [p for p in wanted if p not in self.alive]
                 if not missing or time.monotonic() > deadline:
                     return missing
                 self._cond.wait(0.05)

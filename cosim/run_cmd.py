@@ -148,6 +148,8 @@ def launch_specs(
                 graph.base,
                 "--can-channel",
                 CAN_CHANNEL,
+                "--rejoin",
+                ",".join(n for n in participants(graph.base) if restart.get(n) == "on_failure"),
             ],
         ),
     ]

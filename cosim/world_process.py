@@ -32,6 +32,7 @@ from bridge.node import Input, Node, NodeIO, Output
 log = logging.getLogger(__name__)
 
 TICK_DT_S = 0.02  # control period of the world and the lockstep tick
+REJOIN_TIMEOUT_S = 30.0  # wall seconds an episode waits for a restarting participant
 START_DELAY_S = 0.3  # docking request this long after an episode begins (sensors warm up)
 SETTLE_S = 0.5  # after docked/failed, keep simulating this long before scoring
 TRACE_PERIOD_S = 0.1
@@ -232,6 +233,11 @@ class WorldNode(Node):
         self._mission_retries = 0
 
     # --- episodes ---
+
+    @property
+    def episode_pending(self) -> bool:
+        """The next tick begins an episode (none runs and one is queued)."""
+        return self.episode is None and bool(self.queue)
 
     def begin(self, io: NodeIO, spec: EpisodeSpec) -> None:
         self.episode = spec
@@ -583,6 +589,18 @@ def main(argv: list[str] | None = None) -> int:
         "SCOUT Mini (the robot's base node runs beside it)",
     )
     parser.add_argument("--can-channel", default="can0", help="carrier channel of the CAN base's frames")
+    parser.add_argument(
+        "--rejoin",
+        default="",
+        help="comma-separated participants the launcher restarts when they die: an episode does not "
+        "begin while one of them is down (it would miss the episode's begin message)",
+    )
+    parser.add_argument(
+        "--rejoin-timeout-s",
+        type=float,
+        default=REJOIN_TIMEOUT_S,
+        help="wall seconds an episode waits for a restarting participant before it begins without it",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
@@ -614,8 +632,11 @@ def main(argv: list[str] | None = None) -> int:
         ) as (master, stop):
             written = 0
             wall0 = time.perf_counter()
+            rejoin = [p for p in args.rejoin.split(",") if p]
             with open(args.results, "a") as out:
                 while not node.finished and not stop.event.is_set():
+                    if node.episode_pending:
+                        wait_for_rejoin(master.barrier, rejoin, args.rejoin_timeout_s)
                     master.step()
                     while written < len(node.results):
                         node.results[written]["wall_time_s"] = time.perf_counter() - wall0
@@ -627,6 +648,28 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", err)
         return 1
     return 0
+
+
+def wait_for_rejoin(barrier, names: list[str], timeout_s: float) -> list[str]:
+    """Before an episode begins: wait (wall time) for each of ``names`` that is down to come back.
+
+    A participant the launcher restarts is down for a few wall seconds while lockstep time runs
+    on without it; an episode begun in that gap is lost as well, since the restarted process
+    rebuilds its scene from the episode's begin message and would have missed it. Sim time does
+    not advance while waiting, so the run stays a function of scenario and seed. Returns who is
+    still down after ``timeout_s`` (the episode then begins without them, as before).
+    """
+    down = [p for p in names if p not in barrier.alive]
+    if not down:
+        return []
+    log.warning("waiting up to %.0f s for restarting participant(s) %s to rejoin", timeout_s, down)
+    t0 = time.monotonic()
+    missing = barrier.wait_alive(timeout_s, down)
+    if missing:
+        log.error("participant(s) %s did not come back within %.0f s", missing, timeout_s)
+    else:
+        log.info("participant(s) %s back after %.1f s", down, time.monotonic() - t0)
+    return missing
 
 
 if __name__ == "__main__":

@@ -1,0 +1,78 @@
+"""A participant the launcher restarts is back in the run before the next episode begins."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from cosim.run_cmd import run_scenario
+from cosim.scenario import parse_scenario
+from cosim.world_process import wait_for_rejoin
+
+# Seed 416 draws the LiDAR's kill 1.67 s into episode 0 and 186 s into episode 1 (after that
+# episode's end): episode 0 loses its LiDAR, episode 1 must not.
+KILL_ONCE = """
+name: lidar_restart
+seed: 416
+episodes: 2
+world: {scene: bedroom}
+robot: {start: {distance_m: [1.2, 1.4], bearing_deg: [-10, 10], heading_deg: [-15, 15]}}
+policy: expert
+faults:
+  - {at_s: 1.0, node: {kill: random, among: lidar, window_s: 300.0, restart: true}}
+pass: {success_rate_min: 0.5, timeout_s: 30}
+"""
+
+
+def test_the_episode_after_a_restarted_lidar_docks(tmp_path):
+    sc = parse_scenario(KILL_ONCE, str(tmp_path / "lidar_restart.yaml"))
+    fault = sc.faults_of("node")[0].params
+    assert fault.draw(sc.seed, 0, 0, 1.0)[1] < 2.0 and fault.draw(sc.seed, 1, 0, 1.0)[1] > 100.0
+    (tmp_path / "lidar_restart.yaml").write_text(KILL_ONCE)
+    sc = parse_scenario(KILL_ONCE, str(tmp_path / "lidar_restart.yaml"))
+    report = run_scenario(sc, policy=None, out_dir=tmp_path / "run", in_process=False, record=False)
+    first, second = report.episodes
+    assert not first.success and first.failure == "node_died:lidar"
+    # Without the wait the restarted LiDAR misses episode 1's begin message and sends nothing.
+    assert second.success, (second.failure, second.extra)
+    assert second.final_position_error_m < 0.05
+
+
+class _Presence:
+    """The barrier's liveliness view: ``alive`` plus a wait that returns whoever is still missing."""
+
+    def __init__(self, alive: set[str]):
+        self.alive = set(alive)
+        self.cond = threading.Condition()
+        self.waited_for: list[list[str]] = []
+
+    def come_back(self, name: str, after_s: float) -> None:
+        def later() -> None:
+            time.sleep(after_s)
+            with self.cond:
+                self.alive.add(name)
+                self.cond.notify_all()
+
+        threading.Thread(target=later, daemon=True).start()
+
+    def wait_alive(self, timeout_s: float, names: list[str]) -> list[str]:
+        self.waited_for.append(list(names))
+        end = time.monotonic() + timeout_s
+        with self.cond:
+            while any(n not in self.alive for n in names) and time.monotonic() < end:
+                self.cond.wait(max(0.0, end - time.monotonic()))
+            return [n for n in names if n not in self.alive]
+
+
+def test_waits_only_for_restarting_participants_that_are_down():
+    presence = _Presence({"camera", "policy", "controller"})  # lidar down, recorder down for good
+    presence.come_back("lidar", after_s=0.05)
+    assert wait_for_rejoin(presence, ["lidar", "camera"], timeout_s=10.0) == []
+    assert presence.waited_for == [["lidar"]]  # camera was up; the recorder is not restarted
+    assert wait_for_rejoin(presence, ["lidar", "camera"], timeout_s=10.0) == []
+    assert presence.waited_for == [["lidar"]]  # nobody down: no wait at all
+
+
+def test_a_participant_that_never_returns_is_waited_for_at_most_the_timeout():
+    presence = _Presence({"camera"})
+    assert wait_for_rejoin(presence, ["lidar"], timeout_s=0.05) == ["lidar"]
