@@ -630,24 +630,32 @@ def main(argv: list[str] | None = None) -> int:
             realtime=scenario.mode == "realtime",
             overlay=overlay,
         ) as (master, stop):
-            written = 0
-            wall0 = time.perf_counter()
             rejoin = [p for p in args.rejoin.split(",") if p]
             with open(args.results, "a") as out:
-                while not node.finished and not stop.event.is_set():
-                    if node.episode_pending:
-                        wait_for_rejoin(master.barrier, rejoin, args.rejoin_timeout_s)
-                    master.step()
-                    while written < len(node.results):
-                        node.results[written]["wall_time_s"] = time.perf_counter() - wall0
-                        out.write(json.dumps(node.results[written]) + "\n")
-                        out.flush()
-                        written += 1
-                        wall0 = time.perf_counter()
+                run_episodes(node, master, stop.event, out, rejoin, args.rejoin_timeout_s)
     except ParticipantsMissing as err:
         log.error("%s", err)
         return 1
     return 0
+
+
+def run_episodes(node: WorldNode, master, stop, out, rejoin: list[str], rejoin_timeout_s: float) -> None:
+    """Step the lockstep master until every episode is done (or ``stop`` is set), writing each
+    finished episode's result as one JSON line to ``out``. Before a tick that begins an episode,
+    the restarting participants among ``rejoin`` that are down are waited for
+    (:func:`wait_for_rejoin`)."""
+    written = 0
+    wall0 = time.perf_counter()
+    while not node.finished and not stop.is_set():
+        if node.episode_pending:
+            wait_for_rejoin(master.barrier, rejoin, rejoin_timeout_s)
+        master.step()
+        while written < len(node.results):
+            node.results[written]["wall_time_s"] = time.perf_counter() - wall0
+            out.write(json.dumps(node.results[written]) + "\n")
+            out.flush()
+            written += 1
+            wall0 = time.perf_counter()
 
 
 def wait_for_rejoin(barrier, names: list[str], timeout_s: float) -> list[str]:

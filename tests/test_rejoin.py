@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import io
+import json
 import threading
 import time
 
+import pytest
+
 from cosim.run_cmd import run_scenario
 from cosim.scenario import parse_scenario
-from cosim.world_process import wait_for_rejoin
+from cosim.world_process import run_episodes, wait_for_rejoin
 
 # Seed 416 draws the LiDAR's kill 1.67 s into episode 0 and 186 s into episode 1 (after that
 # episode's end): episode 0 loses its LiDAR, episode 1 must not.
@@ -24,7 +28,11 @@ pass: {success_rate_min: 0.5, timeout_s: 30}
 """
 
 
+@pytest.mark.slow
 def test_the_episode_after_a_restarted_lidar_docks(tmp_path):
+    """End to end with real processes. Whether the restart beats the next episode's begin without
+    the wait depends on the machine's speed (on a quiet one it does not); the ordering itself is
+    asserted by the lockstep-loop test below."""
     sc = parse_scenario(KILL_ONCE, str(tmp_path / "lidar_restart.yaml"))
     fault = sc.faults_of("node")[0].params
     assert fault.draw(sc.seed, 0, 0, 1.0)[1] < 2.0 and fault.draw(sc.seed, 1, 0, 1.0)[1] > 100.0
@@ -76,3 +84,59 @@ def test_waits_only_for_restarting_participants_that_are_down():
 def test_a_participant_that_never_returns_is_waited_for_at_most_the_timeout():
     presence = _Presence({"camera"})
     assert wait_for_rejoin(presence, ["lidar"], timeout_s=0.05) == ["lidar"]
+
+
+class _Graph:
+    """A world with two 4-tick episodes whose LiDAR dies in tick 1 of episode 0 and is restarted:
+    it is back after the first wait for it (the launcher's restart finishing meanwhile)."""
+
+    def __init__(self):
+        self.alive = {"camera", "lidar"}
+        self.queue = [0, 1]
+        self.episode: int | None = None
+        self.ticks_left = 0
+        self.finished = False
+        self.results: list[dict] = []
+        self.begun_with: list[set[str]] = []
+        self.barrier = self
+        self.waits = 0
+
+    # WorldNode side
+    @property
+    def episode_pending(self) -> bool:
+        return self.episode is None and bool(self.queue)
+
+    # barrier side
+    def wait_alive(self, timeout_s: float, names: list[str]) -> list[str]:
+        self.waits += 1
+        self.alive |= set(names)
+        return []
+
+    # master side
+    def step(self) -> None:
+        if self.episode is None:
+            if not self.queue:
+                self.finished = True
+                return
+            self.episode, self.ticks_left = self.queue.pop(0), 4
+            self.begun_with.append(set(self.alive))
+        self.ticks_left -= 1
+        if self.episode == 0 and self.ticks_left == 2:
+            self.alive.discard("lidar")  # killed; the launcher restarts it
+        if self.ticks_left == 0:
+            self.results.append({"index": self.episode, "success": True})
+            self.episode = None
+
+
+def test_no_episode_begins_while_a_restarting_participant_is_down():
+    graph, out = _Graph(), io.StringIO()
+    run_episodes(graph, graph, threading.Event(), out, ["lidar"], rejoin_timeout_s=5.0)
+    assert graph.begun_with == [{"camera", "lidar"}, {"camera", "lidar"}]
+    assert graph.waits == 1  # only before episode 1, the one after the kill
+    assert [json.loads(line)["index"] for line in out.getvalue().splitlines()] == [0, 1]
+
+
+def test_a_participant_not_restarted_is_not_waited_for():
+    graph, out = _Graph(), io.StringIO()
+    run_episodes(graph, graph, threading.Event(), out, [], rejoin_timeout_s=5.0)
+    assert graph.waits == 0 and graph.begun_with[1] == {"camera"}
