@@ -233,6 +233,15 @@ def learning_rate(
     return lr * (min_lr_ratio + (1.0 - min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress)))
 
 
+def rollout_mix_at(step: int, total_steps: int, mix: float, ramp_fraction: float) -> float:
+    """Share of rollout inputs at optimiser step ``step``: 0 at the start (the rollouts of an
+    untrained decoder are noise), rising linearly to ``mix`` at ``ramp_fraction`` of the steps."""
+    if mix <= 0.0:
+        return 0.0
+    ramp = ramp_fraction * total_steps
+    return mix if ramp <= 0 else mix * min(1.0, step / ramp)
+
+
 def selection_key(row: dict, select_by: str = "sr") -> tuple[float, float]:
     """Smaller is better. ``sr``: highest validation SR, ties broken by FDPE / 5 cm + FDOE / 5 deg
     (the SR thresholds); ``loss``: the teacher-forced validation loss. Without validation: train loss."""
@@ -267,6 +276,8 @@ def train(
     warmup_fraction: float = 0.03,
     min_lr_ratio: float = 0.05,
     select_by: str = "sr",
+    rollout_mix: float = 0.0,
+    rollout_ramp_fraction: float = 0.5,
 ) -> dict:
     """Train ``policy`` on ``data_dir`` into ``out_dir``; returns a summary dict.
 
@@ -276,6 +287,9 @@ def train(
     the resumed state already contains it. ``max_steps`` stops after that many optimiser
     steps in total (a resumable stop, used for budgets and tests). The paper specifies Adam
     and batch 16 only; ``lr`` 1e-4 and gradient clipping at norm 1 are this project's choices.
+    ``rollout_mix``: the share of decoder inputs taken from the model's own greedy rollout
+    (:func:`rollout_mix_at`, ``DockingPathModel.loss``), reached linearly over the first
+    ``rollout_ramp_fraction`` of the steps; 0 is pure teacher forcing.
     """
     data_dir, out = Path(data_dir), Path(out_dir)
     dev = resolve_device(device)
@@ -285,6 +299,11 @@ def train(
         raise TrainError(f"lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
     if select_by not in SELECT_BY:
         raise TrainError(f"select_by must be one of {SELECT_BY}, got {select_by!r}")
+    if not (0.0 <= rollout_mix <= 1.0 and 0.0 <= rollout_ramp_fraction <= 1.0):
+        raise TrainError(
+            f"need 0 <= rollout_mix <= 1 and 0 <= rollout_ramp_fraction <= 1; "
+            f"got {rollout_mix}, {rollout_ramp_fraction}"
+        )
     if not (0.0 <= warmup_fraction < 1.0 and 0.0 <= min_lr_ratio <= 1.0 and lr > 0):
         raise TrainError(
             f"need lr > 0, 0 <= warmup_fraction < 1, 0 <= min_lr_ratio <= 1; "
@@ -332,6 +351,8 @@ def train(
                 "warmup_fraction": warmup_fraction,
                 "min_lr_ratio": min_lr_ratio,
                 "select_by": select_by,
+                "rollout_mix": rollout_mix,
+                "rollout_ramp_fraction": rollout_ramp_fraction,
                 "n_train": len(train_ds),
                 "n_val": len(val_ds) if val_ds else 0,
             },
@@ -368,7 +389,9 @@ def train(
                 step_lr = rate(state["global_step"])
                 for group in opt.param_groups:
                     group["lr"] = step_lr
-                loss, parts = model.loss(_to(batch, dev))
+                mix = rollout_mix_at(state["global_step"], total_steps, rollout_mix, rollout_ramp_fraction)
+                on_device = _to(batch, dev)
+                loss, parts = model.loss(on_device, rollout_mix=mix) if mix else model.loss(on_device)
                 lv = float(loss.detach())
                 if not math.isfinite(lv):
                     raise FloatingPointError(
@@ -522,6 +545,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--val-fraction", type=float, default=0.1, help="share of train ids held out (without a val split)"
     )
+    p.add_argument(
+        "--rollout-mix",
+        type=float,
+        default=0.0,
+        help="share of decoder inputs from the model's own greedy rollout instead of the ground truth "
+        "(0: pure teacher forcing, the paper; see docs/learning.md)",
+    )
+    p.add_argument(
+        "--rollout-ramp-fraction",
+        type=float,
+        default=0.5,
+        help="share of all steps over which --rollout-mix rises linearly from 0",
+    )
     p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
     p.add_argument("--checkpoint-every", type=int, default=200, help="steps between resume checkpoints")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT holds a resumable run")
@@ -554,6 +590,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             warmup_fraction=args.warmup_fraction,
             min_lr_ratio=args.min_lr_ratio,
             select_by=args.select_by,
+            rollout_mix=args.rollout_mix,
+            rollout_ramp_fraction=args.rollout_ramp_fraction,
         )
     except (FileNotFoundError, TrainError, CheckpointError, ValueError) as e:
         print(f"cosim train: error: {e}", file=sys.stderr)

@@ -868,7 +868,10 @@ class PathDecoder(nn.Module):
         return tok + self.pos[: tok.shape[1]]
 
     def teacher_forced(self, mem: Tensor, target: Tensor) -> Tensor:
-        """Training pass: target (B,T,2) shifted right as inputs, causal mask -> (B,T,2)."""
+        """Training pass: target (B,T,2) shifted right as inputs, causal mask -> (B,T,2).
+
+        ``target`` is the input sequence: the ground truth, or a mix of it with the model's own
+        rollout (:meth:`DockingPathModel.loss`); its last step is never an input."""
         if not self.autoregressive:
             return self.parallel(mem)
         return self._out(self._run(self._tokens(target[:, :-1]), mem, causal=True))
@@ -1108,12 +1111,31 @@ class DockingPathModel(nn.Module):
         yaw = batch["path_yaw"].float()
         return batch["path_xy"].float(), torch.stack([torch.cos(yaw), torch.sin(yaw)], -1)
 
-    def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
-        """0.63 * mean_i ||p_i - p^_i||_1 + 0.37 * mean_i ||o_i - o^_i||_1 (teacher forcing)."""
-        out = self.forward(batch, targets=True)
+    def loss(self, batch: dict[str, Tensor], rollout_mix: float = 0.0) -> tuple[Tensor, dict[str, float]]:
+        """0.63 * mean_i ||p_i - p^_i||_1 + 0.37 * mean_i ||o_i - o^_i||_1 (teacher forcing).
+
+        ``rollout_mix`` p in [0, 1]: each decoder input token is, with probability p (drawn from
+        torch's global generator), the model's own greedy rollout at that step instead of the
+        ground truth; the targets stay the ground truth. Pure teacher forcing (p = 0, the paper)
+        trains each step on a perfect prefix, so at inference the greedy decoder meets prefixes
+        it never saw and its errors compound over the 32 steps; with rollout inputs it learns to
+        return to the path from where its own decoding has put it (scheduled sampling with
+        model rollouts). The rollout is computed without gradient; the parallel decoder ignores p.
+        """
+        self._check(batch, targets=True)
+        mem = self.encode(batch)
         xy_t, cs_t = self.targets(batch)
-        pos = (out["xy"] - xy_t).abs().sum(-1).mean()
-        ori = (out["cs"] - cs_t).abs().sum(-1).mean()
+        xy_in, cs_in = xy_t, cs_t
+        if rollout_mix > 0.0 and self.pos_decoder.autoregressive:
+            with torch.no_grad():
+                roll = self.decode(mem.detach())  # xy, cs (B,T,2)
+            pick = torch.rand(xy_t.shape[:2], device=xy_t.device)[..., None] < rollout_mix  # (B,T,1)
+            xy_in = torch.where(pick, roll["xy"], xy_t)
+            cs_in = torch.where(pick, roll["cs"], cs_t)
+        out_xy = self.pos_decoder.teacher_forced(mem, xy_in)
+        out_cs = self.ori_decoder.teacher_forced(mem, cs_in)
+        pos = (out_xy - xy_t).abs().sum(-1).mean()
+        ori = (out_cs - cs_t).abs().sum(-1).mean()
         loss = self.cfg.loss_alpha * pos + self.cfg.loss_beta * ori
         return loss, {
             "loss": float(loss.detach()),
