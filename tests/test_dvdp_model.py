@@ -229,3 +229,47 @@ def test_save_load_bit_identical_and_config_errors(tmp_path):
         get_config("dvdp", widht=3)
     with pytest.raises(ValueError, match="path_xy"):
         m.loss({**b, "path_xy": b["path_xy"][:, :4]})
+
+
+def test_rollout_mix_feeds_the_decoders_their_own_rollout_and_keeps_ground_truth_targets():
+    m = _tiny_model().eval()
+    b = synthetic_batch(np.random.default_rng(3), 2, (48, 64), 8)
+    with torch.no_grad():
+        mem = m.encode(b)
+        xy_t, cs_t = m.targets(b)
+        roll = m.decode(mem)
+
+        def manual(xy_in, cs_in):
+            pos = (m.pos_decoder.teacher_forced(mem, xy_in) - xy_t).abs().sum(-1).mean()
+            ori = (m.ori_decoder.teacher_forced(mem, cs_in) - cs_t).abs().sum(-1).mean()
+            return m.cfg.loss_alpha * pos + m.cfg.loss_beta * ori
+
+        plain, _ = m.loss(b)
+        torch.testing.assert_close(plain, manual(xy_t, cs_t))  # p = 0: the paper's teacher forcing
+        torch.testing.assert_close(m.loss(b, rollout_mix=1.0)[0], manual(roll["xy"], roll["cs"]))
+        torch.manual_seed(5)
+        half, _ = m.loss(b, rollout_mix=0.5)
+        torch.manual_seed(5)
+        assert torch.equal(half, m.loss(b, rollout_mix=0.5)[0])  # the draw comes from torch's RNG
+        torch.manual_seed(5)
+        pick = torch.rand(2, 8)[..., None] < 0.5
+        want = manual(torch.where(pick, roll["xy"], xy_t), torch.where(pick, roll["cs"], cs_t))
+        torch.testing.assert_close(half, want)
+        assert 0 < int(pick.sum()) < 16
+    # the gradient flows through the teacher-forced pass only, the rollout is a constant
+    m.train()
+    loss, _ = m.loss(b, rollout_mix=1.0)
+    loss.backward()
+    assert m.pos_decoder.inp.weight.grad is not None and m.pos_decoder.inp.weight.grad.abs().sum() > 0
+
+
+def test_rollout_mix_ramps_from_zero_and_is_validated(tmp_path):
+    from policies.train import TrainError, rollout_mix_at, train
+
+    assert rollout_mix_at(0, 1000, 1.0, 0.5) == 0.0
+    assert rollout_mix_at(250, 1000, 1.0, 0.5) == pytest.approx(0.5)
+    assert rollout_mix_at(500, 1000, 1.0, 0.5) == rollout_mix_at(999, 1000, 1.0, 0.5) == 1.0
+    assert rollout_mix_at(10, 1000, 0.4, 0.0) == 0.4
+    assert rollout_mix_at(10, 1000, 0.0, 0.5) == 0.0
+    with pytest.raises(TrainError, match="rollout_mix"):
+        train(tmp_path, "dvdp_compact", tmp_path / "out", rollout_mix=1.5)
