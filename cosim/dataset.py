@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from bridge import messages as msgs
+from bridge.geometry import se2_relative, wrap_angle_exact
 from bridge.malloc import tune_malloc
 from bridge.transport import resolve_key
 from cosim.scenario import SCENES
@@ -319,14 +320,6 @@ class FrameTap:
         return self.frames["color"][t], self.frames["depth"][t], info, t
 
 
-def _to_frame(
-    pose: tuple[float, float, float], ref: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    dx, dy = pose[0] - ref[0], pose[1] - ref[1]
-    c, s = math.cos(ref[2]), math.sin(ref[2])
-    return (c * dx + s * dy, -s * dx + c * dy, math.remainder(pose[2] - ref[2], 2 * math.pi))
-
-
 def start_frame_map(
     build: Any, start: tuple[float, float, float], resolution: float = MAP_RESOLUTION_M
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -338,7 +331,7 @@ def start_frame_map(
     """
     xmin, ymin, xmax, ymax = build.room
     corners = [(x, y, 0.0) for x in (xmin, xmax) for y in (ymin, ymax)]
-    loc = np.array([_to_frame(p, start)[:2] for p in corners])
+    loc = np.array([se2_relative(start, p)[:2] for p in corners])
     lo = np.floor((loc.min(axis=0) - MAP_BORDER_M) / resolution) * resolution
     hi = loc.max(axis=0) + MAP_BORDER_M
     nx, ny = (np.ceil((hi - lo) / resolution)).astype(int)
@@ -361,7 +354,7 @@ def trim_trajectory(poses: np.ndarray, tol_m: float = 1e-3, tol_rad: float = 2e-
     while (
         n > 1
         and np.hypot(*(poses[n - 1, :2] - poses[n - 2, :2])) < tol_m
-        and abs(math.remainder(poses[n - 1, 2] - poses[n - 2, 2], 2 * math.pi)) < tol_rad
+        and abs(wrap_angle_exact(poses[n - 1, 2] - poses[n - 2, 2])) < tol_rad
     ):
         n -= 1
     return poses[:n]
@@ -391,15 +384,15 @@ def build_sample(
             f"sample {plan.sample_id}: episode trace ends before docking start ({len(gt)} points)"
         )
     start = tuple(gt[k0])
-    rel = trim_trajectory(np.array([_to_frame(tuple(p), start) for p in gt[k0:]]))
+    rel = trim_trajectory(np.array([se2_relative(start, tuple(p)) for p in gt[k0:]]))
     traj_xy, traj_yaw = rel[:, :2].astype(np.float32), rel[:, 2].astype(np.float32)
     path_xy, path_yaw = resample_path(traj_xy, traj_yaw, s.num_points)
     occ, origin = start_frame_map(build, start)
     dx, dy, dyaw = build.dock_pose
     vx, vy = start[0] - dx, start[1] - dy
-    bearing = math.remainder(math.atan2(vy, vx) - dyaw, 2 * math.pi)
-    heading = math.remainder(start[2] - math.atan2(-vy, -vx), 2 * math.pi)
-    docked = _to_frame(build.docked_pose(), start)
+    bearing = wrap_angle_exact(math.atan2(vy, vx) - dyaw)
+    heading = wrap_angle_exact(start[2] - math.atan2(-vy, -vx))
+    docked = se2_relative(start, build.docked_pose())
     meta = {
         "scene": plan.scene,
         "seed": int(seed),
@@ -415,7 +408,7 @@ def build_sample(
         },
         "start_pose_world": [float(v) for v in start],
         "dock_pose_world": [float(v) for v in build.dock_pose],
-        "dock_pose_start_frame": list(_to_frame(build.dock_pose, start)),
+        "dock_pose_start_frame": list(se2_relative(start, build.dock_pose)),
         "docked_pose_start_frame": list(docked),
         "success": bool(result["success"]),
         "failure": result.get("failure"),
@@ -487,7 +480,7 @@ class StallWatch:
             return False
         return all(
             math.hypot(px - x, py - y) <= self.move_m
-            and abs(math.remainder(pyaw - yaw, math.tau)) <= self.turn_rad
+            and abs(wrap_angle_exact(pyaw - yaw)) <= self.turn_rad
             for _, px, py, pyaw in self._poses
         )
 

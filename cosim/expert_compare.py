@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import multiprocessing as mp
 import os
 import time
@@ -23,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from bridge.geometry import wrap_angle_lo
 
 log = logging.getLogger(__name__)
 
@@ -66,9 +67,7 @@ def label_difference(a: dict[str, Any], b: dict[str, Any]) -> dict[str, float]:
     """Point-wise difference of two rows' Q-point paths: mean / max distance, mean / max heading."""
     pa, pb = np.asarray(a["path_xy"]), np.asarray(b["path_xy"])
     d = np.linalg.norm(pa - pb, axis=1)
-    dyaw = np.abs(
-        np.remainder(np.asarray(a["path_yaw"]) - np.asarray(b["path_yaw"]) + math.pi, 2 * math.pi) - math.pi
-    )
+    dyaw = np.abs(wrap_angle_lo(np.asarray(a["path_yaw"]) - np.asarray(b["path_yaw"])))
     return {
         "mean_m": float(d.mean()),
         "max_m": float(d.max()),

@@ -63,6 +63,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from bridge.geometry import se2_compose, wrap_angle_atan2
 from cosim.scenario import (
     CameraFault,
     DepthFault,
@@ -143,14 +144,9 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
-
-
 def _se2_mul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
-    """Pose composition a * b of planar poses (x, y, yaw)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], _wrap(a[2] + b[2]))
+    """Pose composition a * b of planar poses (x, y, yaw), yaw wrapped as the world wraps it."""
+    return se2_compose(a, b, wrap=wrap_angle_atan2)
 
 
 def _fault_where(f: Fault, index: int) -> str:
@@ -470,7 +466,7 @@ class WorldFaults:
         x = sum(self._offsets[k][0] for k in ks)
         y = sum(self._offsets[k][1] for k in ks)
         yaw = sum(self._offsets[k][2] for k in ks)
-        return (x, y, _wrap(yaw))
+        return (x, y, wrap_angle_atan2(yaw))
 
     def believed_start_pose_world(self) -> tuple[float, float, float]:
         """Where the robot believes it started, in world coordinates (true start * offset)."""
@@ -687,7 +683,9 @@ class WorldFaults:
         dyaw = self.world.build.dock_pose[2]
         bx, by, bz = (float(v) for v in base)
         base_el = math.degrees(math.asin(max(-1.0, min(1.0, -bz))))
-        base_az = math.degrees(_wrap(math.atan2(-by, -bx) - dyaw)) if math.hypot(bx, by) > 1e-9 else 0.0
+        base_az = (
+            math.degrees(wrap_angle_atan2(math.atan2(-by, -bx) - dyaw)) if math.hypot(bx, by) > 1e-9 else 0.0
+        )
         az = math.radians(az_deg if az_deg is not None else base_az) + dyaw
         el = math.radians(el_deg if el_deg is not None else base_el)
         return np.array([-math.cos(el) * math.cos(az), -math.cos(el) * math.sin(az), -math.sin(el)])
@@ -861,7 +859,7 @@ class WorldFaults:
         ox, oy, oyaw = self.world.build.dock_pose
         ends = [self._dock_to_world(0.0, s * DOCK_HALF_WIDTH) for s in (-1.0, 1.0)]
         ref = math.atan2(oy - cy, ox - cx)
-        bear = sorted(ref + _wrap(math.atan2(ey - cy, ex - cx) - ref) for ex, ey in ends)
+        bear = sorted(ref + wrap_angle_atan2(math.atan2(ey - cy, ex - cx) - ref) for ex, ey in ends)
         lo, hi = bear
         width = (hi - lo) * p.covers
         if p.side == "left":

@@ -23,6 +23,7 @@ import mujoco
 import numpy as np
 from scipy import ndimage
 
+from bridge.geometry import wrap_angle_atan2
 from cosim.scenario import Randomize
 from robots.scout_mini import ScoutMiniParams, load_params
 from robots.scout_mini.model import COL_GROUND, COL_PLATE, COL_WORLD, add_robot, configure_options
@@ -154,7 +155,7 @@ class SceneBuild:
         """Base pose with both charging plates touching: facing the dock, plates flush."""
         x, y, yaw = self.dock_pose
         d = DOCK_PLATE_FRONT_X + self.robot.contact_front_x_m
-        ryaw = math.atan2(math.sin(yaw + math.pi), math.cos(yaw + math.pi))
+        ryaw = wrap_angle_atan2(yaw + math.pi)
         return (x + d * math.cos(yaw), y + d * math.sin(yaw), ryaw)
 
     def dock_frame_point(self, dx: float, dy: float = 0.0) -> tuple[float, float]:
@@ -785,7 +786,7 @@ def build_scene(
     # Robot parked at the default start: in the corridor, facing the dock.
     start_d = min(2.0, c_len - 0.45)
     sx, sy = dx + math.cos(dyaw) * start_d, dy + math.sin(dyaw) * start_d
-    syaw = math.atan2(math.sin(dyaw + math.pi), math.cos(dyaw + math.pi))
+    syaw = wrap_angle_atan2(dyaw + math.pi)
     add_robot(b.spec, params, pos=(sx, sy, 0.002), yaw=syaw)
 
     # The parked fault bodies far away would inflate the automatic extent and with it the near clip

@@ -25,14 +25,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from bridge.geometry import se2_relative, wrap_angle_atan2
 from cosim.scenes import HIDDEN_Z, Footprint, SceneBuild, build_scene, rects_overlap
 from robots.scout_mini.model import WHEELS
 
 log = logging.getLogger(__name__)
-
-
-def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 @dataclass(frozen=True)
@@ -334,7 +331,7 @@ class World:
         mid = o[2] + dth / 2
         o[0] += ds * math.cos(mid)
         o[1] += ds * math.sin(mid)
-        o[2] = _wrap(o[2] + dth)
+        o[2] = wrap_angle_atan2(o[2] + dth)
         self._acc_ds += ds
         self._acc_dth += dth
 
@@ -448,10 +445,8 @@ class World:
         gt = self.ground_truth()
         dx, dy, dyaw = self.build.docked_pose()
         pos_err = math.hypot(gt.x - dx, gt.y - dy)
-        yaw_err = abs(_wrap(gt.yaw - dyaw))
-        ox, oy, oyaw = self.build.dock_pose
-        c, s = math.cos(oyaw), math.sin(oyaw)
-        rel = (c * (gt.x - ox) + s * (gt.y - oy), -s * (gt.x - ox) + c * (gt.y - oy), _wrap(gt.yaw - oyaw))
+        yaw_err = abs(wrap_angle_atan2(gt.yaw - dyaw))
+        rel = se2_relative(self.build.dock_pose, (gt.x, gt.y, gt.yaw), wrap=wrap_angle_atan2)
         ok = (
             touching["l"]
             and touching["r"]
@@ -522,7 +517,7 @@ class World:
             heading = math.radians(rng.uniform(*ranges["heading_deg"]))
             x = ox + dist * math.cos(oyaw + bearing)
             y = oy + dist * math.sin(oyaw + bearing)
-            yaw = _wrap(math.atan2(oy - y, ox - x) + heading)
+            yaw = wrap_angle_atan2(math.atan2(oy - y, ox - x) + heading)
             # The VPG expert turns in place at the start: the whole turning circle must be free,
             # not only the start footprint (else it starts wedged against a wall).
             if not all(self.pose_free((x, y, yaw + k * math.pi / 6), clearance=0.08) for k in range(12)):

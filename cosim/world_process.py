@@ -27,6 +27,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from bridge import messages as msgs
+from bridge.geometry import se2_relative, wrap_angle_atan2
 from bridge.node import Input, Node, NodeIO, Output
 
 log = logging.getLogger(__name__)
@@ -147,13 +148,6 @@ def build_world(spec_scene: str, seed: int, randomize: dict[str, Any]):
 
 _SCENE_CACHE: dict[tuple[str, int, str], Any] = {}
 _SCENE_CACHE_SIZE = 2
-
-
-def to_robot_frame(pose_xyyaw: tuple[float, float, float], ref: tuple[float, float, float]):
-    dx, dy = pose_xyyaw[0] - ref[0], pose_xyyaw[1] - ref[1]
-    c, s = math.cos(ref[2]), math.sin(ref[2])
-    yaw = math.atan2(math.sin(pose_xyyaw[2] - ref[2]), math.cos(pose_xyyaw[2] - ref[2]))
-    return (c * dx + s * dy, -s * dx + c * dy, yaw)
 
 
 class WorldNode(Node):
@@ -484,14 +478,14 @@ class WorldNode(Node):
         io.publish("battery_state", msgs.battery_state(now, all(ds.plates_touching.values())))
         if t_ep + 1e-9 >= self._next_oracle:
             self._next_oracle += ORACLE_PERIOD_S
-            rel = to_robot_frame(w.build.dock_pose, (gt.x, gt.y, gt.yaw))
+            rel = se2_relative((gt.x, gt.y, gt.yaw), w.build.dock_pose, wrap=wrap_angle_atan2)
             if self.faults is not None:
                 # The oracle stands for "dock pose from the map + the robot's localization": with a
                 # pose_drift fault the robot believes it stands at offset o in its true start frame,
                 # so the dock appears at o^-1 * rel (the paper's motivating failure).
                 ox, oy, oyaw = self.faults.believed_start_offset()
                 if (ox, oy, oyaw) != (0.0, 0.0, 0.0):
-                    rel = to_robot_frame(rel, (ox, oy, oyaw))
+                    rel = se2_relative((ox, oy, oyaw), rel, wrap=wrap_angle_atan2)
             io.publish("oracle/dock_pose", msgs.pose_stamped(now, *rel, frame_id="base_link"))
 
     def _publish_sim_state(self, io: NodeIO, now: float) -> None:

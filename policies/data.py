@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from bridge.geometry import wrap_angle
 from policies.metrics import path_collision_free
 
 log = logging.getLogger(__name__)
@@ -173,13 +174,6 @@ class Sample:
 # --------------------------------------------------------------------------------------------
 # Fixed-length resampling
 # --------------------------------------------------------------------------------------------
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to (-pi, pi]."""
-    a = np.asarray(a, dtype=np.float64)
-    w = np.remainder(a + np.pi, 2 * np.pi) - np.pi
-    return np.where(w == -np.pi, np.pi, w)
 
 
 def resample_path(

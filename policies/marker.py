@@ -24,6 +24,7 @@ from enum import Enum
 import cv2
 import numpy as np
 
+from bridge.geometry import se2_compose, se2_inverse, wrap_angle_exact
 from policies.expert.vpg import VpgParams, plan_vpg
 from policies.registry import register_policy
 
@@ -269,7 +270,7 @@ class PoseFilter:
     @property
     def pose(self) -> tuple[float, float, float]:
         yaw = 2.0 * math.atan2(self._q[2], self._q[3])
-        return float(self._pos[0]), float(self._pos[1]), math.remainder(yaw, 2 * math.pi)
+        return float(self._pos[0]), float(self._pos[1]), wrap_angle_exact(yaw)
 
 
 def planar_pose(T: np.ndarray) -> tuple[float, float, float]:
@@ -281,16 +282,6 @@ def dock_pose_in_base(T_base_camera: np.ndarray, T_camera_tag: np.ndarray) -> tu
     """Dock pose (x, y, yaw) in base_link from a tag detection."""
     T = np.asarray(T_base_camera) @ T_camera_tag @ np.linalg.inv(T_dock_tag())
     return planar_pose(T)
-
-
-def _compose(a, b):
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], math.remainder(a[2] + b[2], 2 * math.pi))
-
-
-def _inverse(a):
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
 
 
 @dataclass
@@ -342,17 +333,17 @@ class MarkerPolicy:
         det, fail = self.detector.detect(rgb, K, D, depth_m)
         if det is not None:
             dock_base = dock_pose_in_base(T_base_camera, det.T_camera_tag)
-            self._dock_odom = self.filter.update(now, _compose(odom_pose, dock_base))
+            self._dock_odom = self.filter.update(now, se2_compose(odom_pose, dock_base))
         if self._dock_odom is None:
             return MarkerStep(None, None, None, False, fail.value if fail else None, det)
-        dock_base = _compose(_inverse(odom_pose), self._dock_odom)
+        dock_base = se2_compose(se2_inverse(odom_pose), self._dock_odom)
         near = (
             math.hypot(dock_base[0], dock_base[1]) < cfg.freeze_distance_m and self._planned_for is not None
         )
         changed = self._planned_for is None or (
             math.hypot(self._dock_odom[0] - self._planned_for[0], self._dock_odom[1] - self._planned_for[1])
             > cfg.replan_shift_m
-            or abs(math.remainder(self._dock_odom[2] - self._planned_for[2], 2 * math.pi))
+            or abs(wrap_angle_exact(self._dock_odom[2] - self._planned_for[2]))
             > cfg.replan_yaw_rad
         )
         expected = det is not None or self._tag_expected_in_view(dock_base, T_base_camera, K, rgb.shape)

@@ -42,17 +42,12 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
+from bridge.geometry import wrap_angle
+
 FOOTPRINT_LENGTH_M = 0.612  # AgileX SCOUT Mini data sheet: 612 x 580 x 245 mm
 FOOTPRINT_WIDTH_M = 0.580
 FDPE_THRESHOLD_M = 0.05
 FDOE_THRESHOLD_DEG = 5.0
-
-
-def wrap(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to (-pi, pi]."""
-    a = np.asarray(a, dtype=np.float64)
-    w = np.remainder(a + np.pi, 2 * np.pi) - np.pi
-    return np.where(w == -np.pi, np.pi, w)
 
 
 def yaw_from_cs(cs: np.ndarray) -> np.ndarray:
@@ -81,7 +76,7 @@ def densify(
     if len(xy) < 2:
         return xy, yaw
     dp = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    dyaw = wrap(np.diff(yaw))
+    dyaw = wrap_angle(np.diff(yaw))
     n = np.maximum(1, np.ceil(np.maximum(dp / max_step_m, np.abs(dyaw) / max_turn_rad))).astype(int)
     seg = np.repeat(np.arange(len(n)), n)
     frac = np.concatenate([np.arange(k) / k for k in n])
@@ -169,7 +164,7 @@ def plausibility_violation(
         return "path contains NaN or infinity"
     d = np.diff(pxy, axis=0)
     dp = np.linalg.norm(d, axis=1)
-    dyaw = wrap(np.diff(pyaw))
+    dyaw = wrap_angle(np.diff(pyaw))
     for k in range(len(dp)):
         if dp[k] > limits.max_step_m:
             return f"jump at step {k}: {dp[k]:.3f} m > {limits.max_step_m} m"
@@ -182,7 +177,7 @@ def plausibility_violation(
         slip = math.radians(limits.max_slip_deg)
 
         def excess(offset: float, lo: float = lo, hi: float = hi) -> float:
-            e = float(wrap(offset))
+            e = float(wrap_angle(offset))
             return max(lo - e, e - hi, 0.0)
 
         worst = excess(chord - pyaw[k])
@@ -217,7 +212,7 @@ def sample_metrics(
     if pyaw.shape != gyaw.shape or pyaw.shape != (len(pxy),):
         raise ValueError(f"pred_yaw {pyaw.shape} and gt_yaw {gyaw.shape} must both be ({len(pxy)},)")
     pos_err = np.linalg.norm(pxy - gxy, axis=1)
-    yaw_err = np.degrees(np.abs(wrap(pyaw - gyaw)))
+    yaw_err = np.degrees(np.abs(wrap_angle(pyaw - gyaw)))
     out = {
         "l2_m": float(pos_err.mean()),
         "aer_deg": float(yaw_err.mean()),

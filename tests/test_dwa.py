@@ -6,8 +6,9 @@ import math
 
 import numpy as np
 
+from bridge.geometry import poses_from_frame
 from policies.control.dwa import BoxRegion, DwaController, DwaParams, footprint_distance
-from policies.expert.vpg import docked_pose, frame_to_world, plan_vpg
+from policies.expert.vpg import docked_pose, plan_vpg
 
 
 def _to_base(pose, pts_world: np.ndarray) -> np.ndarray:
@@ -100,7 +101,7 @@ def test_tracks_vpg_plan_with_in_place_rotations_to_dock() -> None:
     robot = (2.0, 1.0, 0.5)  # facing away from the dock
     off = 0.35
     xy, yaw = plan_vpg(robot, dock, off)
-    pxy, pyaw = frame_to_world(robot, xy, yaw)
+    pxy, pyaw = poses_from_frame(robot, xy, yaw)
     dock_pts = _box_pts(-0.2, 0.0, 0.2, 0.3)  # housing behind the mouth, front face at x = 0
     p = DwaParams()
     finals = []

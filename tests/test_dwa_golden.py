@@ -30,8 +30,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from bridge.geometry import poses_from_frame
 from policies.control import dwa as dwa_under_test
-from policies.expert.vpg import frame_to_world, plan_vpg
+from policies.expert.vpg import plan_vpg
 
 GOLDEN = Path(__file__).parent / "data" / "dwa_golden.npz"
 INFO_KEYS = ("n_points", "min_clearance_m", "remaining_m", "segment", "traj_clearance_m")
@@ -123,7 +124,7 @@ def single_cases(seed: int = 20240611) -> list[dict[str, Any]]:
             float(rng.uniform(-1, 1)),
             float(rng.uniform(-math.pi, math.pi)),
         )
-        xy, yaw = frame_to_world(robot, *plan_vpg(robot, (0.0, 0.0, 0.0), 0.35))
+        xy, yaw = poses_from_frame(robot, *plan_vpg(robot, (0.0, 0.0, 0.0), 0.35))
         nb = int(rng.integers(1, 6))
         boxes = np.array(robot[:2]) + rng.uniform(-0.9, 0.9, (nb, 2))
         pts_w = _room_frame(rng, 8000, boxes, (3.0, 2.0)) + np.array(robot[:2])
@@ -178,7 +179,7 @@ def sequences() -> list[dict[str, Any]]:
     clutter = np.concatenate([_box_pts(*rng.uniform([0.8, -1.0], [3.5, 1.0]), 0.1, 0.1) for _ in range(8)])
     walls = np.concatenate([_box_pts(2.0, 0.0, 3.0, 1.6, step=0.02)])
     robot = (2.0, 1.0, 0.5)
-    pxy, pyaw = frame_to_world(robot, *plan_vpg(robot, (0.0, 0.0, 0.0), 0.35))
+    pxy, pyaw = poses_from_frame(robot, *plan_vpg(robot, (0.0, 0.0, 0.0), 0.35))
     dock = np.concatenate([_box_pts(-0.2, 0.0, 0.2, 0.3), _box_pts(0.5, 1.8, 3.5, 2.6, step=0.02)])
     return [
         dict(

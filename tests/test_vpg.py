@@ -7,14 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from bridge.geometry import poses_from_frame, poses_to_frame
 from policies.expert.vpg import (
     VpgParams,
     docked_pose,
-    frame_to_world,
     plan_vpg,
     resample_path,
     vpg_waypoints,
-    world_to_frame,
 )
 from policies.registry import get_policy_config, list_policies
 
@@ -33,7 +32,7 @@ def test_plan_ends_exactly_at_docked_pose_from_all_around() -> None:
     rng = np.random.default_rng(0)
     for robot, dock in _starts(rng, 200):
         xy, yaw = plan_vpg(robot, dock, OFF)
-        wxy, wyaw = frame_to_world(robot, xy, yaw)
+        wxy, wyaw = poses_from_frame(robot, xy, yaw)
         g = docked_pose(dock, OFF)
         assert np.allclose(wxy[-1], g[:2], atol=1e-9)
         assert abs(math.remainder(wyaw[-1] - g[2], 2 * math.pi)) < 1e-9
@@ -70,7 +69,7 @@ def test_virtual_point_and_large_rotation_survives() -> None:
     assert np.count_nonzero(at_start) >= 31  # pi / 0.1 rad -> 32 poses at one position
     wp = vpg_waypoints(dock, OFF, VpgParams(standoff_m=0.6))
     assert np.allclose(wp.virtual_xy, [0.95, 0.0]) and np.allclose(wp.real_xy, [0.35, 0.0])
-    wxy, _ = frame_to_world(robot, xy, yaw)
+    wxy, _ = poses_from_frame(robot, xy, yaw)
     assert np.min(np.linalg.norm(wxy - wp.virtual_xy, axis=1)) < 1e-9
 
 
@@ -88,7 +87,7 @@ def test_frames_roundtrip_and_bad_input() -> None:
     pts = rng.normal(size=(10, 2))
     yaws = rng.uniform(-3, 3, 10)
     f = (0.3, -1.2, 2.0)
-    a, b = world_to_frame(f, *frame_to_world(f, pts, yaws))
+    a, b = poses_to_frame(f, *poses_from_frame(f, pts, yaws))
     assert np.allclose(a, pts) and np.allclose(np.cos(b - yaws), 1.0)
     with pytest.raises(ValueError, match="robot_pose_world"):
         plan_vpg((0.0, float("nan"), 0.0), (0, 0, 0), OFF)

@@ -27,6 +27,7 @@ from typing import Any
 
 import can
 
+from bridge.geometry import wrap_angle_exact
 from bridge.hardware.scout_can import (
     CONTROL_MODE_CAN,
     CONTROL_MODE_RC,
@@ -271,7 +272,7 @@ class FakeScout(ScoutFirmware):
             mid = self.yaw + self.w * dt / 2.0
             self.x += self.v * dt * math.cos(mid)
             self.y += self.v * dt * math.sin(mid)
-            self.yaw = math.remainder(self.yaw + self.w * dt, 2 * math.pi)
+            self.yaw = wrap_angle_exact(self.yaw + self.w * dt)
             t += dt
 
     def _apply(self, frame: can.Message, now: float) -> None:

@@ -28,6 +28,7 @@ from typing import Any, ClassVar
 import can
 
 from bridge import messages as msgs
+from bridge.geometry import wrap_angle_exact
 from bridge.hardware.can_carrier import INTERFACE as CARRIER_INTERFACE
 from bridge.hardware.can_carrier import TopicCanBus, carrier_ports
 from bridge.node import Input, Node, NodeIO, Output
@@ -630,7 +631,7 @@ class ScoutBaseNode(Node):
         ds, dyaw = (dl + dr) / 2.0, (dr - dl) / self.track_m
         x, y, yaw = self.pose
         mid = yaw + dyaw / 2.0  # midpoint integration: exact for constant-curvature segments up to O(dyaw^3)
-        self.pose = [x + ds * math.cos(mid), y + ds * math.sin(mid), math.remainder(yaw + dyaw, 2 * math.pi)]
+        self.pose = [x + ds * math.cos(mid), y + ds * math.sin(mid), wrap_angle_exact(yaw + dyaw)]
         self.odom_prev, self.odom_prev_t = raw, io.now
         self._odom_rate = (ds / dt, dyaw / dt)
         return True

@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from bridge.geometry import poses_from_frame, se2_relative, wrap_angle_exact
 from policies.control.dwa import BoxRegion, DwaController, DwaParams, footprint_distance
-from policies.expert.vpg import frame_to_world
 
 log = logging.getLogger(__name__)
 
@@ -245,7 +245,7 @@ class DockingStateMachine:
             np.all(np.isfinite(xy)) and np.all(np.isfinite(yaw)) and np.all(np.isfinite(plan.origin_odom))
         ):
             return f"plan {plan.plan_id}: non-finite values"
-        self._plan_xy, self._plan_yaw = frame_to_world(plan.origin_odom, xy, yaw)
+        self._plan_xy, self._plan_yaw = poses_from_frame(plan.origin_odom, xy, yaw)
         self._plan_id = plan.plan_id
         return None
 
@@ -389,7 +389,7 @@ class DockingStateMachine:
         """Rotate in place until the policy reports the dock in view; bounded by turn and time."""
         p = self.params
         if self._last_yaw is not None:
-            self._turned_rad += abs(math.remainder(pose[2] - self._last_yaw, 2 * math.pi))
+            self._turned_rad += abs(wrap_angle_exact(pose[2] - self._last_yaw))
         self._last_yaw = pose[2]
         if inp.dock_visible is True:
             self._enter(
@@ -441,12 +441,11 @@ class DockingStateMachine:
         near, far = front - 0.12, p.contact_offset_m + p.dock_depth_m
         mid = 0.5 * (near + far)
         cx, cy = gx + mid * math.cos(gth), gy + mid * math.sin(gth)
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        dx, dy = cx - pose[0], cy - pose[1]
+        bx, by, byaw = se2_relative(pose, (cx, cy, gth))
         return BoxRegion(
-            cx=c * dx + s * dy,
-            cy=-s * dx + c * dy,
-            yaw=math.remainder(gth - pose[2], 2 * math.pi),
+            cx=bx,
+            cy=by,
+            yaw=byaw,
             half_length=0.5 * (far - near),
             half_width=0.5 * p.dock_width_m + 0.05,
         )

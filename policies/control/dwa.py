@@ -41,11 +41,9 @@ from typing import Any
 
 import numpy as np
 
+from bridge.geometry import wrap_angle_lo
+
 log = logging.getLogger(__name__)
-
-
-def _wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 @dataclass(frozen=True)
@@ -304,7 +302,7 @@ def split_segments(path_xy: np.ndarray, path_yaw: np.ndarray, params: DwaParams)
         while j < n - 1 and rot[j] == rot[i]:
             j += 1
         if rot[i]:
-            dyaw = float(np.sum(_wrap(np.diff(path_yaw[i : j + 1]))))
+            dyaw = float(np.sum(wrap_angle_lo(np.diff(path_yaw[i : j + 1]))))
             if abs(dyaw) > params.yaw_tol_rad * 0.5:
                 segs.append(_Segment("rotate", i, j, yaw_target=float(path_yaw[j])))
         else:
@@ -530,7 +528,7 @@ class DwaController:
         while self._seg_idx < len(self._segs):
             seg = self._segs[self._seg_idx]
             if seg.kind == "rotate":
-                if abs(float(_wrap(seg.yaw_target - th))) <= p.yaw_tol_rad:
+                if abs(float(wrap_angle_lo(seg.yaw_target - th))) <= p.yaw_tol_rad:
                     self._seg_idx += 1
                     self._s_prog = 0.0
                     continue
@@ -616,7 +614,7 @@ class DwaController:
         cross = np.sqrt(np.take_along_axis(d2, nearest[..., None], axis=2)[..., 0])
         end_near = nearest[:, -1]
         progress = ls[end_near] - self._s_prog
-        heading_err = np.abs(_wrap(traj[:, -1, 2] - tang_yaw[end_near]))
+        heading_err = np.abs(wrap_angle_lo(traj[:, -1, 2] - tang_yaw[end_near]))
 
         clear = np.full(len(V), np.inf)
         d_coll = np.full(len(V), np.inf)
@@ -661,7 +659,7 @@ class DwaController:
 
     def _rotate(self, seg: _Segment, th: float, v0: float, w0: float, pts, threshold, info):
         p = self.params
-        err = float(_wrap(seg.yaw_target - th))
+        err = float(wrap_angle_lo(seg.yaw_target - th))
         # Rate law: P control capped by the rate from which we can still stop at the target.
         w_des = math.copysign(
             max(min(p.rot_kp * abs(err), math.sqrt(2.0 * p.acc_ang * 0.7 * abs(err)), p.w_max), p.rot_min_w),

@@ -36,6 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from bridge.geometry import wrap_angle_exact
+
 log = logging.getLogger(__name__)
 
 IX, IY, IYAW, IV, IW, IB = range(6)
@@ -108,7 +110,7 @@ class PlanarEkf:
         x_new = x.copy()
         x_new[IX] += v * c * dt
         x_new[IY] += v * s * dt
-        x_new[IYAW] = math.remainder(yaw + w * dt, 2 * math.pi)
+        x_new[IYAW] = wrap_angle_exact(yaw + w * dt)
         Q = np.zeros((6, 6))
         Q[IV, IV] = (p.accel_std**2) * dt
         Q[IW, IW] = (p.ang_accel_std**2) * dt

@@ -31,43 +31,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bridge.geometry import Pose2, poses_to_frame, wrap_angle
 from policies.registry import register_policy
 
 log = logging.getLogger(__name__)
-
-Pose2 = tuple[float, float, float]
-
-
-def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
-    """Wrap an angle (or array of angles) to (-pi, pi]."""
-    w = np.mod(np.asarray(a, dtype=np.float64) + math.pi, 2.0 * math.pi) - math.pi
-    w = np.where(w <= -math.pi, w + 2.0 * math.pi, w)
-    return float(w) if np.ndim(w) == 0 else w
-
 
 def _check_pose(name: str, pose) -> np.ndarray:
     p = np.asarray(pose, dtype=np.float64).reshape(-1)
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise ValueError(f"plan_vpg: {name} must be a finite (x, y, yaw) triple, got {pose!r}")
     return p
-
-
-def world_to_frame(frame_pose: Pose2, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Express world poses ``(xy (L,2), yaw (L,))`` in the frame of ``frame_pose``."""
-    fx, fy, fth = (float(v) for v in frame_pose)
-    c, s = math.cos(fth), math.sin(fth)
-    d = np.asarray(xy, dtype=np.float64) - np.array([fx, fy])
-    local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
-    return local, wrap_angle(np.asarray(yaw, dtype=np.float64) - fth)
-
-
-def frame_to_world(frame_pose: Pose2, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`world_to_frame`: poses given in ``frame_pose``'s frame -> world."""
-    fx, fy, fth = (float(v) for v in frame_pose)
-    c, s = math.cos(fth), math.sin(fth)
-    p = np.asarray(xy, dtype=np.float64)
-    world = np.stack([fx + c * p[:, 0] - s * p[:, 1], fy + s * p[:, 0] + c * p[:, 1]], axis=1)
-    return world, wrap_angle(np.asarray(yaw, dtype=np.float64) + fth)
 
 
 @dataclass(frozen=True)
@@ -182,7 +155,7 @@ def plan_vpg(
     # Snap the last pose onto the docked pose exactly (no accumulated rounding).
     xy_w[-1] = wp.real_xy
     yaw_w[-1] = wp.docked_yaw
-    xy_r, yaw_r = world_to_frame(tuple(robot), xy_w, yaw_w)
+    xy_r, yaw_r = poses_to_frame(tuple(robot), xy_w, yaw_w)
     log.debug("VPG plan: %d poses, VDP %s, RDP %s", len(yaw_r), wp.virtual_xy, wp.real_xy)
     return xy_r, np.asarray(yaw_r, dtype=np.float64)
 
