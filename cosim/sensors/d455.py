@@ -41,6 +41,7 @@ import numpy as np
 
 from cosim.sensors import corruptors as C
 from cosim.sensors.offscreen import OffscreenRenderer
+from robots.scout_mini.model import R_MJCAM_OPTICAL
 
 log = logging.getLogger(__name__)
 
@@ -53,9 +54,6 @@ __all__ = [
     "sample_render_quality",
     "gl_backend",
 ]
-
-# MuJoCo camera frame (x right, y up, looks along -z) -> optical frame (x right, y down, z fwd).
-R_MJCAM_OPTICAL = np.diag([1.0, -1.0, -1.0])
 
 
 def intrinsics_from_fov(width: int, height: int, hfov_deg: float, vfov_deg: float) -> np.ndarray:

@@ -154,23 +154,33 @@ def load_params(path: Path | str = PARAMS_PATH, **overrides: float) -> ScoutMini
     return ScoutMiniParams(**flat)
 
 
+def camera_rotation(pitch: float = 0.0) -> list[list[float]]:
+    """Rotation, 3 x 3, of a colour optical frame (x right, y down, z forward) in base_link.
+
+    The camera looks along base_link +x; ``pitch`` > 0 tilts the view down. The MJCF camera mount
+    (robots/scout_mini/model.py) and :func:`T_base_camera` are both built from this.
+    """
+    c, s = math.cos(pitch), math.sin(pitch)
+    # Columns: optical x = -y_base; optical y = down, tilted back by the pitch; optical z = forward, down.
+    return [
+        [0.0, -s, c],
+        [-1.0, 0.0, 0.0],
+        [0.0, -c, -s],
+    ]
+
+
 def T_base_camera(params: ScoutMiniParams | None = None) -> list[list[float]]:
     """D455 colour optical frame (x right, y down, z forward) -> base_link, 4 x 4, from params.yaml.
 
     The one source of the camera extrinsic: the simulated camera is mounted from the same
-    ``sensors.d455_*`` entries (robots/scout_mini/model.py) and the policy uses this matrix in
-    simulation and on the robot. ``d455_pitch_rad`` > 0 tilts the view down.
+    ``sensors.d455_*`` entries and the same :func:`camera_rotation` (robots/scout_mini/model.py),
+    and the policy uses this matrix in simulation and on the robot. ``d455_pitch_rad`` > 0 tilts
+    the view down.
     """
     p = params or load_params()
-    c, s = math.cos(p.sensors_d455_pitch_rad), math.sin(p.sensors_d455_pitch_rad)
-    x, y, z = p.sensors_d455_x_m, p.sensors_d455_y_m, p.sensors_d455_z_m
-    # Columns: optical x = -y_base; optical y = down, tilted back by the pitch; optical z = forward, down.
-    return [
-        [0.0, -s, c, x],
-        [-1.0, 0.0, 0.0, y],
-        [0.0, -c, -s, z],
-        [0.0, 0.0, 0.0, 1.0],
-    ]
+    R = camera_rotation(p.sensors_d455_pitch_rad)
+    t = (p.sensors_d455_x_m, p.sensors_d455_y_m, p.sensors_d455_z_m)
+    return [[*R[i], t[i]] for i in range(3)] + [[0.0, 0.0, 0.0, 1.0]]
 
 
 def lidar_mount_xyz(params: ScoutMiniParams | None = None) -> list[float]:
@@ -191,6 +201,7 @@ __all__ = [
     "load_params_raw",
     "load_hardware",
     "T_base_camera",
+    "camera_rotation",
     "lidar_mount_xyz",
     "PARAMS_PATH",
     "HARDWARE_PATH",

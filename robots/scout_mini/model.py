@@ -15,7 +15,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from . import ScoutMiniParams, load_params
+from . import ScoutMiniParams, camera_rotation, load_params
 
 WHEELS = ("wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")
 
@@ -32,17 +32,19 @@ def _yaw_quat(yaw: float) -> list[float]:
     return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
 
+# MuJoCo camera frame (x right, y up, looks along -z) <-> optical frame (x right, y down, z
+# forward); the matrix is its own inverse.
+R_MJCAM_OPTICAL = np.diag([1.0, -1.0, -1.0])
+
+
 def camera_quat(pitch: float = 0.0) -> np.ndarray:
     """Quaternion of a MuJoCo camera (looks along -z, +y up) looking along base_link +x.
 
-    ``pitch`` > 0 tilts the view down.
+    ``pitch`` > 0 tilts the view down. The optical frame is the robot description's
+    (:func:`robots.scout_mini.camera_rotation`), so the simulated mount is the policy's extrinsic.
     """
-    # Columns: camera x (right) = -y_base, camera y (up) = +z_base, camera z (backward) = -x_base.
-    rot = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    c, s = math.cos(pitch), math.sin(pitch)
-    ry = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, (ry @ rot).ravel())
+    mujoco.mju_mat2Quat(quat, (np.array(camera_rotation(pitch)) @ R_MJCAM_OPTICAL).ravel())
     return quat
 
 
