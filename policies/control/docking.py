@@ -267,8 +267,29 @@ class DockingStateMachine:
         return cmd, self.status(now)
 
     def _update(self, now: float, inp: DockingInputs) -> tuple[float, float]:
-        p = self.params
         self._mode = None
+        if self._handle_requests(now, inp) or self._inputs_stale(now, inp):
+            return 0.0, 0.0
+        pose, vel = inp.pose, inp.velocity
+        elapsed = now - self._phase_t0
+        # One handler per phase. A phase change falls through to the next phase's handler in
+        # the same step (a plan that arrives while acquiring is accepted and driven at once).
+        if self.phase == Phase.ACQUIRING:
+            if inp.plan is None:
+                return self._acquire(now, pose, inp, elapsed)
+            # A plan means the policy has found the dock: take it as in waiting_for_plan.
+            self._enter(now, Phase.WAITING_FOR_PLAN, "dock in view (plan received)")
+            elapsed = 0.0
+        if self.phase == Phase.WAITING_FOR_PLAN:
+            if not self._wait_for_plan(now, inp, elapsed):
+                return 0.0, 0.0
+            elapsed = 0.0
+        if self.phase == Phase.BACKING_OFF:
+            return self._back_off(now, pose, vel, inp.obstacles_xy, elapsed)
+        return self._follow_plan(now, inp, pose, vel, elapsed)  # APPROACH / FINAL_ALIGNMENT
+
+    def _handle_requests(self, now: float, inp: DockingInputs) -> bool:
+        """Start, cancel and a silent policy; True when this step ends with a stop."""
         if inp.start and (inp.cancel is False) and self.phase not in ACTIVE:
             self._start(now)
         elif inp.start and self.phase in ACTIVE:
@@ -276,80 +297,61 @@ class DockingStateMachine:
         if inp.cancel and self.phase in ACTIVE:
             self.failure = Failure.CANCELLED
             self._enter(now, Phase.FAILED, "cancelled by request")
-            return 0.0, 0.0
+            return True
         if self.phase not in ACTIVE:
-            return 0.0, 0.0
+            return True
         if inp.policy_alive is False:
             # Not retryable: backing off and asking a dead policy for a new plan cannot help, and
             # driving on along the last plan would be an approach without perception.
             self.failure = Failure.POLICY_LOST
             self._enter(now, Phase.FAILED, "policy_lost: the policy went silent during docking")
-            return 0.0, 0.0
+            return True
+        return False
 
-        # Staleness: stop at once, fail if it lasts.
+    def _inputs_stale(self, now: float, inp: DockingInputs) -> bool:
+        """Staleness: stop at once (True), fail if it lasts."""
         need_obstacles = self.phase in DRIVING
         stale = inp.pose is None or inp.velocity is None or (need_obstacles and inp.obstacles_xy is None)
         if stale:
             if self._stale_since is None:
                 self._stale_since = now
-            if now - self._stale_since > p.stale_fail_s:
+            if now - self._stale_since > self.params.stale_fail_s:
                 what = "odometry" if inp.pose is None or inp.velocity is None else "lidar"
                 self.failure = Failure.STALE_INPUTS
                 self._enter(
                     now, Phase.FAILED, f"stale_inputs: {what} silent for {now - self._stale_since:.1f} s"
                 )
-            return 0.0, 0.0
+            return True
         self._stale_since = None
-        pose, vel = inp.pose, inp.velocity
-        elapsed = now - self._phase_t0
+        return False
 
-        if self.phase == Phase.ACQUIRING:
-            if inp.plan is None:
-                return self._acquire(now, pose, inp, elapsed)
-            # A plan means the policy has found the dock: take it as in waiting_for_plan.
-            self._enter(now, Phase.WAITING_FOR_PLAN, "dock in view (plan received)")
-            elapsed = 0.0
+    def _wait_for_plan(self, now: float, inp: DockingInputs, elapsed: float) -> bool:
+        """waiting_for_plan: True when a plan was accepted (now approaching), else stand still."""
+        p = self.params
+        if inp.plan is not None:
+            err = self._accept_plan(inp.plan)
+            if err is not None:
+                self.failure = Failure.INVALID_PLAN
+                self._enter(now, Phase.FAILED, f"invalid_plan: {err}")
+                return False
+            self.controller.reset()
+            self._enter(now, Phase.APPROACH, f"plan {inp.plan.plan_id} accepted")
+            return True
+        if elapsed > p.timeout_waiting_s:
+            why = f" (policy: {inp.policy_failure})" if inp.policy_failure else ""
+            self.failure = Failure.NO_PLAN
+            self._enter(now, Phase.FAILED, f"no_plan: none within {p.timeout_waiting_s:.0f} s{why}")
+        return False
 
-        if self.phase == Phase.WAITING_FOR_PLAN:
-            if inp.plan is not None:
-                err = self._accept_plan(inp.plan)
-                if err is not None:
-                    self.failure = Failure.INVALID_PLAN
-                    self._enter(now, Phase.FAILED, f"invalid_plan: {err}")
-                    return 0.0, 0.0
-                self.controller.reset()
-                self._enter(now, Phase.APPROACH, f"plan {inp.plan.plan_id} accepted")
-                elapsed = 0.0
-            elif elapsed > p.timeout_waiting_s:
-                why = f" (policy: {inp.policy_failure})" if inp.policy_failure else ""
-                self.failure = Failure.NO_PLAN
-                self._enter(now, Phase.FAILED, f"no_plan: none within {p.timeout_waiting_s:.0f} s{why}")
-                return 0.0, 0.0
-            else:
-                return 0.0, 0.0
-
-        if self.phase == Phase.BACKING_OFF:
-            return self._back_off(now, pose, vel, inp.obstacles_xy, elapsed)
-
-        # APPROACH / FINAL_ALIGNMENT
+    def _follow_plan(self, now: float, inp: DockingInputs, pose, vel, elapsed: float) -> tuple[float, float]:
+        """approach and final_alignment: track the plan with DWA until docked, or fail."""
+        p = self.params
         if inp.plan is not None and self.phase in (Phase.APPROACH, Phase.FINAL_ALIGNMENT):
             err = self._accept_plan(inp.plan)  # re-detection / re-planning while approaching
             if err is not None:
                 log.warning("docking: ignoring re-plan: %s", err)
-        timeout = p.timeout_approach_s if self.phase == Phase.APPROACH else p.timeout_final_s
-        if elapsed > timeout:
-            self._fail(now, Failure.TIMEOUT, f"{self.phase.value} exceeded {timeout:.0f} s", pose)
+        if self._approach_failed(now, inp, pose, elapsed):
             return 0.0, 0.0
-        # The camera loses the tag in the last decimetres (too close): only the approach needs it.
-        if inp.dock_visible is False and self.phase == Phase.APPROACH:
-            self._lost_since = now if self._lost_since is None else self._lost_since
-            if now - self._lost_since > p.lost_dock_s:
-                why = f" ({inp.policy_failure})" if inp.policy_failure else ""
-                self._fail(now, Failure.LOST_DOCK, f"dock not seen for {p.lost_dock_s:.0f} s{why}", pose)
-                return 0.0, 0.0
-        else:
-            self._lost_since = None
-
         if inp.contact and self.phase == Phase.FINAL_ALIGNMENT:
             # The charger reports contact (both plates): push gently for a moment so the spring
             # contacts seat and square the robot up, then stop: docked.
@@ -384,6 +386,24 @@ class DockingStateMachine:
         if self.phase == Phase.APPROACH and info["remaining_m"] <= p.final_alignment_dist_m:
             self._enter(now, Phase.FINAL_ALIGNMENT, "final alignment")
         return v, w
+
+    def _approach_failed(self, now: float, inp: DockingInputs, pose, elapsed: float) -> bool:
+        """The phase's time limit and, while approaching, the dock lost from view; True on failure."""
+        p = self.params
+        timeout = p.timeout_approach_s if self.phase == Phase.APPROACH else p.timeout_final_s
+        if elapsed > timeout:
+            self._fail(now, Failure.TIMEOUT, f"{self.phase.value} exceeded {timeout:.0f} s", pose)
+            return True
+        # The camera loses the tag in the last decimetres (too close): only the approach needs it.
+        if inp.dock_visible is False and self.phase == Phase.APPROACH:
+            self._lost_since = now if self._lost_since is None else self._lost_since
+            if now - self._lost_since > p.lost_dock_s:
+                why = f" ({inp.policy_failure})" if inp.policy_failure else ""
+                self._fail(now, Failure.LOST_DOCK, f"dock not seen for {p.lost_dock_s:.0f} s{why}", pose)
+                return True
+        else:
+            self._lost_since = None
+        return False
 
     def _acquire(self, now: float, pose, inp: DockingInputs, elapsed: float) -> tuple[float, float]:
         """Rotate in place until the policy reports the dock in view; bounded by turn and time."""

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from bridge.geometry import wrap_angle_lo
+from bridge.geometry import points_to_frame, wrap_angle_lo
 
 log = logging.getLogger(__name__)
 
@@ -518,13 +518,26 @@ class DwaController:
             return (*self._brake(v0, w0), info)
 
         here = np.array([x, y])
-        c, s = math.cos(th), math.sin(th)
         cur_clear = float(footprint_distance(pts, np.zeros((1, 3)), p)[0])
         info["min_clearance_m"] = cur_clear
         safety = p.clearance_margin_m + (p.voxel_m * math.sqrt(0.5) if p.voxel_m > 0 else 0.0)
         threshold = min(safety, cur_clear - 1e-4)
 
-        # Advance through finished segments (at most all of them in one call).
+        self._advance_segments(here, th)
+        info["segment"] = self._seg_idx
+        if self._seg_idx >= len(self._segs):
+            info.update(mode="done", goal_reached=True, remaining_m=0.0)
+            return 0.0, 0.0, info
+
+        seg = self._segs[self._seg_idx]
+        if seg.kind == "rotate":
+            info["remaining_m"] = self.remaining_translation_m()
+            return self._rotate(seg, th, v0, w0, pts, threshold, info)
+        return self._translate(seg, (x, y, th), here, v0, w0, pts, threshold, info)
+
+    def _advance_segments(self, here: np.ndarray, th: float) -> None:
+        """Step past finished segments (at most all of them in one call)."""
+        p = self.params
         while self._seg_idx < len(self._segs):
             seg = self._segs[self._seg_idx]
             if seg.kind == "rotate":
@@ -542,17 +555,11 @@ class DwaController:
                 self._s_prog = 0.0
                 continue
             break
-        info["segment"] = self._seg_idx
-        if self._seg_idx >= len(self._segs):
-            info.update(mode="done", goal_reached=True, remaining_m=0.0)
-            return 0.0, 0.0, info
 
-        seg = self._segs[self._seg_idx]
+    def _translate(self, seg: _Segment, pose, here, v0: float, w0: float, pts, threshold, info):
+        """A translate segment: the final straight, or DWA over sampled arcs scored on the path."""
+        p = self.params
         last = self._seg_idx == len(self._segs) - 1
-        if seg.kind == "rotate":
-            info["remaining_m"] = self.remaining_translation_m()
-            return self._rotate(seg, th, v0, w0, pts, threshold, info)
-
         # Progress along the translate segment (monotonic, local window).
         win = (seg.s >= self._s_prog - 0.05) & (seg.s <= self._s_prog + 1.0)
         idx = np.flatnonzero(win)
@@ -572,63 +579,16 @@ class DwaController:
         v_cap = max(v_cap, p.final_speed if last else 0.03)
         if last and along_to_end <= p.slow_zone_m:
             v_cap = min(v_cap, p.slow_speed)
-        v_lo, v_hi, w_lo, w_hi = self._window(v0, w0, v_cap)
-        vs = np.linspace(v_lo, v_hi, p.n_v)
-        ws = np.linspace(w_lo, w_hi, p.n_w)
-        if w_lo < 0 < w_hi:
-            ws = np.sort(np.append(ws, 0.0))
-        V, W = (a.ravel() for a in np.meshgrid(vs, ws, indexing="ij"))
-        # One set of arcs per sample: the control horizon (fixed times, scored on the path) and
-        # an extension to a fixed probe length (why: the arc length to the first footprint contact
-        # makes arcs heading into an obstacle costly before they become inadmissible; otherwise
-        # slow straight arcs stay admissible until the robot is wedged: classic DWA's "dist").
-        K = len(self._t)
         # On the last segment the probe stops just past the goal: what lies beyond the docked
         # pose (the dock, the wall behind it) is where the robot is meant to stop, not an obstacle
         # to slow down for (otherwise the slowest arcs look safest and the robot crawls).
         probe_len = min(p.probe_length_m, remaining_seg + 0.05) if last else p.probe_length_m
-        t_probe = np.clip(probe_len / np.maximum(np.abs(V), 0.05), p.horizon_s, p.probe_max_s)
-        t_probe = np.minimum(t_probe, np.maximum(p.horizon_s, probe_len / np.maximum(np.abs(V), 1e-3)))
-        ext = np.linspace(1.0 / p.probe_steps, 1.0, p.probe_steps)[None, :]
-        tk = np.concatenate(
-            [np.broadcast_to(self._t, (len(V), K)), p.horizon_s + (t_probe[:, None] - p.horizon_s) * ext], 1
-        )
-        arcs = self._arcs(V, W, tk)  # (M, K + probe_steps, 3) in base_link
+        V, W, tk, arcs = self._sample_arcs(v0, w0, v_cap, probe_len)
+        K = len(self._t)
         traj = arcs[:, :K]
+        cross, progress, heading_err = self._path_terms(seg, pose, traj)
+        clear, d_coll = self._obstacle_terms(pts, arcs, V, W, tk, threshold)
 
-        # Local path (remaining part of this segment) in base_link.
-        sel = (seg.s >= self._s_prog - 0.02) & (seg.s <= self._s_prog + p.v_max * p.horizon_s + 0.5)
-        local = seg.pts[sel] - here
-        lp = np.stack([c * local[:, 0] + s * local[:, 1], -s * local[:, 0] + c * local[:, 1]], axis=1)
-        ls = seg.s[sel]
-        tang = np.diff(seg.pts, axis=0)
-        tang_yaw = np.arctan2(tang[:, 1], tang[:, 0])
-        tang_yaw = np.append(tang_yaw, tang_yaw[-1])[sel] - th
-
-        d2 = traj[:, :, None, 0] - lp[None, None, :, 0]  # (M, K, S); in place, same arithmetic
-        ddy = traj[:, :, None, 1] - lp[None, None, :, 1]
-        d2 *= d2
-        ddy *= ddy
-        d2 += ddy
-        nearest = d2.argmin(axis=2)
-        cross = np.sqrt(np.take_along_axis(d2, nearest[..., None], axis=2)[..., 0])
-        end_near = nearest[:, -1]
-        progress = ls[end_near] - self._s_prog
-        heading_err = np.abs(wrap_angle_lo(traj[:, -1, 2] - tang_yaw[end_near]))
-
-        clear = np.full(len(V), np.inf)
-        d_coll = np.full(len(V), np.inf)
-        if len(pts):
-            # Only clearances up to clearance_soft_m matter to the cost (it saturates there) and
-            # only contacts to the probe: distances beyond are culled (exact, see the function).
-            fd = np.empty(arcs.shape[:2])
-            fd[:, :K] = footprint_distance_below(pts, arcs[:, :K], p, max(p.clearance_soft_m, threshold))
-            fd[:, K:] = footprint_distance_below(pts, arcs[:, K:], p, threshold)
-            clear = fd[:, :K].min(axis=1)
-            hit = fd <= threshold
-            first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
-            arc_len = (np.abs(V)[:, None] + 0.35 * np.abs(W)[:, None]) * tk  # a radian counts ~0.35 m
-            d_coll = np.where(first >= 0, arc_len[np.arange(len(V)), np.maximum(first, 0)], np.inf)
         # Admissible: collision-free over the horizon and able to brake before the first contact.
         brake_ok = V * V - 2.0 * p.acc_lin * np.maximum(d_coll - 0.02, 0.0) <= 1e-12
         admissible = (clear > threshold) & brake_ok
@@ -656,6 +616,73 @@ class DwaController:
             else float(clear[k])
         )
         return float(V[k]), float(W[k]), info
+
+    def _sample_arcs(self, v0: float, w0: float, v_cap: float, probe_len: float):
+        """The dynamic window's samples ``(V, W)``, their times ``tk`` and arcs (M, K + probe, 3).
+
+        One set of arcs per sample: the control horizon (fixed times, scored on the path) and an
+        extension to a fixed probe length (why: the arc length to the first footprint contact
+        makes arcs heading into an obstacle costly before they become inadmissible; otherwise
+        slow straight arcs stay admissible until the robot is wedged: classic DWA's "dist").
+        """
+        p = self.params
+        v_lo, v_hi, w_lo, w_hi = self._window(v0, w0, v_cap)
+        vs = np.linspace(v_lo, v_hi, p.n_v)
+        ws = np.linspace(w_lo, w_hi, p.n_w)
+        if w_lo < 0 < w_hi:
+            ws = np.sort(np.append(ws, 0.0))
+        V, W = (a.ravel() for a in np.meshgrid(vs, ws, indexing="ij"))
+        K = len(self._t)
+        t_probe = np.clip(probe_len / np.maximum(np.abs(V), 0.05), p.horizon_s, p.probe_max_s)
+        t_probe = np.minimum(t_probe, np.maximum(p.horizon_s, probe_len / np.maximum(np.abs(V), 1e-3)))
+        ext = np.linspace(1.0 / p.probe_steps, 1.0, p.probe_steps)[None, :]
+        tk = np.concatenate(
+            [np.broadcast_to(self._t, (len(V), K)), p.horizon_s + (t_probe[:, None] - p.horizon_s) * ext], 1
+        )
+        return V, W, tk, self._arcs(V, W, tk)  # arcs in base_link
+
+    def _path_terms(self, seg: _Segment, pose, traj: np.ndarray):
+        """Per arc: mean cross-track distance samples, progress along the path, end heading error."""
+        p = self.params
+        th = pose[2]
+        # Local path (remaining part of this segment) in base_link.
+        sel = (seg.s >= self._s_prog - 0.02) & (seg.s <= self._s_prog + p.v_max * p.horizon_s + 0.5)
+        lp = points_to_frame(pose, seg.pts[sel])
+        ls = seg.s[sel]
+        tang = np.diff(seg.pts, axis=0)
+        tang_yaw = np.arctan2(tang[:, 1], tang[:, 0])
+        tang_yaw = np.append(tang_yaw, tang_yaw[-1])[sel] - th
+
+        d2 = traj[:, :, None, 0] - lp[None, None, :, 0]  # (M, K, S); in place, same arithmetic
+        ddy = traj[:, :, None, 1] - lp[None, None, :, 1]
+        d2 *= d2
+        ddy *= ddy
+        d2 += ddy
+        nearest = d2.argmin(axis=2)
+        cross = np.sqrt(np.take_along_axis(d2, nearest[..., None], axis=2)[..., 0])
+        end_near = nearest[:, -1]
+        progress = ls[end_near] - self._s_prog
+        heading_err = np.abs(wrap_angle_lo(traj[:, -1, 2] - tang_yaw[end_near]))
+        return cross, progress, heading_err
+
+    def _obstacle_terms(self, pts, arcs: np.ndarray, V, W, tk, threshold: float):
+        """Per arc: clearance over the horizon and arc length to the first contact (inf: none)."""
+        p = self.params
+        K = len(self._t)
+        clear = np.full(len(V), np.inf)
+        d_coll = np.full(len(V), np.inf)
+        if len(pts):
+            # Only clearances up to clearance_soft_m matter to the cost (it saturates there) and
+            # only contacts to the probe: distances beyond are culled (exact, see the function).
+            fd = np.empty(arcs.shape[:2])
+            fd[:, :K] = footprint_distance_below(pts, arcs[:, :K], p, max(p.clearance_soft_m, threshold))
+            fd[:, K:] = footprint_distance_below(pts, arcs[:, K:], p, threshold)
+            clear = fd[:, :K].min(axis=1)
+            hit = fd <= threshold
+            first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
+            arc_len = (np.abs(V)[:, None] + 0.35 * np.abs(W)[:, None]) * tk  # a radian counts ~0.35 m
+            d_coll = np.where(first >= 0, arc_len[np.arange(len(V)), np.maximum(first, 0)], np.inf)
+        return clear, d_coll
 
     def _rotate(self, seg: _Segment, th: float, v0: float, w0: float, pts, threshold, info):
         p = self.params
