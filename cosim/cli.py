@@ -215,12 +215,13 @@ def _zenoh_files_preflight(args: argparse.Namespace) -> str | None:
 def _policy_preflight(sc) -> str | None:
     """What would stop the scenario's policy from starting (its arguments, a learned policy's
     checkpoint), found before any process is spawned; None when it can start."""
-    if sc.policy != "dvdp":
-        return None
-    from policies.learned import check_learned_policy
+    from cosim.scenario import KNOWN_POLICIES
+    from policies.registry import get_policy_spec
 
+    if sc.policy not in KNOWN_POLICIES:
+        return None
     try:
-        check_learned_policy(sc.policy_args)
+        get_policy_spec(sc.policy).check(sc.policy_args)
     except ValueError as err:  # CheckpointError is one
         where = f"{sc.source}: " if sc.source else ""
         return f"{where}policy_args: {err}"

@@ -36,8 +36,13 @@ from cosim.scenario import KNOWN_POLICIES, Scenario, ScenarioError, load_scenari
 
 log = logging.getLogger(__name__)
 
-#: The policy that reads the true dock pose; shown as the reference, not compared.
-PRIVILEGED_POLICY = "expert"
+
+def is_privileged(policy: str) -> bool:
+    """Whether ``policy`` reads the true dock pose (registered with ``reads_oracle``): it is shown
+    as the reference, not compared."""
+    from policies.registry import reads_oracle
+
+    return reads_oracle(policy)
 
 
 class CompareInputError(ValueError):
@@ -124,13 +129,14 @@ def policy_start_problem(scenario: Scenario, policy: str) -> str | None:
     if problem is not None:
         key, message = problem
         return f"policy_args{'.' + key if key else ''}: {message}"
-    if policy == "dvdp":
-        from policies.learned import check_learned_policy
+    from policies.registry import get_policy_spec
 
-        try:
-            check_learned_policy(scenario.policy_args)
-        except (TypeError, ValueError) as err:  # CheckpointError; TypeError: an unknown argument
-            return str(err)
+    if policy not in KNOWN_POLICIES:
+        return None
+    try:
+        get_policy_spec(policy).check(scenario.policy_args)  # e.g. a learned policy's checkpoint
+    except (TypeError, ValueError) as err:  # CheckpointError; TypeError: an unknown argument
+        return str(err)
     return None
 
 
@@ -180,7 +186,7 @@ def compare(
                 "scenario": base.name,
                 "file": base.source,
                 "policy": pol,
-                "privileged": pol == PRIVILEGED_POLICY,
+                "privileged": is_privileged(pol),
                 "policy_args": sc.policy_args,
                 "seeds": sc.episode_seeds(),
             }
@@ -210,7 +216,7 @@ def compare(
             cell["episode_records"] = recs
     result = {
         "policies": policies,
-        "reference": PRIVILEGED_POLICY if PRIVILEGED_POLICY in policies else None,
+        "reference": next((p for p in policies if is_privileged(p)), None),
         "scenarios": names,
         "episodes_per_cell": episodes,
         "cells": cells,
@@ -226,7 +232,7 @@ def _cell(result: dict[str, Any], scenario: str, policy: str) -> dict[str, Any]:
 
 
 def _policy_label(policy: str) -> str:
-    return f"{policy} (privileged reference)" if policy == PRIVILEGED_POLICY else policy
+    return f"{policy} (privileged reference)" if is_privileged(policy) else policy
 
 
 def _cm(x: float | None) -> str:

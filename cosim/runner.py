@@ -107,6 +107,8 @@ class GraphSpec:
     base: str = "direct"
 
     def node_params(self) -> dict[str, dict[str, Any]]:
+        from policies.registry import reads_oracle
+
         off = contact_offset_m(self.scenario)
         cam, lid = self.scenario.sensors.camera, self.scenario.sensors.lidar
         d455 = {
@@ -131,7 +133,7 @@ class GraphSpec:
             # A perception policy starts blind when the dock is out of view: the controller first
             # turns the robot until the policy reports it in view (docking acquire phase).
             "controller": {"contact_offset_m": off}
-            if self.policy == "expert"
+            if reads_oracle(self.policy)
             else {"contact_offset_m": off, "docking": {"acquire": True}},
         }
         if self.base == "can":

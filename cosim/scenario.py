@@ -38,11 +38,14 @@ from typing import Any
 
 import yaml
 
+from policies.registry import PolicyNames
+
 log = logging.getLogger(__name__)
 
 SCENES = ("bedroom", "living_room", "dining_room", "study", "balcony", "yard")
 MODES = ("lockstep", "realtime")
-KNOWN_POLICIES = ("expert", "marker", "dvdp")
+KNOWN_POLICIES = PolicyNames()
+"""The registered policy names (``policies/registry.py``), looked up when first used."""
 #: Processes of a run's graph (``cosim/run_cmd.py``); a ``node`` fault kills one of them.
 PROCESS_NAMES = ("world", "camera", "lidar", "policy", "controller", "recorder")
 
@@ -1110,9 +1113,10 @@ def policy_args_problem(policy: str, args: Mapping[str, Any]) -> tuple[str, str]
     """``(key, message)`` of the first reason the policy process would refuse ``args``, or None.
 
     For every policy: JSON-able plain values, at most MAX_POLICY_ARGS_BYTES (they travel on
-    the policy process's command line). For ``expert`` and ``marker``: every key a field of the
-    config dataclass registered for the policy, of that field's type (``dvdp`` arguments are
-    checked by that policy when it loads its checkpoint).
+    the policy process's command line). For a policy registered with ``checks_args`` (``expert``
+    and ``marker``): every key a field of the config dataclass registered for the policy, of that
+    field's type, or one of its ``ignored_args`` (``dvdp`` arguments are checked by that policy's
+    preflight when it loads its checkpoint).
     """
     bad = _non_finite_path(args, "")
     if bad is not None:
@@ -1123,16 +1127,16 @@ def policy_args_problem(policy: str, args: Mapping[str, Any]) -> tuple[str, str]
             f"{len(encoded)} bytes as JSON; at most {MAX_POLICY_ARGS_BYTES} "
             "(policy arguments are passed on a command line)"
         )
-    if policy not in ("expert", "marker"):
-        return None
-    from policies.registry import get_policy_class, get_policy_config
+    from policies.registry import get_policy_config, get_policy_spec
 
-    cls = get_policy_class(policy)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    if policy not in KNOWN_POLICIES or not get_policy_spec(policy).checks_args:
+        return None
+    spec = get_policy_spec(policy)
+    fields = {f.name: f for f in dataclasses.fields(spec.config_cls)}
     # The policy node sets contact_offset_m from the robot model; the expert ignores ckpt (so a
     # learned policy's scenario can be re-run with --policy expert).
     settable = sorted(n for n in fields if n != "contact_offset_m")
-    ignored = {"ckpt"} if policy == "expert" else set()
+    ignored = spec.ignored_args
     checked = {}
     for key, value in args.items():
         if key in ignored:

@@ -27,7 +27,12 @@ from policies.registry import register_policy
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "dvdp_compact.safetensors"
 
 
-@register_policy("dvdp")
+@register_policy(
+    "dvdp",
+    planner="policies.planners:LearnedPlanner",
+    preflight="policies.learned:check_learned_policy",
+    checks_args=False,  # the preflight checks them, with the checkpoint
+)
 @dataclass(frozen=True)
 class LearnedPolicyConfig:
     """``ckpt``: a checkpoint file or training folder from ``cosim train`` (default: the shipped one)."""

@@ -73,7 +73,7 @@ class TagDetection:
     depth_refined: bool
 
 
-@register_policy("marker")
+@register_policy("marker", planner="policies.planners:MarkerPlanner")
 @dataclass(frozen=True)
 class MarkerConfig:
     """AprilTag baseline settings. ``filter_coef`` is Nav2's ``filter_coef`` (weight of a new

@@ -1,4 +1,4 @@
-"""The robot-side processes: the policy node (expert | marker | dvdp) and the controller.
+"""The robot-side processes: the policy node (any registered policy) and the controller.
 
 These run unchanged against the simulation or the real SCOUT Mini: they read only robot
 topics (camera, LiDAR, IMU, wheel odometry, docking requests) and never ``sim/**``. The
@@ -49,7 +49,11 @@ def _pose_at(history: deque, t: float) -> tuple[float, float, float] | None:
 
 
 class PolicyNode(Node):
-    """Plans the docking path on a start request and publishes it on ``dock/plan``."""
+    """Plans the docking path on a start request and publishes it on ``dock/plan``.
+
+    What it plans with is the registered policy's planner (:mod:`policies.registry`,
+    :mod:`policies.planners`); the node reads the oracle or the camera as the registration says.
+    """
 
     name = "policy"
     period_s = 0.04
@@ -67,7 +71,7 @@ class PolicyNode(Node):
         replan_period_s: float = 1.0,
         heartbeat_period_s: float | None = None,
     ):
-        from policies.registry import get_policy_config, list_policies
+        from policies.registry import get_policy_spec, list_policies
 
         self.replan_period_s = float(replan_period_s)
         if heartbeat_period_s is not None and not float(heartbeat_period_s) > 0:
@@ -80,15 +84,15 @@ class PolicyNode(Node):
         if policy not in list_policies():
             raise ValueError(f"unknown policy {policy!r}; registered: {list_policies()}")
         self.policy = policy
+        self.spec = get_policy_spec(policy)
         self.contact_offset_m = float(contact_offset_m)
         self.T_base_camera = np.asarray(T_base_camera or default_T_base_camera(), dtype=np.float64)
-        args = dict(policy_args or {})
         self.inputs = [  # type: ignore[misc]
             Input("dock/start", msgs.DOCK_COMMAND, queue_size=4),
             Input("dock/status", msgs.DOCK_STATUS, staleness_s=1.0),
             Input("odometry/filtered", msgs.ODOMETRY, staleness_s=0.5, queue_size=64),
         ]
-        if policy == "expert":
+        if self.spec.reads_oracle:
             self.inputs.append(Input(ORACLE_TOPIC, msgs.POSE_STAMPED, staleness_s=0.5))
         else:
             self.inputs += [
@@ -96,43 +100,15 @@ class PolicyNode(Node):
                 Input(CAMERA_TOPICS["info"], msgs.CAMERA_INFO, staleness_s=1.0, queue_size=1),
                 Input(CAMERA_TOPICS["depth"], msgs.IMAGE, staleness_s=0.5, queue_size=1),
             ]
-        self.model = None
-        if policy == "expert":
-            self.config = get_policy_config(
-                "expert",
-                contact_offset_m=self.contact_offset_m,
-                **{k: v for k, v in args.items() if k != "ckpt"},
-            )
-        elif policy == "marker":
-            from policies.marker import MarkerConfig, MarkerPolicy
-
-            cfg = get_policy_config("marker", contact_offset_m=self.contact_offset_m, **args)
-            self.marker = MarkerPolicy(cfg if isinstance(cfg, MarkerConfig) else MarkerConfig())
-        else:
-            from policies.dvdp import inference_copy
-            from policies.evaluate import load_checkpoint
-
-            self.learned = get_policy_config(policy, **args)
-            model, self.model_cfg = load_checkpoint(self.learned.checkpoint_path())
-            # Folded BatchNorm + channels_last: same outputs, faster on CPU (never saved).
-            self.model = inference_copy(model.eval())
-        self.sighting = None
-        if policy not in ("expert", "marker"):
-            # No tag, no privileged pose: the dock's plates say when it is in view (acquire phase).
-            from policies.dock_sighting import DockSightingDetector, default_sighting_config
-
-            self.sighting = DockSightingDetector(default_sighting_config())
-        self._sighting_stamp: float | None = None
-        self._sighting_event: dict[str, Any] | None = None
-        self._plan_end_odom: tuple[float, float] | None = None  # where the newest plan ends (odom)
+        self.config = self.spec.config(policy_args, contact_offset_m=self.contact_offset_m)
+        self.planner = self.spec.make_planner(self, self.config)
         self.request_id: int | None = None
         self.planned_for_request: tuple[int, int] | None = None
         self.odom_history: deque = deque(maxlen=200)
         self.plan_count = 0
-        self._marker_stamp: float | None = None
-        self._marker_event: dict[str, Any] | None = None
 
-    def _event(self, io: NodeIO, **info: Any) -> None:
+    def event(self, io: NodeIO, **info: Any) -> None:
+        """Publish ``info`` as JSON on ``dock/policy_event``."""
         io.publish("dock/policy_event", msgs.string(json.dumps(info)))
         self._last_event_t = io.now
 
@@ -141,7 +117,7 @@ class PolicyNode(Node):
             self.heartbeat_period_s is not None
             and io.now - self._last_event_t >= self.heartbeat_period_s - 1e-9
         ):
-            self._event(io, alive=True)
+            self.event(io, alive=True)
 
     def step(self, io: NodeIO) -> None:
         for od in io.take("odometry/filtered"):
@@ -151,10 +127,7 @@ class PolicyNode(Node):
             if cmd.command == "start" and cmd.request_id != self.request_id:
                 self.request_id = int(cmd.request_id)
                 self.planned_for_request = None
-                self._plan_end_odom = None
-                if self.policy == "marker":
-                    self.marker.reset()
-                    self._marker_stamp = self._marker_event = None
+                self.planner.reset()
             elif cmd.command == "cancel":
                 self.request_id = None
         if self.request_id is None:
@@ -163,176 +136,22 @@ class PolicyNode(Node):
         plan_request = int(status.plan_request) if status is not None else 1
         if status is not None and status.phase in ("docked", "failed", "idle"):
             return
-        self._plan_step(io, status, plan_request)
+        self.planner.step(io, status, (self.request_id, plan_request))
         self._heartbeat(io)  # after the work: a step that hangs in it sends none
 
-    def _plan_step(self, io: NodeIO, status: Any, plan_request: int) -> None:
-        wanted = (self.request_id, plan_request)
-        if self.policy == "marker":
-            self._step_marker(io, wanted)
-        elif self.sighting is not None and status is not None and status.phase == "acquiring":
-            # The controller turns the robot until the dock is in view; the network plans from
-            # the frame that shows it (waiting_for_plan), not from a view of the wall.
-            self._report_sighting(io)
-        elif self.planned_for_request != wanted:
-            planned = self._plan_expert(io) if self.policy == "expert" else self._plan_learned(io)
-            if planned:
-                self.planned_for_request = wanted
-                self._last_replan = io.now
-        elif (
-            self.policy == "expert"
-            and status is not None
-            and status.phase in ("approach", "final_alignment")
-            and io.now - self._last_replan >= self.replan_period_s - 1e-9
-        ):
-            # The privileged expert closes the loop on the true pose: it re-plans from where the
-            # robot really is, so wheel/EKF drift does not decide whether it docks.
-            self._last_replan = io.now
-            self._plan_expert(io, replan=True)
-        elif self.model is not None and self._receding_due(io, status):
-            # Receding horizon: the network again on the newest frame (see policies.learned).
-            self._last_replan = io.now
-            self._plan_learned(io)
-
-    def _receding_due(self, io: NodeIO, status: Any) -> bool:
-        cfg = self.learned
-        if cfg.replan_period_s <= 0 or status is None or status.phase != "approach":
-            return False
-        if io.now - self._last_replan < cfg.replan_period_s - 1e-9:
-            return False
-        if self._plan_end_odom is None or not self.odom_history:
-            return False
-        x, y, _ = self.odom_history[-1][1]
-        ex, ey = self._plan_end_odom
-        return math.hypot(ex - x, ey - y) > cfg.replan_min_remaining_m
-
-    def _publish_plan(self, io: NodeIO, stamp: float, xy: np.ndarray, yaw: np.ndarray) -> None:
+    def publish_plan(self, io: NodeIO, stamp: float, xy: np.ndarray, yaw: np.ndarray) -> None:
+        """Publish a plan (``base_link`` at ``stamp``) on ``dock/plan``."""
         self.plan_count += 1
         io.publish("dock/plan", msgs.path_from_arrays(stamp, xy, yaw, "base_link"))
 
-    def _plan_expert(self, io: NodeIO, replan: bool = False) -> bool:
-        from policies.expert.vpg import plan_vpg
-
-        item = io.latest_with_time(ORACLE_TOPIC)
-        if item is None:
-            return False
-        msg, stamp = item
-        dock = (msg.pose.position.x, msg.pose.position.y, msgs.yaw_from_quat(msg.pose.orientation))
-        params = self.config.vpg_params()
-        if replan:
-            plan = replan_from(dock, self.config.contact_offset_m, params)
-            if plan is None:
-                return False
-            xy, yaw = plan
-        else:
-            xy, yaw = plan_vpg((0.0, 0.0, 0.0), dock, self.config.contact_offset_m, params)
-        self._publish_plan(io, stamp, xy, yaw)
-        return True
-
-    def _camera(self, io: NodeIO):
+    def camera_frames(self, io: NodeIO):
+        """``(color, camera_info, depth | None)`` of the newest frames, or None before colour and info."""
         color = io.latest(CAMERA_TOPICS["color"])
         info = io.latest(CAMERA_TOPICS["info"])
         depth = io.latest(CAMERA_TOPICS["depth"])
         if color is None or info is None:
             return None
         return color, info, depth
-
-    def _step_marker(self, io: NodeIO, wanted: tuple[int, int]) -> None:
-        frames = self._camera(io)
-        if frames is None:
-            return
-        color, info, depth = frames
-        stamp = msgs.stamp_s(color.header)
-        if stamp == self._marker_stamp:
-            # The node steps at 25 Hz, the camera sends 10 frames/s: fusing a frame again would
-            # weigh it twice or three times in the filter (and run the detector again). The
-            # controller still hears what that frame showed on every step.
-            if self._marker_event is not None:
-                self._event(io, **self._marker_event)
-            return
-        self._marker_stamp = stamp
-        odom = _pose_at(self.odom_history, stamp) or (0.0, 0.0, 0.0)
-        K = np.asarray(info.k).reshape(3, 3)
-        depth_m = None
-        if depth is not None:
-            depth_m = msgs.image_to_array(depth).astype(np.float32) / 1000.0
-        result = self.marker.step(
-            stamp, msgs.image_to_array(color), K, np.asarray(info.d), self.T_base_camera, odom, depth_m
-        )
-        force = self.planned_for_request != wanted and result.dock_pose_odom is not None
-        if result.plan_xy is not None:
-            self._publish_plan(io, stamp, result.plan_xy, result.plan_yaw)
-            self.planned_for_request = wanted
-        elif force:
-            from policies.expert.vpg import VpgParams, plan_vpg
-
-            cfg = self.marker.config
-            dock_base = _relative(odom, result.dock_pose_odom)
-            xy, yaw = plan_vpg(
-                (0.0, 0.0, 0.0),
-                dock_base,
-                cfg.contact_offset_m,
-                VpgParams(standoff_m=cfg.standoff_m, step_m=cfg.step_m, step_rad=cfg.step_rad),
-            )
-            self._publish_plan(io, stamp, xy, yaw)
-            self.planned_for_request = wanted
-        # visible: true (seen), false (the held dock pose puts the tag in view, yet not seen),
-        # null (not expected in view: turning away on the plan, or no pose yet).
-        seen = True if result.visible else (False if result.expected_in_view else None)
-        self._marker_event = {"visible": seen, "failure": result.failure}
-        self._event(io, **self._marker_event)
-
-    def _report_sighting(self, io: NodeIO) -> None:
-        """``visible`` of the newest colour frame from the plates detector (once per frame)."""
-        frames = self._camera(io)
-        if frames is None:
-            return
-        color, info, depth = frames
-        stamp = msgs.stamp_s(color.header)
-        if stamp != self._sighting_stamp:
-            self._sighting_stamp = stamp
-            depth_m = None if depth is None else msgs.image_to_array(depth).astype(np.float32) / 1000.0
-            K = np.asarray(info.k, dtype=np.float64).reshape(3, 3)
-            seen = self.sighting.detect(msgs.image_to_array(color), depth_m, K, self.T_base_camera)
-            self._sighting_event = {
-                "visible": seen.visible,
-                "failure": None if seen.visible else "dock_plates_not_seen",
-            }
-        if self._sighting_event is not None:
-            self._event(io, **self._sighting_event)
-
-    def _plan_learned(self, io: NodeIO) -> bool:
-        import torch
-
-        frames = self._camera(io)
-        if frames is None or frames[2] is None:
-            return False
-        color, info, depth = frames
-        stamp = msgs.stamp_s(color.header)
-        rgb = msgs.image_to_array(color)
-        dep = msgs.image_to_array(depth)
-        batch = {
-            "rgb": torch.from_numpy(np.array(rgb))[None],  # a copy: the wire buffer is read-only
-            "depth": torch.from_numpy(dep.astype(np.float32))[None],
-            "depth_scale": torch.tensor([1000.0]),
-            "K": torch.from_numpy(np.asarray(info.k, dtype=np.float32).reshape(3, 3))[None],
-            "T_base_camera": torch.from_numpy(self.T_base_camera.astype(np.float32))[None],
-        }
-        with torch.inference_mode():
-            out = self.model.predict(batch)
-        xy = out["xy"][0].numpy().astype(np.float64)
-        cs = out["cs"][0].numpy().astype(np.float64)
-        yaw = np.arctan2(cs[:, 1], cs[:, 0])
-        # The network predicts the path from the start pose on; the plan starts at the robot.
-        xy = np.concatenate([[[0.0, 0.0]], xy])
-        yaw = np.concatenate([[0.0], yaw])
-        self._publish_plan(io, stamp, xy, yaw)
-        origin = _pose_at(self.odom_history, stamp)
-        if origin is not None:  # the plan's end in the odometry frame, for the re-plan rule
-            c, s = math.cos(origin[2]), math.sin(origin[2])
-            ex, ey = xy[-1]
-            self._plan_end_odom = (origin[0] + c * ex - s * ey, origin[1] + s * ex + c * ey)
-        return True
 
 
 def replan_from(

@@ -211,7 +211,13 @@ def resample_path(
     return out_xy, np.asarray(wrap_angle(np.interp(t, s, yaw_u)))
 
 
-@register_policy("expert")
+@register_policy(
+    "expert",
+    planner="policies.planners:ExpertPlanner",
+    reads_oracle=True,
+    # A learned policy's scenario can be re-run with --policy expert: its ckpt is ignored.
+    ignored_args={"ckpt"},
+)
 @dataclass(frozen=True)
 class ExpertConfig:
     """The privileged VPG expert: plans from the true robot and dock poses (simulation only).
