@@ -13,7 +13,7 @@ than twice the threshold is free there. For this workload that costs twice (meas
 - Large numpy temporaries are faulted in again and again: the DWA's (samples x poses x path points)
   arrays (~0.7 MB each cycle) come from the heap top, which the default keeps trimming. Keeping up
   to :data:`TRIM_THRESHOLD_BYTES` free at the top, a DWA cycle is 8-13 % faster
-  (``python -m policies.bench_control``).
+  (``python -m cosim.bench.control``).
 
 So blocks of :data:`MMAP_THRESHOLD_BYTES` and more are always mapped (and unmapped when freed),
 and the heap top is trimmed only above :data:`TRIM_THRESHOLD_BYTES`. Applied at the start of every

@@ -15,7 +15,8 @@ import time
 from pathlib import Path
 
 from bridge.malloc import tune_malloc
-from cosim.bench_soak import add_arguments as add_soak_arguments
+from cosim.bench import WHATS as BENCH_WHATS
+from cosim.bench.soak import add_arguments as add_soak_arguments
 
 log = logging.getLogger("cosim")
 
@@ -259,7 +260,7 @@ def cmd_scenario_reference(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     if args.what in ("soak", "chaos"):
-        from cosim import bench_soak
+        from cosim.bench import soak as bench_soak
 
         try:
             result = bench_soak.run(args.what, args)
@@ -639,20 +640,9 @@ def build_parser() -> argparse.ArgumentParser:
         "what",
         nargs="?",
         default="all",
-        choices=[
-            "all",
-            "transport",
-            "world",
-            "sensors",
-            "policy",
-            "controller",
-            "dataset",
-            "run",
-            "soak",
-            "chaos",
-        ],
+        choices=["all", *BENCH_WHATS, "soak", "chaos"],
         help="section (all: every one but soak and chaos); soak: memory, descriptors and orphans over "
-        "many episodes; chaos: a random node killed in every episode (cosim/bench_soak.py)",
+        "many episodes; chaos: a random node killed in every episode (cosim/bench/soak.py)",
     )
     b.add_argument("--json", action="store_true", help="one line of JSON")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")

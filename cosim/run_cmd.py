@@ -264,7 +264,7 @@ def run_processes(
     node_zenoh_config: Path | None = None,
     monitor: Callable[[Launcher], None] | None = None,
 ) -> tuple[list[dict], list[NodeFailure], list[dict]]:
-    """``monitor(launcher)``: called every 0.1 s while the world runs (``cosim.bench_soak``
+    """``monitor(launcher)``: called every 0.1 s while the world runs (``cosim.bench.soak``
     samples the processes with it)."""
     sc = graph.scenario
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from cosim.bench import _cpu_split, _proc_cpu_s
+from cosim.bench.transport import _cpu_split, _proc_cpu_s
 
 BURN_S = 0.4
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim import bench_results as br
 from cosim.bench import WHATS, figure
+from cosim.bench import results as br
 
 
 def _fig(name, value, unit, baseline, baseline_name, ratio=None, goal=None, met=None):
@@ -120,7 +120,7 @@ def test_page_has_every_figure_with_baseline_ratio_goal_and_verdict(tmp_path):
     assert br.main([str(a), str(b), "--out", str(out), "--machine", "2-core VM, shared"]) == 0
     page = out.read_text()
     assert page.startswith("# Benchmark results\n")
-    assert f"`python -m cosim.bench_results {a} {b} --out {out}`" in page
+    assert f"`python -m cosim.bench.results {a} {b} --out {out}`" in page
     # one row per figure: value, unit, baseline, what it is, ratio, goal, verdict
     assert (
         "| `pair_latency` | 1.84 | ms | 1.45 | raw zenoh put/subscriber | 1.27 | ratio <= 1.3 | yes |" in page

@@ -11,8 +11,8 @@ import tempfile
 
 import pytest
 
-from cosim import bench_soak
-from cosim.bench_soak import ProcSample, processes_in_groups, sample_process, summarize_growth
+from cosim.bench import soak as bench_soak
+from cosim.bench.soak import ProcSample, processes_in_groups, sample_process, summarize_growth
 from cosim.scenario import parse_scenario
 
 CHAOS_SCENARIO = """

@@ -26,7 +26,7 @@ Model: ``model.loss(batch) -> (loss, {"loss", "pos_l1", "ori_l1"})`` (teacher fo
 (autoregressive decoding, no targets needed); ``model(batch, targets=True)`` gives the
 teacher-forced outputs.  ONNX export: ``policies.dvdp.export`` (monolithic ``export_onnx`` or the
 split encoder + KV-cached decoder step, ``export_onnx_split`` / ``SplitOnnxPolicy``); benchmark:
-``policies.dvdp.bench``.  Fast CPU inference: ``inference_copy(model)`` (BatchNorm folded,
+``cosim.bench.policy``.  Fast CPU inference: ``inference_copy(model)`` (BatchNorm folded,
 channels_last; a copy for inference only) and ``torch.inference_mode()`` around ``predict``.
 """
 

@@ -20,7 +20,7 @@ FLOPs are counted by ``torch.utils.flop_counter`` over one ``predict`` (matmul /
 element-wise ops, FPS and top-k are not counted).
 
 The paper's target is a laptop CPU (i7-1165G7); the goals here are on 2 cores: ``dvdp`` <= 0.5 s,
-``dvdp_compact`` <= 50 ms.  The lead wires ``bench_policy`` into ``cosim bench policy --json``.
+``dvdp_compact`` <= 50 ms.  :func:`section` reports ``bench_policy`` as ``cosim bench policy``.
 """
 
 from __future__ import annotations
@@ -41,8 +41,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from . import build_model, get_config
-from .modeling_dvdp import DLASeg, inference_copy, synthetic_batch
+from cosim.bench.figures import figure
+from policies.dvdp import build_model, get_config
+from policies.dvdp.modeling_dvdp import DLASeg, inference_copy, synthetic_batch
 
 log = logging.getLogger(__name__)
 
@@ -187,7 +188,13 @@ def bench_policy(
                 fns["before_eager_fp32"] = lambda m=before, b=batch: m.predict(b)
             tmp = tempfile.TemporaryDirectory()
             if name in onnx_names:
-                from .export import SplitOnnxPolicy, export_onnx, export_onnx_split, onnx_session, run_onnx
+                from policies.dvdp.export import (
+                    SplitOnnxPolicy,
+                    export_onnx,
+                    export_onnx_split,
+                    onnx_session,
+                    run_onnx,
+                )
 
                 t0 = time.perf_counter()
                 sess = onnx_session(export_onnx(model, Path(tmp.name) / f"{name}.onnx", batch), threads)
@@ -239,7 +246,7 @@ def bench_policy(
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """CLI: ``python -m policies.dvdp.bench [names] [--repeats N] [--threads N] [--no-onnx]
+    """CLI: ``python -m cosim.bench.policy [names] [--repeats N] [--threads N] [--no-onnx]
     [--onnx-only NAMES] [--baseline-rev REV]``; prints the JSON of :func:`bench_policy`."""
     import argparse
     import json
@@ -256,6 +263,26 @@ def main(argv: Sequence[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO)
     res = bench_policy(a.names, a.threads, a.repeats, onnx=onnx, baseline_rev=a.baseline_rev)
     print(json.dumps(res, indent=2))
+
+
+def section(quick: bool = False) -> dict[str, Any]:
+    res = bench_policy(repeats=2 if quick else 5, warmup=1, onnx=not quick)
+    figures = []
+    for name, r in res["variants"].items():
+        trunk_ms = res["trunks"][r["trunk"]]["eager_fp32"]["median_ms"]
+        goal = GOALS_S.get(name)
+        figures.append(
+            figure(
+                f"policy_{name}_latency",
+                r["best_ms"],
+                "ms",
+                trunk_ms,
+                f"bare DLA-34 trunk {r['trunk']}",
+                goal=None if goal is None else f"<= {1e3 * goal:.0f} ms",
+                met=r.get("meets_goal"),
+            )
+        )
+    return {"figures": figures, "detail": res}
 
 
 if __name__ == "__main__":

@@ -6,12 +6,12 @@ the same scene with the same renderer settings. ``bench_lidar``: one 100 ms MID-
 (pattern, angular noise, cast in slices, range noise, filters, encode to PointCloud2 bytes) vs
 one bare ``mj_multiRay`` of the same number of rays. Full and bare runs are interleaved and
 medians reported, so load from other processes hits both alike. The figures are ratios
-(goal <= 1.5). The lead wires these into ``cosim bench sensors --json``.
+(goal <= 1.5), reported by :func:`section` as ``cosim bench sensors``.
 
 ``bench_lidar(reference=PATH)`` also times a reference ``lidar.py`` (an earlier version, e.g.
 from ``git show``) in the same interleaved loop, on its own copy of the scene, and reports its
 ratio to the same bare call: before / after figures from one run. Command line:
-``python -m cosim.bench_sensors [--lidar-only] [--lidar-reference /tmp/lidar_ref.py]``.
+``python -m cosim.bench.sensors [--lidar-only] [--lidar-reference /tmp/lidar_ref.py]``.
 """
 
 from __future__ import annotations
@@ -28,12 +28,17 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from cosim.bench.figures import figure
 from cosim.sensors.d455 import D455, D455Config, RenderQuality, gl_backend
 from cosim.sensors.lidar import Mid360, Mid360Config, ScanPattern, encode_points
 
 log = logging.getLogger(__name__)
 
-__all__ = ["bench_scene_xml", "bench_camera", "bench_lidar"]
+__all__ = ["bench_scene_xml", "bench_camera", "bench_lidar", "section"]
+
+
+SENSOR_RATIO_GOAL = 1.5
+"""Most a sensor frame may cost over the bare MuJoCo call it is built on."""
 
 
 def bench_scene_xml(n_boxes: int = 17, n_lights: int = 3, seed: int = 0) -> str:
@@ -257,7 +262,35 @@ def _load_module(path: str, name: str) -> ModuleType:
     return mod
 
 
-if __name__ == "__main__":  # quick manual run: python -m cosim.bench_sensors
+def section(quick: bool = False) -> dict[str, Any]:
+    # 40 interleaved frames: with 10 the medians of two ~30 ms llvmpipe renders swing by 10 %
+    cam = bench_camera(frames=3 if quick else 40, warmup=1 if quick else 2)
+    lid = bench_lidar(frames=3 if quick else 80)
+    g = SENSOR_RATIO_GOAL
+    figures = [
+        figure(
+            "d455_rgbd_frame",
+            cam["frame_ms"],
+            "ms",
+            cam["bare_render_ms"],
+            "bare Renderer.render colour+depth",
+            goal=f"ratio <= {g}",
+            met=cam["ratio"] <= g,
+        ),
+        figure(
+            "mid360_frame",
+            lid["frame_ms"],
+            "ms",
+            lid["bare_multiray_ms"],
+            "bare mj_multiRay, same rays",
+            goal=f"ratio <= {g}",
+            met=lid["ratio"] <= g,
+        ),
+    ]
+    return {"figures": figures, "detail": {"camera": cam, "lidar": lid}}
+
+
+if __name__ == "__main__":  # quick manual run: python -m cosim.bench.sensors
     import json
 
     ap = argparse.ArgumentParser(description="sensor frame vs bare MuJoCo call (JSON)")

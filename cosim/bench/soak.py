@@ -37,6 +37,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cosim.bench.figures import figure
+
 log = logging.getLogger(__name__)
 
 RSS_GROWTH_GOAL = 0.05
@@ -258,6 +260,25 @@ def soak(
         "samples": [
             {"episodes": r["episodes"], **{n: asdict(s) for n, s in r["procs"].items()}} for r in sampler.rows
         ],
+        "figures": [
+            figure(
+                "soak_rss_growth_worst",
+                worst,
+                "fraction",
+                None,
+                f"none (each process against itself after {warmup} warm-up episodes)",
+                goal=f"< {RSS_GROWTH_GOAL}",
+                met=goals["rss_growth_under_5pct"],
+            ),
+            figure(
+                f"soak_rss_growth_projected_{PROJECT_TO_EPISODES}_worst",
+                worst_projected,
+                "fraction",
+                None,
+                "none (a projection from the slope after the warm-up)",
+            ),
+            figure("soak_wall_per_episode", wall / episodes, "s", None, "none"),
+        ],
         "goals": goals,
         "passed": all(goals.values()),
     }
@@ -298,6 +319,18 @@ def chaos(
         "missing_files": missing_files,
         "node_failures": report.get("node_failures", []),
         "orphans": orphans,
+        "figures": [
+            figure(
+                "chaos_typed_episodes",
+                len(eps) - len(untyped),
+                "episodes",
+                episodes,
+                "episodes run",
+                goal="all typed",
+                met=goals["every_episode_typed"],
+            ),
+            figure("chaos_kills", len(kills), "kills", len(drawn), "kills drawn (reached or not)"),
+        ],
         "goals": goals,
         "passed": all(goals.values()),
     }
@@ -338,7 +371,7 @@ def run(what: str, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m cosim.bench_soak", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m cosim.bench.soak", description=__doc__.split("\n\n")[0])
     parser.add_argument("what", choices=["soak", "chaos"], help="which benchmark")
     add_arguments(parser)
     parser.add_argument("--json", action="store_true", help="one line of JSON")

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import mujoco
 
+from cosim.bench.figures import figure
 from cosim.scenes import build_scene
 from cosim.world import World
 
@@ -59,6 +61,25 @@ def bench_world(scenes: list[str], seconds: float) -> dict:
         raise ValueError(f"bench_world: seconds must be > 0, got {seconds}")
     results = {s: _bench_scene(s, seconds) for s in scenes}
     return {"what": "world", "timestep_s": 0.002, "control_period_s": CONTROL_PERIOD, "scenes": results}
+
+
+def section(quick: bool = False) -> dict[str, Any]:
+    from cosim.scenes import SCENES
+
+    scenes = ["living_room"] if quick else list(SCENES)
+    res = bench_world(scenes, 2.0 if quick else 5.0)
+    figures = [
+        figure(
+            f"world_step_{s}",
+            r["world_steps_per_s"],
+            "steps/s",
+            r["bare_mj_step_per_s"],
+            "bare mj_step",
+            ratio=r["overhead_ratio"],
+        )
+        for s, r in res["scenes"].items()
+    ]
+    return {"figures": figures, "detail": res}
 
 
 if __name__ == "__main__":  # pragma: no cover

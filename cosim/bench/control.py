@@ -13,7 +13,8 @@ With ``--reference PATH`` (a ``dwa.py`` of an earlier version, e.g. from ``git s
 reference controller runs interleaved with the current one on the same inputs, so both see the
 same machine load, and the speed-up is reported as a ratio of medians.
 
-Run: ``python -m policies.bench_control [--reference /tmp/dwa_ref.py]`` (prints JSON).
+``cosim bench controller`` reports it (:func:`section`); on its own:
+``python -m cosim.bench.control [--reference /tmp/dwa_ref.py]`` (prints JSON).
 """
 
 from __future__ import annotations
@@ -27,9 +28,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 
+from cosim.bench.figures import figure
 from policies.control.dwa import DwaController, DwaParams
 from policies.control.ekf import PlanarEkf
 
@@ -170,6 +173,29 @@ def bench_controller(
         "ekf_gyro_vs_bare_ratio": t_gyro / t_cov,
         "ekf_gyro_rate_capacity_hz": 1.0 / t_gyro,
     }
+
+
+def section(quick: bool = False) -> dict[str, Any]:
+    res = bench_controller(repeats=5 if quick else 30)
+    figures = [
+        figure(
+            "dwa_cycle",
+            res["controller_cycle_s"] * 1e3,
+            "ms",
+            res["bare_numpy_pass_s"] * 1e3,
+            "bare numpy crop of the same cloud",
+            goal=f"<= {res['control_period_s'] * 1e3:.0f} ms (period)",
+            met=res["controller_cycle_s"] <= res["control_period_s"],
+        ),
+        figure(
+            "ekf_gyro_step",
+            res["ekf_predict_gyro_s"] * 1e6,
+            "us",
+            res["bare_cov_propagation_s"] * 1e6,
+            "bare F P F^T + Q",
+        ),
+    ]
+    return {"figures": figures, "detail": res}
 
 
 if __name__ == "__main__":

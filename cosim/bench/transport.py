@@ -1,33 +1,20 @@
-"""``cosim bench``: performance figures, each beside a baseline measured in the same run.
+"""``cosim bench transport``: the message layer against raw Zenoh, in the same run.
 
-Absolute numbers depend on the machine and on what else runs on it (the development box has
-2 shared cores), so every figure comes with a baseline measured in the same call and the
-ratio between them; where the project sets a goal (:data:`GOALS`), the goal and whether it was
-met are given.
-Each section returns ``{"figures": [...], "detail": {...}}``; a figure is::
+(a) a 640x480 rgb8 + aligned 16UC1 depth pair and (b) a Twist, sent through the node runtime
+(``NodeRuntime.publish`` -> Zenoh -> decode + validate in a receiving ``NodeRuntime`` in another
+process) vs raw zenoh-python ``put``/subscriber of the same CDR bytes between the same two
+processes, with the same congestion settings (BLOCK, express: what lockstep runs use). Latency is
+one way, stop-and-wait, measured on the system-wide ``CLOCK_MONOTONIC`` (both processes read the
+same clock); throughput is back-to-back sending until the last pair is decoded. Layer and raw are
+interleaved in blocks so load from other processes hits both alike. (c) the lockstep tick rate
+with 5 no-op participant processes (launched by :class:`~cosim.launcher.Launcher`) and a no-op
+master process, vs a raw zenoh ping-pong: one master process publishes 8 bytes, 5 responder
+processes answer from their callbacks, the master waits for all 5. Beside the rates, the CPU a
+tick costs all processes together (``/proc`` on Linux) vs a raw round, and that CPU over the
+cores: with more busy processes than cores, the least a tick can take.
 
-    {"name", "value", "unit", "baseline", "baseline_name", "ratio", "goal", "met"}
-
-New benchmarks here (the others call the modules that own them):
-
-* ``transport``: (a) a 640x480 rgb8 + aligned 16UC1 depth pair and (b) a Twist, sent
-  through the node runtime (``NodeRuntime.publish`` -> Zenoh -> decode + validate in a
-  receiving ``NodeRuntime`` in another process) vs raw zenoh-python ``put``/subscriber of
-  the same CDR bytes between the same two processes, with the same congestion settings
-  (BLOCK, express: what lockstep runs use). Latency is one way, stop-and-wait, measured
-  on the system-wide ``CLOCK_MONOTONIC`` (both processes read the same clock); throughput
-  is back-to-back sending until the last pair is decoded. Layer and raw are interleaved in
-  blocks so load from other processes hits both alike. (c) the lockstep tick rate with 5
-  no-op participant processes (launched by :class:`~cosim.launcher.Launcher`) and a no-op
-  master process, vs a raw zenoh ping-pong: one master process publishes 8 bytes, 5
-  responder processes answer from their callbacks, the master waits for all 5. Beside the
-  rates, the CPU a tick costs all processes together (``/proc`` on Linux) vs a raw round, and
-  that CPU over the cores: with more busy processes than cores, the least a tick can take.
-* ``run``: one nominal episode with every process (``cosim.run_cmd.run_scenario``), with
-  and without the recorder, same call: wall time, realtime factor, recorder overhead.
-
-Worker processes are this module: ``python -m cosim.bench _worker ROLE ...`` (internal).
-All traffic is on a loopback router on a free port, multicast scouting off.
+Worker processes are this module: ``python -m cosim.bench.transport _worker ROLE ...``
+(internal). All traffic is on a loopback router on a free port, multicast scouting off.
 """
 
 from __future__ import annotations
@@ -53,10 +40,9 @@ import numpy as np
 from bridge import messages as msgs
 from bridge.node import Input, Node, NodeIO, NodeRuntime, Output
 from bridge.transport import ZenohTransport, resolve_key, zenoh_config
+from cosim.bench.figures import figure
 
 log = logging.getLogger(__name__)
-
-WHATS = ("transport", "world", "sensors", "policy", "controller", "dataset", "run")
 
 RGB = "camera/color/image_raw"
 DEPTH = "camera/aligned_depth_to_color/image_raw"
@@ -75,35 +61,7 @@ GOALS = {
     "pair_latency_ratio": 1.3,
     "twist_latency_ratio": 1.5,
     "lockstep_ticks_per_s": 1000.0,
-    "run_rtf": 0.5,
-    "sensor_ratio": 1.5,
 }
-
-
-def figure(
-    name: str,
-    value: float,
-    unit: str,
-    baseline: float | None,
-    baseline_name: str,
-    *,
-    goal: str | None = None,
-    met: bool | None = None,
-    ratio: float | None = None,
-) -> dict[str, Any]:
-    """One reported figure: value beside its same-run baseline, the ratio, the goal and verdict."""
-    if ratio is None and baseline:
-        ratio = value / baseline
-    return {
-        "name": name,
-        "value": value,
-        "unit": unit,
-        "baseline": baseline,
-        "baseline_name": baseline_name,
-        "ratio": ratio,
-        "goal": goal,
-        "met": met,
-    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -217,7 +175,7 @@ def _worker_receiver(connect: str) -> int:
 
 
 def _spawn_worker(role: str, *args: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "cosim.bench", "_worker", role, *args]
+    cmd = [sys.executable, "-m", "cosim.bench.transport", "_worker", role, *args]
     return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, start_new_session=True)
 
 
@@ -736,7 +694,8 @@ def _cpu_figures(ours: dict[str, Any], raw: dict[str, Any], participants: int) -
     ]
 
 
-def bench_transport(quick: bool = False) -> dict[str, Any]:
+def section(quick: bool = False) -> dict[str, Any]:
+    """The transport section: message pairs and twists, then the lockstep tick rate."""
     a = bench_transport_messages(quick)
     c = bench_lockstep(quick)
     return {
@@ -745,268 +704,8 @@ def bench_transport(quick: bool = False) -> dict[str, Any]:
     }
 
 
-# ---------------------------------------------------------------------------------------------
-# run: one nominal episode with every process
-# ---------------------------------------------------------------------------------------------
-
-
-def bench_run(quick: bool = False, scenario_path: str | Path = "scenarios/nominal.yaml") -> dict[str, Any]:
-    """Wall time and RTF of one nominal episode as processes; recorder on vs off, same call.
-
-    With ``quick`` the episode timeout is cut to 15 s of sim time (RTF is a rate, so it is
-    still comparable; the docking may not finish).
-    """
-    import yaml
-
-    from cosim.run_cmd import run_scenario
-    from cosim.scenario import load_scenario
-
-    src = Path(scenario_path)
-    data = yaml.safe_load(src.read_text())
-    data["episodes"] = 1
-    if quick:
-        data.setdefault("pass", {})["timeout_s"] = 15
-    tmp = Path(tempfile.mkdtemp(prefix="cosim_bench_run_"))
-    path = tmp / "nominal_bench.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    sc = load_scenario(path)
-    out: dict[str, dict[str, Any]] = {}
-    for record in (True, False):
-        rep = run_scenario(
-            sc, policy=None, out_dir=tmp / ("rec" if record else "norec"), record=record
-        ).to_dict()
-        ep = rep["episodes"][0] if rep["episodes"] else {}
-        sim_s = float(ep.get("sim_time_s", 0.0))
-        ep_wall = float((ep.get("extra") or {}).get("wall_time_s") or ep.get("wall_time_s") or 0.0)
-        out["recorder" if record else "no_recorder"] = {
-            "wall_time_s": rep["wall_time_s"],
-            "realtime_factor": rep["realtime_factor"],
-            "sim_time_s": sim_s,
-            "episode_wall_s": ep_wall,
-            "episode_rtf": sim_s / ep_wall if ep_wall else None,
-            "success": ep.get("success"),
-            "failure": ep.get("failure"),
-        }
-    r, n = out["recorder"], out["no_recorder"]
-    goal = GOALS["run_rtf"]
-    rtf = r["realtime_factor"] or 0.0
-    # Wall per simulated second, so a run that ended at another tick is still comparable.
-    rec_cost = (r["wall_time_s"] / max(r["sim_time_s"], 1e-9)) / (
-        n["wall_time_s"] / max(n["sim_time_s"], 1e-9)
-    )
-    figures = [
-        figure(
-            "run_realtime_factor", rtf, "sim s / wall s", 1.0, "realtime", goal=f">= {goal}", met=rtf >= goal
-        ),
-        figure("run_wall_time", r["wall_time_s"], "s", r["sim_time_s"], "simulated time of the episode"),
-        figure(
-            "recorder_overhead",
-            r["wall_time_s"] / max(r["sim_time_s"], 1e-9),
-            "wall s per sim s",
-            n["wall_time_s"] / max(n["sim_time_s"], 1e-9),
-            "same episode without the recorder",
-            ratio=rec_cost,
-        ),
-    ]
-    if r["episode_rtf"]:
-        figures.insert(
-            1,
-            figure(
-                "episode_realtime_factor",
-                r["episode_rtf"],
-                "sim s / wall s",
-                1.0,
-                "realtime (episode only, without process start-up)",
-                goal=f">= {goal}",
-                met=r["episode_rtf"] >= goal,
-            ),
-        )
-    return {
-        "figures": figures,
-        "detail": {
-            **out,
-            "cpu_count": os.cpu_count(),
-            "scenario": str(src),
-            "quick_timeout_s": 15 if quick else None,
-        },
-    }
-
-
-# ---------------------------------------------------------------------------------------------
-# the benchmarks owned by other modules
-# ---------------------------------------------------------------------------------------------
-
-
-def bench_world_section(quick: bool = False) -> dict[str, Any]:
-    from cosim.bench_world import bench_world
-    from cosim.scenes import SCENES
-
-    scenes = ["living_room"] if quick else list(SCENES)
-    res = bench_world(scenes, 2.0 if quick else 5.0)
-    figures = [
-        figure(
-            f"world_step_{s}",
-            r["world_steps_per_s"],
-            "steps/s",
-            r["bare_mj_step_per_s"],
-            "bare mj_step",
-            ratio=r["overhead_ratio"],
-        )
-        for s, r in res["scenes"].items()
-    ]
-    return {"figures": figures, "detail": res}
-
-
-def bench_sensors_section(quick: bool = False) -> dict[str, Any]:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from cosim.bench_sensors import bench_camera, bench_lidar
-
-    # 40 interleaved frames: with 10 the medians of two ~30 ms llvmpipe renders swing by 10 %
-    cam = bench_camera(frames=3 if quick else 40, warmup=1 if quick else 2)
-    lid = bench_lidar(frames=3 if quick else 80)
-    g = GOALS["sensor_ratio"]
-    figures = [
-        figure(
-            "d455_rgbd_frame",
-            cam["frame_ms"],
-            "ms",
-            cam["bare_render_ms"],
-            "bare Renderer.render colour+depth",
-            goal=f"ratio <= {g}",
-            met=cam["ratio"] <= g,
-        ),
-        figure(
-            "mid360_frame",
-            lid["frame_ms"],
-            "ms",
-            lid["bare_multiray_ms"],
-            "bare mj_multiRay, same rays",
-            goal=f"ratio <= {g}",
-            met=lid["ratio"] <= g,
-        ),
-    ]
-    return {"figures": figures, "detail": {"camera": cam, "lidar": lid}}
-
-
-def bench_policy_section(quick: bool = False) -> dict[str, Any]:
-    from policies.dvdp.bench import GOALS_S, bench_policy
-
-    res = bench_policy(repeats=2 if quick else 5, warmup=1, onnx=not quick)
-    figures = []
-    for name, r in res["variants"].items():
-        trunk_ms = res["trunks"][r["trunk"]]["eager_fp32"]["median_ms"]
-        goal = GOALS_S.get(name)
-        figures.append(
-            figure(
-                f"policy_{name}_latency",
-                r["best_ms"],
-                "ms",
-                trunk_ms,
-                f"bare DLA-34 trunk {r['trunk']}",
-                goal=None if goal is None else f"<= {1e3 * goal:.0f} ms",
-                met=r.get("meets_goal"),
-            )
-        )
-    return {"figures": figures, "detail": res}
-
-
-def bench_controller_section(quick: bool = False) -> dict[str, Any]:
-    from policies.bench_control import bench_controller
-
-    res = bench_controller(repeats=5 if quick else 30)
-    figures = [
-        figure(
-            "dwa_cycle",
-            res["controller_cycle_s"] * 1e3,
-            "ms",
-            res["bare_numpy_pass_s"] * 1e3,
-            "bare numpy crop of the same cloud",
-            goal=f"<= {res['control_period_s'] * 1e3:.0f} ms (period)",
-            met=res["controller_cycle_s"] <= res["control_period_s"],
-        ),
-        figure(
-            "ekf_gyro_step",
-            res["ekf_predict_gyro_s"] * 1e6,
-            "us",
-            res["bare_cov_propagation_s"] * 1e6,
-            "bare F P F^T + Q",
-        ),
-    ]
-    return {"figures": figures, "detail": res}
-
-
-def bench_dataset_section(quick: bool = False) -> dict[str, Any]:
-    try:
-        from cosim.bench_dataset import bench_dataset
-    except ImportError as err:
-        return {"figures": [], "skipped": f"cosim.bench_dataset is not available ({err})"}
-    workers = min(2, os.cpu_count() or 1)
-    res = bench_dataset(2 if quick else 8, 8 if quick else 200, workers=workers)
-    figures = [
-        figure(
-            "dataset_samples_per_min_1_worker",
-            res["samples_per_min_1_worker"],
-            "samples/min",
-            res["baseline_sensors_samples_per_min_1_worker"],
-            "the same samples with the full-sensor expert (EKF + MID-360), one worker, same run",
-            ratio=res["ratio_privileged_over_sensors"],
-        ),
-        figure(
-            f"dataset_samples_per_min_{workers}_workers",
-            res["samples_per_min_workers"],
-            "samples/min",
-            res["samples_per_min_1_worker"],
-            f"one worker in this process (timing wrappers on), same run; {res['samples_workers']} "
-            "samples on the workers, start-up and tail included",
-        ),
-        figure(
-            "dataset_projection_10k_on_2_cores",
-            res["projection_10k_on_2_cores_h"],
-            "h",
-            None,
-            f"none (projection from the {workers} workers' measured wall time)",
-            goal=f"<= {res['goal_h']} h",
-            met=res["meets_goal"],
-        ),
-    ]
-    return {"figures": figures, "detail": res}
-
-
-SECTIONS = {
-    "transport": bench_transport,
-    "world": bench_world_section,
-    "sensors": bench_sensors_section,
-    "policy": bench_policy_section,
-    "controller": bench_controller_section,
-    "dataset": bench_dataset_section,
-    "run": bench_run,
-}
-
-
-def run_bench(what: str, quick: bool = False) -> dict[str, Any]:
-    """Runs one section (or ``all``); a failing section is reported with its error, not raised,
-    so ``all`` still gives every other figure."""
-    if what != "all" and what not in SECTIONS:
-        raise ValueError(f"cosim bench: WHAT must be all or one of {', '.join(SECTIONS)}, got {what!r}")
-    names = list(SECTIONS) if what == "all" else [what]
-    out: dict[str, Any] = {"quick": quick, "cpu_count": os.cpu_count(), "sections": {}}
-    for name in names:
-        t0 = time.perf_counter()
-        log.info("bench %s ...", name)
-        try:
-            res = SECTIONS[name](quick)
-        except Exception as err:  # one broken section must not hide the others
-            if what != "all":
-                raise
-            log.exception("bench %s failed", name)
-            res = {"figures": [], "error": f"{type(err).__name__}: {err}"}
-        res["bench_wall_s"] = time.perf_counter() - t0
-        out["sections"][name] = res
-    return out
-
-
 def _worker_main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="python -m cosim.bench _worker")
+    p = argparse.ArgumentParser(prog="python -m cosim.bench.transport _worker")
     p.add_argument("role", choices=["receiver", "pong", "ping"])
     p.add_argument("--connect", required=True)
     p.add_argument("--id", default="p0")
@@ -1027,7 +726,4 @@ def _worker_main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "_worker":
-        sys.exit(_worker_main(sys.argv[2:]))
-    logging.basicConfig(level="INFO", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    print(json.dumps(run_bench(sys.argv[1] if len(sys.argv) > 1 else "all", "--quick" in sys.argv), indent=2))
+    sys.exit(_worker_main(sys.argv[2:] if sys.argv[1:2] == ["_worker"] else sys.argv[1:]))

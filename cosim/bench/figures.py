@@ -1,0 +1,55 @@
+"""The one figure type every benchmark reports through.
+
+A figure is a measured value beside a baseline measured in the same run, their ratio, and where
+the project sets a goal, the goal and whether it was met. In ``cosim bench --json`` output (and
+the files under ``docs/results/`` that :mod:`cosim.bench.results` renders) it is the mapping
+:meth:`Figure.to_dict` gives, with the keys :data:`FIGURE_KEYS`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One reported figure. ``ratio`` defaults to ``value / baseline`` when there is a baseline."""
+
+    name: str
+    value: float
+    unit: str
+    baseline: float | None
+    baseline_name: str
+    ratio: float | None = None
+    goal: str | None = None
+    met: bool | None = None
+
+    def __post_init__(self) -> None:
+        if self.ratio is None and self.baseline:
+            object.__setattr__(self, "ratio", self.value / self.baseline)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The figure as the JSON output holds it."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+FIGURE_KEYS = tuple(f.name for f in dataclasses.fields(Figure))
+"""The keys of a figure in the JSON output, in order."""
+
+
+def figure(
+    name: str,
+    value: float,
+    unit: str,
+    baseline: float | None,
+    baseline_name: str,
+    *,
+    goal: str | None = None,
+    met: bool | None = None,
+    ratio: float | None = None,
+) -> dict[str, Any]:
+    """One reported figure as JSON: value beside its same-run baseline, the ratio, the goal and
+    verdict (:class:`Figure`)."""
+    return Figure(name, value, unit, baseline, baseline_name, ratio=ratio, goal=goal, met=met).to_dict()
