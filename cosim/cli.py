@@ -15,7 +15,8 @@ import time
 from pathlib import Path
 
 from bridge.malloc import tune_malloc
-from cosim.bench_soak import add_arguments as add_soak_arguments
+from cosim.bench import WHATS as BENCH_WHATS
+from cosim.bench.soak import add_arguments as add_soak_arguments
 
 log = logging.getLogger("cosim")
 
@@ -215,12 +216,13 @@ def _zenoh_files_preflight(args: argparse.Namespace) -> str | None:
 def _policy_preflight(sc) -> str | None:
     """What would stop the scenario's policy from starting (its arguments, a learned policy's
     checkpoint), found before any process is spawned; None when it can start."""
-    if sc.policy != "dvdp":
-        return None
-    from policies.learned import check_learned_policy
+    from cosim.scenario import KNOWN_POLICIES
+    from policies.registry import get_policy_spec
 
+    if sc.policy not in KNOWN_POLICIES:
+        return None
     try:
-        check_learned_policy(sc.policy_args)
+        get_policy_spec(sc.policy).check(sc.policy_args)
     except ValueError as err:  # CheckpointError is one
         where = f"{sc.source}: " if sc.source else ""
         return f"{where}policy_args: {err}"
@@ -258,7 +260,7 @@ def cmd_scenario_reference(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     if args.what in ("soak", "chaos"):
-        from cosim import bench_soak
+        from cosim.bench import soak as bench_soak
 
         try:
             result = bench_soak.run(args.what, args)
@@ -644,20 +646,9 @@ def build_parser() -> argparse.ArgumentParser:
         "what",
         nargs="?",
         default="all",
-        choices=[
-            "all",
-            "transport",
-            "world",
-            "sensors",
-            "policy",
-            "controller",
-            "dataset",
-            "run",
-            "soak",
-            "chaos",
-        ],
+        choices=["all", *BENCH_WHATS, "soak", "chaos"],
         help="section (all: every one but soak and chaos); soak: memory, descriptors and orphans over "
-        "many episodes; chaos: a random node killed in every episode (cosim/bench_soak.py)",
+        "many episodes; chaos: a random node killed in every episode (cosim/bench/soak.py)",
     )
     b.add_argument("--json", action="store_true", help="one line of JSON")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
