@@ -19,6 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from bridge import messages as msgs
+from bridge.geometry import se2_relative
 from bridge.node import Input, Node, NodeIO, Output
 
 log = logging.getLogger(__name__)
@@ -171,7 +172,7 @@ def replan_from(
     """
     from policies.expert.vpg import plan_vpg
 
-    robot_in_dock = _relative(dock_rel, (0.0, 0.0, 0.0))  # robot pose in the dock frame
+    robot_in_dock = se2_relative(dock_rel, (0.0, 0.0, 0.0))  # robot pose in the dock frame
     xd, yd, yawd = robot_in_dock
     vdp_x = contact_offset_m + params.standoff_m
     facing = abs(math.remainder(yawd - math.pi, 2 * math.pi)) < corridor_yaw
@@ -193,14 +194,6 @@ def replan_from(
         yaw = np.concatenate([[0.0], np.full(n, docked_yaw)])
         return xy, yaw
     return None
-
-
-def _relative(
-    ref: tuple[float, float, float], pose: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    dx, dy = pose[0] - ref[0], pose[1] - ref[1]
-    c, s = math.cos(ref[2]), math.sin(ref[2])
-    return (c * dx + s * dy, -s * dx + c * dy, math.remainder(pose[2] - ref[2], 2 * math.pi))
 
 
 class ControllerNode(Node):

@@ -96,7 +96,8 @@ class MarkerPlanner(Planner):
         self._stamp = self._event = None
 
     def step(self, io: NodeIO, status: Any, wanted: tuple[int, int]) -> None:
-        from policies.nodes import _pose_at, _relative
+        from bridge.geometry import se2_relative
+        from policies.nodes import _pose_at
 
         node = self.node
         frames = node.camera_frames(io)
@@ -128,7 +129,7 @@ class MarkerPlanner(Planner):
             from policies.expert.vpg import VpgParams, plan_vpg
 
             cfg = self.marker.config
-            dock_base = _relative(odom, result.dock_pose_odom)
+            dock_base = se2_relative(odom, result.dock_pose_odom)
             xy, yaw = plan_vpg(
                 (0.0, 0.0, 0.0),
                 dock_base,
