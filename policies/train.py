@@ -29,12 +29,14 @@ resumed run follows the same schedule.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -253,221 +255,278 @@ def selection_key(row: dict, select_by: str = "sr") -> tuple[float, float]:
     return (-row["val_sr_pct"], final)
 
 
-def train(
-    data_dir: str | Path,
-    policy: str,
-    out_dir: str | Path,
-    config_file: str | Path | None = None,
-    init: str | Path | None = None,
-    epochs: int = 30,
-    batch_size: int = 16,
-    lr: float = 1e-4,
-    seed: int = 0,
-    device: str = "auto",
-    resume: bool = True,
-    num_workers: int = 0,
-    val_fraction: float = 0.1,
-    max_steps: int | None = None,
-    checkpoint_every: int = 200,
-    overrides: dict | None = None,
-    progress: bool = True,
-    grad_clip: float | None = 1.0,
-    lr_schedule: str = "cosine",
-    warmup_fraction: float = 0.03,
-    min_lr_ratio: float = 0.05,
-    select_by: str = "sr",
-    rollout_mix: float = 0.0,
-    rollout_ramp_fraction: float = 0.5,
-) -> dict:
-    """Train ``policy`` on ``data_dir`` into ``out_dir``; returns a summary dict.
+@dataclass(frozen=True)
+class TrainSettings:
+    """Every knob of a training run besides data, model name and output folder.
 
     ``resume``: continue from ``out_dir/resume.safetensors`` if present (its config must match).
-    ``init``: start from another checkpoint's weights (sim-then-real fine-tuning: train on
-    the virtual set, then ``--init`` that run on the real set); ignored when resuming, since
-    the resumed state already contains it. ``max_steps`` stops after that many optimiser
-    steps in total (a resumable stop, used for budgets and tests). The paper specifies Adam
-    and batch 16 only; ``lr`` 1e-4 and gradient clipping at norm 1 are this project's choices.
+    ``init``: start from another checkpoint's weights (sim-then-real fine-tuning: train on the
+    virtual set, then ``--init`` that run on the real set); ignored when resuming, since the
+    resumed state already contains it. ``max_steps`` stops after that many optimiser steps in
+    total (a resumable stop, used for budgets and tests). The paper specifies Adam and batch 16
+    only; ``lr`` 1e-4 and gradient clipping at norm 1 are this project's choices.
     ``rollout_mix``: the share of decoder inputs taken from the model's own greedy rollout
     (:func:`rollout_mix_at`, ``DockingPathModel.loss``), reached linearly over the first
     ``rollout_ramp_fraction`` of the steps; 0 is pure teacher forcing.
     """
-    data_dir, out = Path(data_dir), Path(out_dir)
-    dev = resolve_device(device)
-    if batch_size < 1 or epochs < 0:
-        raise TrainError(f"batch_size must be >= 1 and epochs >= 0, got {batch_size}, {epochs}")
-    if lr_schedule not in LR_SCHEDULES:
-        raise TrainError(f"lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
-    if select_by not in SELECT_BY:
-        raise TrainError(f"select_by must be one of {SELECT_BY}, got {select_by!r}")
-    if not (0.0 <= rollout_mix <= 1.0 and 0.0 <= rollout_ramp_fraction <= 1.0):
-        raise TrainError(
-            f"need 0 <= rollout_mix <= 1 and 0 <= rollout_ramp_fraction <= 1; "
-            f"got {rollout_mix}, {rollout_ramp_fraction}"
-        )
-    if not (0.0 <= warmup_fraction < 1.0 and 0.0 <= min_lr_ratio <= 1.0 and lr > 0):
-        raise TrainError(
-            f"need lr > 0, 0 <= warmup_fraction < 1, 0 <= min_lr_ratio <= 1; "
-            f"got {lr}, {warmup_fraction}, {min_lr_ratio}"
-        )
-    api = dvdp_api()
-    cfg = resolve_config(policy, config_file, overrides)
-    cfg_dict = api.config_to_dict(cfg)
-    train_ids, val_ids = _split_ids(data_dir, val_fraction)
-    q = getattr(cfg, "num_points", None)
-    train_ds = DockingDataset(data_dir, None, ids=train_ids, num_points=q)
-    val_ds = DockingDataset(data_dir, None, ids=val_ids, num_points=q) if val_ids else None
-    out.mkdir(parents=True, exist_ok=True)
-    steps_per_epoch = math.ceil(len(train_ds) / batch_size)
-    total_steps = steps_per_epoch * epochs
 
-    def rate(step: int) -> float:
-        return learning_rate(step, total_steps, lr, lr_schedule, warmup_fraction, min_lr_ratio)
+    config_file: str | Path | None = None
+    init: str | Path | None = None
+    overrides: dict | None = None
+    epochs: int = 30
+    batch_size: int = 16
+    lr: float = 1e-4
+    seed: int = 0
+    device: str = "auto"
+    resume: bool = True
+    num_workers: int = 0
+    val_fraction: float = 0.1
+    max_steps: int | None = None
+    checkpoint_every: int = 200
+    progress: bool = True
+    grad_clip: float | None = 1.0
+    lr_schedule: str = "cosine"
+    warmup_fraction: float = 0.03
+    min_lr_ratio: float = 0.05
+    select_by: str = "sr"
+    rollout_mix: float = 0.0
+    rollout_ramp_fraction: float = 0.5
 
-    fork_devices = [dev.index or 0] if dev.type == "cuda" else []
-    with torch.random.fork_rng(devices=fork_devices):
-        torch.manual_seed(seed)
-        model = api.build_model(cfg).to(dev)
-        opt = torch.optim.Adam(model.parameters(), lr=lr)
-        state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "best_val_loss": None, "history": []}
-        resume_path = out / RESUME_FILE
-        if resume and resume_path.exists():
-            state = _load_resume(resume_path, model, opt, cfg_dict, dev)
-            log.info("resuming %s at epoch %d, batch %d", out, state["epoch"], state["step_in_epoch"])
-        elif init is not None:
-            _init_from(init, model, cfg_dict)
-        meta = {
-            "config": cfg_dict,
-            "train": {
-                "data": str(data_dir),
-                "policy": policy,
-                "init": str(init) if init else None,
-                "epochs": epochs,
-                "batch_size": batch_size,
-                "lr": lr,
-                "seed": seed,
-                "optimizer": "Adam",
-                "grad_clip": grad_clip,
-                "lr_schedule": lr_schedule,
-                "warmup_fraction": warmup_fraction,
-                "min_lr_ratio": min_lr_ratio,
-                "select_by": select_by,
-                "rollout_mix": rollout_mix,
-                "rollout_ramp_fraction": rollout_ramp_fraction,
-                "n_train": len(train_ds),
-                "n_val": len(val_ds) if val_ds else 0,
-            },
+    def validate(self) -> TrainSettings:
+        if self.batch_size < 1 or self.epochs < 0:
+            raise TrainError(f"batch_size must be >= 1 and epochs >= 0, got {self.batch_size}, {self.epochs}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise TrainError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if self.select_by not in SELECT_BY:
+            raise TrainError(f"select_by must be one of {SELECT_BY}, got {self.select_by!r}")
+        if not (0.0 <= self.rollout_mix <= 1.0 and 0.0 <= self.rollout_ramp_fraction <= 1.0):
+            raise TrainError(
+                f"need 0 <= rollout_mix <= 1 and 0 <= rollout_ramp_fraction <= 1; "
+                f"got {self.rollout_mix}, {self.rollout_ramp_fraction}"
+            )
+        if not (0.0 <= self.warmup_fraction < 1.0 and 0.0 <= self.min_lr_ratio <= 1.0 and self.lr > 0):
+            raise TrainError(
+                f"need lr > 0, 0 <= warmup_fraction < 1, 0 <= min_lr_ratio <= 1; "
+                f"got {self.lr}, {self.warmup_fraction}, {self.min_lr_ratio}"
+            )
+        return self
+
+    def recorded(self) -> dict[str, Any]:
+        """The settings as written into ``config.json`` (``train`` section)."""
+        return {
+            "init": str(self.init) if self.init else None,
+            "epochs": self.epochs,
+            "batch_size": self.batch_size,
+            "lr": self.lr,
+            "seed": self.seed,
+            "optimizer": "Adam",
+            "grad_clip": self.grad_clip,
+            "lr_schedule": self.lr_schedule,
+            "warmup_fraction": self.warmup_fraction,
+            "min_lr_ratio": self.min_lr_ratio,
+            "select_by": self.select_by,
+            "rollout_mix": self.rollout_mix,
+            "rollout_ramp_fraction": self.rollout_ramp_fraction,
         }
-        atomic_write_bytes(out / "config.json", json.dumps(meta, indent=2, sort_keys=True).encode())
-        stopped = False
-        t0 = time.monotonic()
+
+
+def train(
+    data_dir: str | Path,
+    policy: str,
+    out_dir: str | Path,
+    settings: TrainSettings | None = None,
+    **fields: Any,
+) -> dict:
+    """Train ``policy`` on ``data_dir`` into ``out_dir``; returns a summary dict.
+
+    ``settings`` (:class:`TrainSettings`), or its fields as keyword arguments.
+    """
+    s = (settings or TrainSettings(**fields)).validate()
+    if settings is not None and fields:
+        s = dataclasses.replace(s, **fields).validate()
+    run = _Run(Path(data_dir), policy, Path(out_dir), s)
+    with torch.random.fork_rng(devices=run.fork_devices):
+        run.start()
         # One bar for the whole run, so its ETA is the run's; samples/s over this process's steps.
         bar = tqdm(
-            total=total_steps,
-            initial=state["global_step"],
+            total=run.total_steps,
+            initial=run.state["global_step"],
             unit="step",
-            disable=not progress,
+            disable=not s.progress,
             dynamic_ncols=True,
             file=sys.stderr,
         )
-        seen, t_seen = 0, time.monotonic()
-        while state["epoch"] < epochs and not stopped:
-            ep = state["epoch"]
-            bar.set_description(f"epoch {ep + 1}/{epochs}")
-            loader = make_loader(
-                train_ds,
-                batch_size,
-                shuffle=True,
-                seed=seed,
-                epoch=ep,
-                start_sample=state["step_in_epoch"] * batch_size,
-                num_workers=num_workers,
-            )
-            ep_loss = state.setdefault("epoch_loss_sum", 0.0)
-            ep_n = state.setdefault("epoch_loss_n", 0)
-            model.train()
-            for batch in loader:
-                step_lr = rate(state["global_step"])
-                for group in opt.param_groups:
-                    group["lr"] = step_lr
-                mix = rollout_mix_at(state["global_step"], total_steps, rollout_mix, rollout_ramp_fraction)
-                on_device = _to(batch, dev)
-                loss, parts = model.loss(on_device, rollout_mix=mix) if mix else model.loss(on_device)
-                lv = float(loss.detach())
-                if not math.isfinite(lv):
-                    raise FloatingPointError(
-                        f"non-finite loss {lv} at epoch {ep}, batch {state['step_in_epoch']} "
-                        f"(samples {batch['sample_id'].tolist()}); lower --lr"
-                    )
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                if grad_clip:
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
-                opt.step()
-                state["step_in_epoch"] += 1
-                state["global_step"] += 1
-                ep_loss += lv * len(batch["sample_id"])
-                ep_n += len(batch["sample_id"])
-                state["epoch_loss_sum"], state["epoch_loss_n"] = ep_loss, ep_n
-                seen += len(batch["sample_id"])
-                bar.update(1)
-                bar.set_postfix(
-                    loss=f"{lv:.4f}",
-                    avg=f"{ep_loss / ep_n:.4f}",
-                    lr=f"{step_lr:.2e}",
-                    samples_s=f"{seen / max(time.monotonic() - t_seen, 1e-9):.1f}",
-                    refresh=False,
-                )
-                if max_steps is not None and state["global_step"] >= max_steps:
-                    stopped = True
-                if stopped or state["global_step"] % checkpoint_every == 0:
-                    save_resume(out, model, opt, cfg, _progress(state))
-                if stopped:
-                    break
-            if stopped and state["step_in_epoch"] < steps_per_epoch:
+        stopped = False
+        while run.state["epoch"] < s.epochs and not stopped:
+            stopped = run.train_epoch(bar)
+            if stopped and run.state["step_in_epoch"] < run.steps_per_epoch:
                 break
-            # epoch complete
-            row = {
-                "epoch": ep + 1,
-                "global_step": state["global_step"],
-                "train_loss": ep_loss / max(ep_n, 1),
-                "lr": rate(state["global_step"] - 1),
-            }
-            if val_ds is not None:
-                bar.set_description(f"epoch {ep + 1}/{epochs} validating")
-                row.update(_validate(model, val_ds, batch_size, dev))
-            row["wall_s"] = time.monotonic() - t0
-            state["history"].append(row)
-            with open(out / "history.jsonl", "a") as f:
-                f.write(json.dumps(row) + "\n")
-            log.info(
-                "epoch %d: %s",
-                ep + 1,
-                {k: round(v, 5) if isinstance(v, float) else v for k, v in row.items()},
-            )
-            info = {
-                "epoch": ep + 1,
-                "global_step": state["global_step"],
-                **{k: v for k, v in row.items() if k.startswith("val_")},
-            }
-            save_checkpoint(out / "last.safetensors", model, cfg, **info)
-            key = list(selection_key(row, select_by))
-            if state.get("best_key") is None or key < state["best_key"]:
-                state["best_key"], state["best_epoch"] = key, ep + 1
-                state["best_val_loss"] = row.get("val_loss", row["train_loss"])
-                save_checkpoint(out / "best.safetensors", model, cfg, **info, selected_by=select_by)
-            state.update(epoch=ep + 1, step_in_epoch=0, epoch_loss_sum=0.0, epoch_loss_n=0)
-            save_resume(out, model, opt, cfg, _progress(state))
+            run.end_epoch(bar)
         bar.close()
+    state = run.state
     return {
-        "out_dir": str(out),
+        "out_dir": str(run.out),
         "epochs_done": state["epoch"],
         "global_step": state["global_step"],
         "stopped_early": stopped,
         "best_val_loss": state["best_val_loss"],
         "best_epoch": state.get("best_epoch"),
         "history": state["history"],
-        "device": str(dev),
+        "device": str(run.dev),
     }
+
+
+class _Run:
+    """One training run's model, optimiser, data and progress ``state`` (what resume restores)."""
+
+    def __init__(self, data_dir: Path, policy: str, out: Path, s: TrainSettings) -> None:
+        self.data_dir, self.policy, self.out, self.s = data_dir, policy, out, s
+        self.dev = resolve_device(s.device)
+        self.api = dvdp_api()
+        self.cfg = resolve_config(policy, s.config_file, s.overrides)
+        self.cfg_dict = self.api.config_to_dict(self.cfg)
+        train_ids, val_ids = _split_ids(data_dir, s.val_fraction)
+        q = getattr(self.cfg, "num_points", None)
+        self.train_ds = DockingDataset(data_dir, None, ids=train_ids, num_points=q)
+        self.val_ds = DockingDataset(data_dir, None, ids=val_ids, num_points=q) if val_ids else None
+        out.mkdir(parents=True, exist_ok=True)
+        self.steps_per_epoch = math.ceil(len(self.train_ds) / s.batch_size)
+        self.total_steps = self.steps_per_epoch * s.epochs
+        self.fork_devices = [self.dev.index or 0] if self.dev.type == "cuda" else []
+        self.t0 = time.monotonic()
+        self.seen, self.t_seen = 0, time.monotonic()
+
+    def rate(self, step: int) -> float:
+        s = self.s
+        return learning_rate(step, self.total_steps, s.lr, s.lr_schedule, s.warmup_fraction, s.min_lr_ratio)
+
+    def start(self) -> None:
+        """Seed, build the model and optimiser, resume or initialise, write ``config.json``."""
+        s = self.s
+        torch.manual_seed(s.seed)
+        self.model = self.api.build_model(self.cfg).to(self.dev)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=s.lr)
+        self.state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "best_val_loss": None, "history": []}
+        resume_path = self.out / RESUME_FILE
+        if s.resume and resume_path.exists():
+            self.state = _load_resume(resume_path, self.model, self.opt, self.cfg_dict, self.dev)
+            log.info(
+                "resuming %s at epoch %d, batch %d",
+                self.out,
+                self.state["epoch"],
+                self.state["step_in_epoch"],
+            )
+        elif s.init is not None:
+            _init_from(s.init, self.model, self.cfg_dict)
+        meta = {
+            "config": self.cfg_dict,
+            "train": {
+                "data": str(self.data_dir),
+                "policy": self.policy,
+                **s.recorded(),
+                "n_train": len(self.train_ds),
+                "n_val": len(self.val_ds) if self.val_ds else 0,
+            },
+        }
+        atomic_write_bytes(self.out / "config.json", json.dumps(meta, indent=2, sort_keys=True).encode())
+
+    def train_epoch(self, bar: tqdm) -> bool:
+        """Optimiser steps over the rest of the current epoch; True when ``max_steps`` stopped it."""
+        s, state = self.s, self.state
+        ep = state["epoch"]
+        bar.set_description(f"epoch {ep + 1}/{s.epochs}")
+        loader = make_loader(
+            self.train_ds,
+            s.batch_size,
+            shuffle=True,
+            seed=s.seed,
+            epoch=ep,
+            start_sample=state["step_in_epoch"] * s.batch_size,
+            num_workers=s.num_workers,
+        )
+        state.setdefault("epoch_loss_sum", 0.0)
+        state.setdefault("epoch_loss_n", 0)
+        self.model.train()
+        for batch in loader:
+            lv, step_lr = self._step(batch, ep, state)
+            n = len(batch["sample_id"])
+            state["step_in_epoch"] += 1
+            state["global_step"] += 1
+            state["epoch_loss_sum"] += lv * n
+            state["epoch_loss_n"] += n
+            self.seen += n
+            bar.update(1)
+            bar.set_postfix(
+                loss=f"{lv:.4f}",
+                avg=f"{state['epoch_loss_sum'] / state['epoch_loss_n']:.4f}",
+                lr=f"{step_lr:.2e}",
+                samples_s=f"{self.seen / max(time.monotonic() - self.t_seen, 1e-9):.1f}",
+                refresh=False,
+            )
+            stopped = s.max_steps is not None and state["global_step"] >= s.max_steps
+            if stopped or state["global_step"] % s.checkpoint_every == 0:
+                save_resume(self.out, self.model, self.opt, self.cfg, _progress(state))
+            if stopped:
+                return True
+        return False
+
+    def _step(self, batch: dict[str, torch.Tensor], ep: int, state: dict) -> tuple[float, float]:
+        """One optimiser step; returns (loss, learning rate)."""
+        s = self.s
+        step_lr = self.rate(state["global_step"])
+        for group in self.opt.param_groups:
+            group["lr"] = step_lr
+        mix = rollout_mix_at(state["global_step"], self.total_steps, s.rollout_mix, s.rollout_ramp_fraction)
+        on_device = _to(batch, self.dev)
+        loss, _ = self.model.loss(on_device, rollout_mix=mix) if mix else self.model.loss(on_device)
+        lv = float(loss.detach())
+        if not math.isfinite(lv):
+            raise FloatingPointError(
+                f"non-finite loss {lv} at epoch {ep}, batch {state['step_in_epoch']} "
+                f"(samples {batch['sample_id'].tolist()}); lower --lr"
+            )
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if s.grad_clip:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), s.grad_clip)
+        self.opt.step()
+        return lv, step_lr
+
+    def end_epoch(self, bar: tqdm) -> None:
+        """Validate, log the epoch's row, write last/best checkpoints and the resume state."""
+        s, state = self.s, self.state
+        ep = state["epoch"]
+        row = {
+            "epoch": ep + 1,
+            "global_step": state["global_step"],
+            "train_loss": state["epoch_loss_sum"] / max(state["epoch_loss_n"], 1),
+            "lr": self.rate(state["global_step"] - 1),
+        }
+        if self.val_ds is not None:
+            bar.set_description(f"epoch {ep + 1}/{s.epochs} validating")
+            row.update(_validate(self.model, self.val_ds, s.batch_size, self.dev))
+        row["wall_s"] = time.monotonic() - self.t0
+        state["history"].append(row)
+        with open(self.out / "history.jsonl", "a") as f:
+            f.write(json.dumps(row) + "\n")
+        log.info(
+            "epoch %d: %s", ep + 1, {k: round(v, 5) if isinstance(v, float) else v for k, v in row.items()}
+        )
+        info = {
+            "epoch": ep + 1,
+            "global_step": state["global_step"],
+            **{k: v for k, v in row.items() if k.startswith("val_")},
+        }
+        save_checkpoint(self.out / "last.safetensors", self.model, self.cfg, **info)
+        key = list(selection_key(row, s.select_by))
+        if state.get("best_key") is None or key < state["best_key"]:
+            state["best_key"], state["best_epoch"] = key, ep + 1
+            state["best_val_loss"] = row.get("val_loss", row["train_loss"])
+            save_checkpoint(
+                self.out / "best.safetensors", self.model, self.cfg, **info, selected_by=s.select_by
+            )
+        state.update(epoch=ep + 1, step_in_epoch=0, epoch_loss_sum=0.0, epoch_loss_n=0)
+        save_resume(self.out, self.model, self.opt, self.cfg, _progress(state))
 
 
 def _progress(state: dict) -> dict:
