@@ -21,6 +21,7 @@ sys.stdin.read()
 """
 
 
+@pytest.mark.process
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux only")
 def test_proc_cpu_reads_what_a_process_burned_and_nothing_while_it_blocks():
     proc = subprocess.Popen(

@@ -40,6 +40,7 @@ def test_sample_process_counts_descriptors_and_memory():
     assert sample_process(2**22 + 12345) is None  # above pid_max: no such process
 
 
+@pytest.mark.process
 def test_orphans_are_found_by_process_group_until_they_are_gone():
     child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], start_new_session=True)
     try:
@@ -116,6 +117,7 @@ def test_random_kill_refuses_a_bad_among(among):
         parse_scenario(text, "bad.yaml")
 
 
+@pytest.mark.process
 def test_chaos_run_kills_a_node_every_episode_and_every_episode_ends_typed(tmp_path):
     """Two short episodes with a random kill each (a projection of what N episodes do: each
     episode is independent, the kill drawn anew)."""

@@ -136,6 +136,7 @@ def test_pose_drift_ahead_fails(tmp_path: Path) -> None:
     rep = run(harsher(ci_scenario("pose_drift"), "pose_drift", x_m=0.05), tmp_path)
     ep = only_episode(rep)
     assert not rep.passed and not ep.success and ep.collisions == 0
+    assert ep.failure == "timeout", ep.failure  # retrying short of the plates until the scenario ends
 
 
 @pytest.mark.slow
@@ -167,6 +168,7 @@ def test_blocking_obstacle_fails(tmp_path: Path) -> None:
     assert ep.collisions == 0  # DWA stops in front of it rather than hit it
 
 
+@pytest.mark.process
 @pytest.mark.slow
 def test_controller_crash_without_restart_fails_safely_and_named(tmp_path: Path) -> None:
     """The shipped case restarts the controller and docks; killed for good, the run must fail, say
@@ -208,6 +210,7 @@ def test_slip_fails_yard(tmp_path: Path) -> None:
     assert ep.failure == "collision" and ep.collisions > 0
 
 
+@pytest.mark.process
 @pytest.mark.slow
 def test_long_cmd_latency_fails(tmp_path: Path) -> None:
     """400 ms + up to 100 ms jitter on cmd_vel: DWA's commands act on a pose that is long gone."""
@@ -216,6 +219,7 @@ def test_long_cmd_latency_fails(tmp_path: Path) -> None:
     assert not rep.passed and not only_episode(rep).success
 
 
+@pytest.mark.process
 @pytest.mark.slow
 def test_heavy_packet_loss_fails(tmp_path: Path) -> None:
     """97 % of cmd_vel lost: the base watchdog (0.5 s) stops the robot most of the time."""
@@ -226,6 +230,7 @@ def test_heavy_packet_loss_fails(tmp_path: Path) -> None:
 # ---- camera faults under the marker (AprilTag) baseline ---------------------------------------
 
 
+@pytest.mark.process
 @pytest.mark.slow
 def test_darker_room_fails_low_light(tmp_path: Path) -> None:
     """At 2 % of the scene's light the tag is no longer found: no plan, or the dock is lost."""
@@ -233,6 +238,7 @@ def test_darker_room_fails_low_light(tmp_path: Path) -> None:
     assert not rep.passed and not only_episode(rep).success
 
 
+@pytest.mark.process
 @pytest.mark.slow
 def test_fully_hidden_face_fails_occluded_dock(tmp_path: Path) -> None:
     """The occluder widened to hide the whole dock face (tag included) from the start: no plan."""

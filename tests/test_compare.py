@@ -47,6 +47,7 @@ def _strip(result: dict) -> list[dict]:
     ]
 
 
+@pytest.mark.process
 def test_matrix_is_the_same_on_one_or_two_workers_and_dvdp_without_checkpoint_is_not_run(
     tiny, tmp_path
 ) -> None:

@@ -16,6 +16,8 @@ from cosim import run_cmd
 from cosim.launcher import Launcher
 from cosim.report import strip_wall_clock
 
+pytestmark = pytest.mark.process
+
 REPO = Path(__file__).resolve().parents[1]
 
 # One short episode (the robot starts 1.2-1.4 m in front of the dock), small camera images.
@@ -97,7 +99,6 @@ def test_launchers_bind_port_zero_and_report_the_port_they_got():
 
 
 def test_live_view_moves_to_a_free_port_when_its_port_is_taken(tmp_path):
-    pytest.importorskip("foxglove")
     from bridge.live import FoxgloveLive
     from cosim.recorder import _start_live
 

@@ -147,6 +147,7 @@ print("finished", flush=True)
 """
 
 
+@pytest.mark.process
 def test_kill9_mid_shard_then_resume(tmp_path):
     out = tmp_path / "ds"
     code = CHILD.format(root=str(ROOT), out=str(out), seed=SEED)

@@ -272,6 +272,7 @@ def test_expert_samples_end_docked(tmp_path):
     _check_map(smp)
 
 
+@pytest.mark.process
 def test_same_seed_same_bytes_with_two_workers(reference, tmp_path):
     root, _ = reference
     run = _gen(tmp_path, workers=2)["run"]
@@ -286,6 +287,7 @@ def test_same_seed_same_bytes_with_two_workers(reference, tmp_path):
     assert tags == {"w000", "w001"}
 
 
+@pytest.mark.process
 def test_resume_after_kill_9_gives_the_uninterrupted_dataset(reference, tmp_path):
     """Three samples on two workers, so at most two shards can exist when the first one is seen."""
     root, _ = reference
@@ -338,6 +340,7 @@ def test_resume_refuses_other_arguments(reference):
         generate(root, N, seed=SEED + 1, scenes=SCENES, split=SPLIT, progress=False, **SMALL)
 
 
+@pytest.mark.process
 def test_in_process_sample_equals_the_multi_process_zenoh_run(tmp_path):
     """The sensor expert's in-process fast path (camera dropped after the start frame) equals the
     full process graph over Zenoh: the robot's own processes, as `cosim run` launches them."""
@@ -373,9 +376,7 @@ def test_in_process_sample_equals_the_multi_process_zenoh_run(tmp_path):
     _assert_same(ref, smp, "sample 0, in-process vs processes over Zenoh")
 
 
-@pytest.mark.skipif(
-    not __import__("importlib").util.find_spec("ray"), reason="ray is an optional extra, not installed"
-)
+@pytest.mark.process
 def test_ray_path_matches_local_workers(reference, tmp_path):
     root, _ = reference
     summary = generate(tmp_path, 1, seed=SEED, scenes=SCENES, progress=False, ray_address="local", **SMALL)

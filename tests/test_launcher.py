@@ -23,6 +23,8 @@ from bridge.transport import ZenohTransport, zenoh_config
 from cosim.clock import LockstepMaster, ZenohBarrier
 from cosim.launcher import HANG_TIMEOUT_S, POLL_S, Launcher, LaunchError, NodeFailure, NodeSpec
 
+pytestmark = pytest.mark.process
+
 REPO = Path(__file__).resolve().parents[1]
 NOOP = "bridge.demo_nodes:DemoNoop"
 WAIT_S = 20.0

@@ -8,11 +8,9 @@ import struct
 import time
 
 import pytest
+import websockets.sync.client as ws_client
 
 from bridge import messages as msgs
-
-pytest.importorskip("foxglove", reason="foxglove-sdk is the optional 'live' extra")
-ws_client = pytest.importorskip("websockets.sync.client")
 
 SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30 serves (Foxglove app >= 2.x)
 

@@ -7,6 +7,7 @@ import threading
 import time
 from collections import defaultdict
 
+import pytest
 import zenoh
 
 from bridge.demo_nodes import DemoRelay, DemoSource
@@ -14,6 +15,8 @@ from bridge.node import NodeRuntime
 from bridge.transport import LocalBus, zenoh_config
 from cosim.clock import LocalBarrier, LockstepMaster
 from cosim.launcher import Launcher, NodeSpec
+
+pytestmark = pytest.mark.process
 
 TICKS = 150
 

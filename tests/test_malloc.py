@@ -13,7 +13,10 @@ import sys
 
 import pytest
 
-pytestmark = pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc allocator settings")
+pytestmark = [
+    pytest.mark.process,  # fresh interpreters
+    pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc allocator settings"),
+]
 
 # After a 16 MiB block has been freed, glibc's default serves an 8 MiB block from the heap and
 # keeps it when freed (the trim threshold has risen to 32 MiB); tuned, it is mapped and unmapped.

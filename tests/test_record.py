@@ -182,6 +182,7 @@ _CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.process
 def test_sigkill_leaves_every_finished_chunk_readable(tmp_path, caplog):
     out = tmp_path / "killed.mcap"
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
@@ -236,8 +237,7 @@ def test_truncated_inside_a_chunk(tmp_path, store, caplog):
 def test_default_typestore_records_the_project_messages(tmp_path):
     """Without an explicit typestore the recorder knows every .msg under bridge/msg/."""
     msg_files = sorted((REPO / "bridge" / "msg").glob("*/msg/*.msg"))
-    if not msg_files:
-        pytest.skip("no custom messages in bridge/msg yet")
+    assert len(msg_files) >= 7, msg_files  # can_msgs/Frame and the cosim_msgs
     out = tmp_path / "d.mcap"
     with McapRecorder(out) as rec:
         for i, f in enumerate(msg_files):

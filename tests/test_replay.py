@@ -16,7 +16,6 @@ import zenoh
 from bridge import messages as msgs
 from bridge.record import McapRecorder, read_mcap
 from bridge.transport import zenoh_config
-from cosim.launcher import free_tcp_port
 from cosim.replay import replay
 
 SPEED = 4.0
@@ -82,14 +81,6 @@ class Tap:
         self.session.close()
 
 
-@pytest.fixture
-def router():
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    session = zenoh.open(zenoh_config(mode="router", listen=[endpoint]))
-    yield endpoint, session
-    session.close()
-
-
 def expected(topics: set[str] | None = None, prefix: str = "") -> list[tuple[str, bytes, float]]:
     out = []
     for topic, msgtype, msg, t in RECORDING:
@@ -99,8 +90,8 @@ def expected(topics: set[str] | None = None, prefix: str = "") -> list[tuple[str
     return out
 
 
-def test_replay_is_byte_exact_in_order_and_paced(recording, router):
-    endpoint, rsession = router
+def test_replay_is_byte_exact_in_order_and_paced(recording, zenoh_router):
+    endpoint, rsession = zenoh_router
     tap = Tap(endpoint)
     try:
         tap.wait_routed(rsession)
@@ -122,8 +113,8 @@ def test_replay_is_byte_exact_in_order_and_paced(recording, router):
     assert arrived[-1] == pytest.approx(planned[-1], abs=0.05), (arrived, planned)
 
 
-def test_replay_key_filter_accepts_ros_names_and_keys_and_applies_prefix(recording, router):
-    endpoint, rsession = router
+def test_replay_key_filter_accepts_ros_names_and_keys_and_applies_prefix(recording, zenoh_router):
+    endpoint, rsession = zenoh_router
     tap = Tap(endpoint)
     try:
         tap.wait_routed(rsession)
@@ -206,8 +197,8 @@ def _camera_recording(path, images: str) -> dict[str, bytes]:
 
 
 @pytest.mark.parametrize("images", ["compressed", "raw"])
-def test_replay_publishes_raw_images_on_the_live_topics_from_either_recording(tmp_path, router, images):
-    endpoint, rsession = router
+def test_replay_publishes_raw_images_on_the_live_topics_from_either_recording(tmp_path, zenoh_router, images):
+    endpoint, rsession = zenoh_router
     live = _camera_recording(tmp_path, images)
     tap = Tap(endpoint)
     try:
@@ -237,8 +228,8 @@ def test_replay_publishes_raw_images_on_the_live_topics_from_either_recording(tm
         assert cv2.PSNR(a, b) > 30.0  # JPEG: close, not exact
 
 
-def test_replay_as_recorded_publishes_the_compressed_topics(tmp_path, router):
-    endpoint, rsession = router
+def test_replay_as_recorded_publishes_the_compressed_topics(tmp_path, zenoh_router):
+    endpoint, rsession = zenoh_router
     _camera_recording(tmp_path, "compressed")
     recorded = {m.topic.lstrip("/"): m.data for m in read_mcap(tmp_path / "episode_000.mcap")}
     tap = Tap(endpoint)

@@ -10,25 +10,12 @@ import pytest
 
 from bridge import messages as msgs
 from cosim.cli import main
-from cosim.launcher import free_tcp_port
 from cosim.robot_cmd import ROBOT_TOPICS, preflight
 from robots.scout_mini import LAUNCH_PATH
 
 
-@pytest.fixture
-def router():
-    import zenoh
-
-    from bridge.transport import zenoh_config
-
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    session = zenoh.open(zenoh_config(mode="router", listen=[endpoint]))
-    yield session, endpoint
-    session.close()
-
-
-def test_with_nothing_publishing_every_missing_topic_is_named_within_the_timeout(router, capsys):
-    _, endpoint = router
+def test_with_nothing_publishing_every_missing_topic_is_named_within_the_timeout(zenoh_router, capsys):
+    endpoint = zenoh_router.endpoint
     t0 = time.monotonic()
     status = main(["robot", "preflight", "--timeout", "1.0", "--connect", endpoint])
     elapsed = time.monotonic() - t0
@@ -79,8 +66,8 @@ def _publish_robot_topics(session, stop: threading.Event, depth_encoding: str, s
 
 
 @pytest.mark.parametrize("fault", [None, "32FC1 depth", "clock 0.5 s ahead"])
-def test_preflight_passes_a_healthy_robot_and_names_each_fault(router, fault):
-    session, endpoint = router
+def test_preflight_passes_a_healthy_robot_and_names_each_fault(zenoh_router, fault):
+    endpoint, session = zenoh_router
     stop = threading.Event()
     th = threading.Thread(
         target=_publish_robot_topics,

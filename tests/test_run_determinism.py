@@ -81,6 +81,7 @@ def _clean(report: dict) -> dict:
     return d
 
 
+@pytest.mark.process
 def test_lockstep_run_is_a_function_of_scenario_and_seed(tmp_path):
     sc = _scenario(tmp_path)
     a = run_scenario(sc, policy=None, out_dir=tmp_path / "a").to_dict()
@@ -152,6 +153,7 @@ CAN_COMPARED = (
 )
 
 
+@pytest.mark.process
 def test_can_base_run_as_processes_equals_the_in_process_run(tmp_path):
     """``--base can``: the robot's base node and the world's virtual SCOUT, frames on the carrier.
 

@@ -89,6 +89,7 @@ def test_nothing_pickles(path):
     assert not bad, f"{path.relative_to(REPO)}: {bad}"
 
 
+@pytest.mark.process
 def test_importing_the_robot_side_pulls_in_neither_cosim_nor_mujoco():
     """In a fresh interpreter, so nothing the test process imported can hide a leak."""
     code = (

@@ -25,24 +25,24 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from bridge.process import SHUTDOWN_KEY, control_key
 from bridge.transport import listening_endpoints, local_endpoint, zenoh_config
 from bridge.zenoh_config_file import ZenohOverlay, load_zenoh_overlay
 
-zenoh = pytest.importorskip("zenoh")
+pytestmark = pytest.mark.process
 
 PROFILE = Path(__file__).resolve().parents[1] / "robots" / "scout_mini" / "zenoh"
 WAIT_S = 15.0  # deadline for anything that must arrive; nothing waits this long when it works
 CMD_VEL = "scout/cmd_vel"
 SHUTDOWN = control_key(SHUTDOWN_KEY, "")
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl for the certificates")
-
-
 @pytest.fixture(scope="module")
 def profile(tmp_path_factory) -> Path:
     """The shipped profile files beside freshly made certificates; plus an impostor CA's."""
+    # make_certs.sh needs openssl; without it these tests fail here rather than skip unseen
+    assert shutil.which("openssl"), "openssl not found: the shipped make_certs.sh needs it"
     root = tmp_path_factory.mktemp("profile")
     for f in PROFILE.glob("*.json5"):
         shutil.copy(f, root / f.name)

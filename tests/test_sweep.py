@@ -180,9 +180,7 @@ def test_an_interrupted_sweep_resumes_where_it_stopped(files) -> None:
     assert (files / "a" / "sweep.png").stat().st_size > 1000
 
 
-@pytest.mark.skipif(
-    not __import__("importlib").util.find_spec("ray"), reason="ray is an optional extra, not installed"
-)
+@pytest.mark.process
 def test_ray_path_gives_the_records_of_local_workers(files) -> None:
     sw = load_sweep(files / "tiny.yaml")
     run_sweep(sw, out=files / "local")

@@ -201,6 +201,7 @@ print("finished", flush=True)
 """
 
 
+@pytest.mark.process
 def test_kill9_mid_epoch_then_rerun_continues(data_dir, tmp_path):
     ref = tmp_path / "ref"
     T.train(data_dir, STANDIN, ref, **KW)
@@ -320,10 +321,9 @@ def test_evaluate_table_json_markdown_and_plot(data_dir, tmp_path, capsys):
 
 
 def test_real_registered_models_round_trip(tmp_path):
-    """Once policies.dvdp lands: every registered variant's checkpoint reloads bit-identically."""
+    """The real dvdp_compact (the trained variant) checkpoint reloads bit-identically."""
     names = [n for n in dvdp_mod.list_models() if n == "dvdp_compact"]
-    if not names:
-        pytest.skip("policies.dvdp registers no dvdp_compact yet")
+    assert names, dvdp_mod.list_models()
     cfg = dvdp_mod.get_config(names[0])
     torch.manual_seed(0)
     model = dvdp_mod.build_model(cfg).eval()

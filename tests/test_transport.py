@@ -28,6 +28,8 @@ from bridge.transport import QOS, LocalBus, ZenohTransport, key_matches, resolve
 from cosim.clock import LocalBarrier, LockstepMaster
 from cosim.launcher import Launcher, NodeSpec
 
+pytestmark = pytest.mark.process
+
 WAIT_S = 20.0  # upper bound for any single wait; the happy path takes milliseconds
 SHORT_OF = {msgtype: short for short, msgtype in ECHO_TYPES.items()}
 

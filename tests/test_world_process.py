@@ -9,12 +9,15 @@ from __future__ import annotations
 import threading
 import time
 
+import pytest
 import zenoh
 
 from bridge import messages as msgs
 from bridge.transport import zenoh_config
 from cosim.launcher import Launcher, NodeSpec
 from robots.scout_mini import load_params
+
+pytestmark = pytest.mark.process
 
 SCENARIO = """
 name: watchdog

@@ -14,8 +14,6 @@ import pytest
 from bridge.transport import zenoh_config
 from bridge.zenoh_config_file import ZenohConfigError, load_zenoh_overlay, parse_json5
 
-pytest.importorskip("zenoh")
-
 
 def _write(tmp_path: Path, text: str, name: str = "z.json5") -> Path:
     path = tmp_path / name
@@ -101,6 +99,7 @@ def test_file_merges_over_the_built_in_configuration(tmp_path):
     assert got["transport"]["shared_memory"]["enabled"] is True
 
 
+@pytest.mark.process
 def test_a_process_exits_2_naming_file_and_key(tmp_path):
     bad = _write(tmp_path, "{transport: {link: {tls: {enable_mtls: 3}}}}")
     for argv in (
@@ -133,6 +132,7 @@ def test_cosim_run_refuses_a_bad_file_before_starting_anything(tmp_path, capsys)
     assert rc == 2 and "none" in capsys.readouterr().err
 
 
+@pytest.mark.process
 def test_launcher_checks_every_node_file_up_front(tmp_path):
     from cosim.launcher import Launcher, LaunchError, NodeSpec
 
