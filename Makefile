@@ -1,6 +1,8 @@
 # Two entry points for a fresh machine (see README):
 #   make demo   set up, then run the main job: docking scenario end to end (multi-process, lockstep)
-#   make test   set up, then lint, unit/integration tests and the CI robustness suite
+#   make test   set up, then lint, every test but the slow ones, and the CI robustness suite
+# Test tiers (README, "Tests"): make unit (in-process, under a minute), make test-process
+# (processes, Zenoh, Ray), make pytest (both), make test-slow (long closed-loop runs, on demand).
 PYTHON ?= python3
 VENV ?= .venv
 # The CPU build of torch (on the project's machines this version is served from a local file).
@@ -9,7 +11,7 @@ TORCH ?= torch==2.13.0
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint unit suite suite-full dataset train clean
+.PHONY: setup demo test lint unit test-process pytest test-slow suite suite-full dataset train clean
 
 setup: $(VENV)/.installed
 
@@ -26,14 +28,34 @@ demo: setup
 lint: setup
 	$(BIN)/ruff check .
 
-# The tests also cover the Ray path of dataset generation (a local Ray instance), so they install
-# the optional extra; `make demo` does not need it.
+# The process tier also covers the Ray path of dataset generation and sweeps (a local Ray
+# instance), so it installs the optional extra; `make demo` and `make unit` do not need it.
 $(VENV)/.installed-ray: $(VENV)/.installed
 	$(BIN)/pip install --quiet -e ".[ray]"
 	touch $@
 
-unit: setup $(VENV)/.installed-ray
-	$(BIN)/pytest -q
+# Extra pytest arguments for the test targets, e.g. PYTEST_ARGS="-x" or PYTEST_ARGS="-k dwa".
+PYTEST_ARGS ?=
+# PYTEST_JOBS=2: `make pytest` on two pytest-xdist workers, one test file per worker at a time
+# (module fixtures are built once). Off by default.
+PYTEST_JOBS ?= 1
+XDIST := $(if $(filter-out 1,$(PYTEST_JOBS)),-n $(PYTEST_JOBS) --dist loadfile)
+
+# The fast tier: in-process tests only (no OS processes, Zenoh sessions or Ray).
+unit: setup
+	$(BIN)/pytest -q -m "not process and not slow" $(PYTEST_ARGS)
+
+# Node graphs over Zenoh, cosim subprocesses, fresh interpreters, Ray.
+test-process: setup $(VENV)/.installed-ray
+	$(BIN)/pytest -q -m "process and not slow" $(PYTEST_ARGS)
+
+# Every test but the slow ones (both tiers above): what `make test` runs.
+pytest: setup $(VENV)/.installed-ray
+	$(BIN)/pytest -q $(XDIST) $(PYTEST_ARGS)
+
+# The long closed-loop runs (harsher CI variants among them); not part of `make test`.
+test-slow: setup $(VENV)/.installed-ray
+	$(BIN)/pytest -q -m slow $(PYTEST_ARGS)
 
 suite: setup
 	$(BIN)/cosim suite scenarios/ci --junit runs/ci/junit.xml --out runs/ci
@@ -42,7 +64,7 @@ suite: setup
 suite-full: setup
 	$(BIN)/cosim suite scenarios/ci --episodes 20 --junit runs/ci-full/junit.xml --out runs/ci-full
 
-test: lint unit suite
+test: lint pytest suite
 
 # The learned policy's long jobs (docs/learning.md): each resumes where it stopped when rerun.
 DATA ?= $(HOME)/.cache/scout-dock-cosim/datasets/dvdp-v1
