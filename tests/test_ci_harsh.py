@@ -85,6 +85,16 @@ def only_episode(report: RunReport):
     return report.episodes[0]
 
 
+def assert_fault_failure(ep) -> None:
+    """The episode failed on its own terms: not because a process died or hung, nor unrun.
+
+    A node failure also fails the criteria, so without this check a harsher variant would
+    "pass" on a run that never tested the fault (e.g. a process reported hung on a loaded machine).
+    """
+    assert ep.failure, "a failed episode names its failure"
+    assert not ep.failure.startswith(("node_died:", "node_hung:")) and ep.failure != "not_run", ep.failure
+
+
 def test_harsher_replaces_only_the_named_fault() -> None:
     sc = ci_scenario("lidar_dropout")
     h = harsher(sc, "lidar", frame_drop=0.95)
@@ -156,6 +166,7 @@ def test_larger_odometry_drift_fails(tmp_path: Path) -> None:
     rep = run(sc, tmp_path)
     ep = only_episode(rep)
     assert not rep.passed and not ep.success and ep.collisions == 0
+    assert ep.failure == "timeout", ep.failure  # retrying off the plates until the scenario ends
 
 
 @pytest.mark.slow
@@ -166,6 +177,7 @@ def test_blocking_obstacle_fails(tmp_path: Path) -> None:
     ep = only_episode(rep)
     assert not rep.passed and not ep.success
     assert ep.collisions == 0  # DWA stops in front of it rather than hit it
+    assert ep.failure == "timeout", ep.failure  # and waits there until the scenario ends
 
 
 @pytest.mark.process
@@ -195,7 +207,9 @@ def test_controller_crash_without_restart_fails_safely_and_named(tmp_path: Path)
 def test_larger_gyro_bias_fails(tmp_path: Path) -> None:
     """15 deg/s of gyro z bias: the EKF yaw runs away between the expert's 1 s re-plans."""
     rep = run(harsher(ci_scenario("gyro_bias"), "imu", gyro_bias_dps=(0.0, 0.0, 15.0)), tmp_path)
-    assert not rep.passed and not only_episode(rep).success
+    ep = only_episode(rep)
+    assert not rep.passed and not ep.success
+    assert_fault_failure(ep)
 
 
 @pytest.mark.slow
@@ -216,7 +230,9 @@ def test_long_cmd_latency_fails(tmp_path: Path) -> None:
     """400 ms + up to 100 ms jitter on cmd_vel: DWA's commands act on a pose that is long gone."""
     sc = harsher(ci_scenario("cmd_latency"), "link", delay_ms=400.0, jitter_ms=100.0)
     rep = run(sc, tmp_path, processes=True)
-    assert not rep.passed and not only_episode(rep).success
+    ep = only_episode(rep)
+    assert not rep.passed and not ep.success
+    assert_fault_failure(ep)
 
 
 @pytest.mark.process
@@ -224,7 +240,9 @@ def test_long_cmd_latency_fails(tmp_path: Path) -> None:
 def test_heavy_packet_loss_fails(tmp_path: Path) -> None:
     """97 % of cmd_vel lost: the base watchdog (0.5 s) stops the robot most of the time."""
     rep = run(harsher(ci_scenario("packet_loss"), "link", drop=0.97), tmp_path, processes=True)
-    assert not rep.passed and not only_episode(rep).success
+    ep = only_episode(rep)
+    assert not rep.passed and not ep.success
+    assert_fault_failure(ep)
 
 
 # ---- camera faults under the marker (AprilTag) baseline ---------------------------------------
@@ -235,7 +253,9 @@ def test_heavy_packet_loss_fails(tmp_path: Path) -> None:
 def test_darker_room_fails_low_light(tmp_path: Path) -> None:
     """At 2 % of the scene's light the tag is no longer found: no plan, or the dock is lost."""
     rep = run(harsher(ci_scenario("low_light"), "lighting", intensity=0.02), tmp_path, processes=True)
-    assert not rep.passed and not only_episode(rep).success
+    ep = only_episode(rep)
+    assert not rep.passed and not ep.success
+    assert ep.failure in ("no_plan", "lost_dock"), ep.failure
 
 
 @pytest.mark.process
