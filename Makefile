@@ -1,7 +1,7 @@
 # Two entry points for a fresh machine (see README):
 #   make demo   set up, then run the main job: docking scenario end to end (multi-process, lockstep)
 #   make test   set up, then lint, every test but the slow ones, and the CI robustness suite
-# Test tiers (README, "Tests"): make unit (in-process, under a minute), make test-process
+# Test tiers (README, "Tests"): make unit (in-process only), make test-process
 # (processes, Zenoh, Ray), make pytest (both), make test-slow (long closed-loop runs, on demand).
 PYTHON ?= python3
 VENV ?= .venv

@@ -2,8 +2,8 @@
 
 Tiers (markers registered in ``pyproject.toml``; the README says which to run when):
 
-- unit: every test not marked ``process`` or ``slow`` (``make unit``); in-process only, under a
-  minute on 2 cores.
+- unit: every test not marked ``process`` or ``slow`` (``make unit``); in-process only, the tier
+  to run every minute.
 - ``process``: tests that start OS processes (node graphs, ``cosim`` subprocesses, fresh
   interpreters), open real Zenoh sessions or start Ray (``make test-process``).
 - ``slow``: long closed-loop runs, excluded by default (``make test-slow``).
