@@ -30,6 +30,9 @@ import zenoh  # noqa: E402
 
 # Tests using any of these fixtures are marked ``process`` at collection.
 PROCESS_FIXTURES = frozenset({"zenoh_router"})
+# Short helper commands the product runs in-process code paths (``git rev-parse`` for the code
+# commit of a run, ``git show`` for a policy revision): allowed in the unit tier.
+HELPER_PROGRAMS = frozenset({"git"})
 
 
 def pytest_collection_modifyitems(config, items) -> None:
@@ -43,8 +46,9 @@ def _unit_tier_stays_in_process(request, monkeypatch):
     """Fail a test outside the ``process`` tier that starts a process or opens a Zenoh session.
 
     Watched while the test's function-scoped fixtures and body run: ``subprocess`` (every
-    ``Popen``), ``multiprocessing`` (fork and spawn) and ``zenoh.open``. The test runs as usual
-    and fails at teardown, naming what it started, so it can be marked ``process``.
+    ``Popen`` but of ``HELPER_PROGRAMS``), ``multiprocessing`` (fork and spawn) and
+    ``zenoh.open``. The test runs as usual and fails at teardown, naming what it started, so it
+    can be marked ``process``.
     """
     if request.node.get_closest_marker("process"):
         yield
@@ -54,14 +58,16 @@ def _unit_tier_stays_in_process(request, monkeypatch):
 
     def watch(what, real):
         def wrapper(*args, **kwargs):
-            if os.getpid() == pid:
-                started.append(what(*args))
+            if os.getpid() == pid and (name := what(*args)):
+                started.append(name)
             return real(*args, **kwargs)
 
         return wrapper
 
-    def program(args) -> str:
+    def program(args) -> str | None:
         argv = [args] if isinstance(args, (str, bytes, os.PathLike)) else list(args)
+        if os.path.basename(os.fsdecode(argv[0])) in HELPER_PROGRAMS:
+            return None
         return "process " + " ".join(os.fsdecode(a) for a in argv[:3])
 
     monkeypatch.setattr(
