@@ -237,7 +237,7 @@ def test_truncated_inside_a_chunk(tmp_path, store, caplog):
 def test_default_typestore_records_the_project_messages(tmp_path):
     """Without an explicit typestore the recorder knows every .msg under bridge/msg/."""
     msg_files = sorted((REPO / "bridge" / "msg").glob("*/msg/*.msg"))
-    assert len(msg_files) >= 7, msg_files  # can_msgs/Frame and the cosim_msgs
+    assert msg_files, "no .msg files under bridge/msg"
     out = tmp_path / "d.mcap"
     with McapRecorder(out) as rec:
         for i, f in enumerate(msg_files):

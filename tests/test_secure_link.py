@@ -38,6 +38,7 @@ WAIT_S = 15.0  # deadline for anything that must arrive; nothing waits this long
 CMD_VEL = "scout/cmd_vel"
 SHUTDOWN = control_key(SHUTDOWN_KEY, "")
 
+
 @pytest.fixture(scope="module")
 def profile(tmp_path_factory) -> Path:
     """The shipped profile files beside freshly made certificates; plus an impostor CA's."""
