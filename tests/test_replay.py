@@ -129,6 +129,7 @@ def test_replay_key_filter_accepts_ros_names_and_keys_and_applies_prefix(recordi
     assert [(k, p) for k, p, _ in got] == [(k, p) for k, p, _ in want]
 
 
+@pytest.mark.process
 def test_replay_opens_own_router_and_logs_its_endpoint(recording, caplog):
     found = threading.Event()
     endpoint: list[str] = []
