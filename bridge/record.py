@@ -413,3 +413,83 @@ def mcap_info(path: str | Path) -> dict[str, Any]:
         },
         "counts": counts,
     }
+
+
+class ChannelSize(NamedTuple):
+    """What one topic costs in a file: messages, their bytes, and their share of the disk."""
+
+    topic: str
+    messages: int
+    message_bytes: int
+    disk_bytes: float
+
+
+def channel_sizes(path: str | Path) -> tuple[list[ChannelSize], dict[str, int]]:
+    """Bytes per topic of an MCAP, biggest first, and the file's totals.
+
+    ``message_bytes`` sums the messages' payloads (CDR as stored, before chunk compression);
+    ``disk_bytes`` is the topic's share of the compressed chunks, each chunk's compressed size
+    split over its messages in proportion to their payloads (chunks mix topics, so this is an
+    estimate; compressible and incompressible topics in one chunk get the chunk's mean ratio).
+    Totals: ``file``, ``chunks``, ``chunk_bytes`` (compressed), ``chunk_uncompressed_bytes``.
+    """
+    from mcap.records import Chunk
+    from mcap.stream_reader import breakup_chunk
+
+    topics: dict[int, str] = {}
+    count: dict[str, int] = {}
+    raw: dict[str, int] = {}
+    disk: dict[str, float] = {}
+    totals = {"file": os.path.getsize(path), "chunks": 0, "chunk_bytes": 0, "chunk_uncompressed_bytes": 0}
+
+    def add(record: Any, ratio: float) -> None:
+        if isinstance(record, Channel):
+            topics[record.id] = record.topic
+        elif isinstance(record, Message):
+            topic = topics.get(record.channel_id, f"#{record.channel_id}")
+            count[topic] = count.get(topic, 0) + 1
+            raw[topic] = raw.get(topic, 0) + len(record.data)
+            disk[topic] = disk.get(topic, 0.0) + len(record.data) * ratio
+
+    with open(path, "rb") as fh:
+        try:
+            for record in StreamReader(_ExactReader(fh), emit_chunks=True).records:
+                if isinstance(record, Chunk):
+                    totals["chunks"] += 1
+                    totals["chunk_bytes"] += len(record.data)
+                    totals["chunk_uncompressed_bytes"] += record.uncompressed_size
+                    ratio = len(record.data) / max(1, record.uncompressed_size)
+                    for inner in breakup_chunk(record, validate_crc=True):
+                        add(inner, ratio)
+                else:
+                    add(record, 1.0)
+        except Exception:  # truncated or damaged: report what was readable
+            log.debug("%s: stopped at an incomplete or damaged record", path)
+    rows = [ChannelSize(t, count[t], raw[t], disk[t]) for t in raw]
+    rows.sort(key=lambda r: r.disk_bytes, reverse=True)
+    return rows, totals
+
+
+def format_channel_sizes(rows: list[ChannelSize], totals: dict[str, int]) -> str:
+    """The table ``python -m bridge.record FILE`` prints."""
+    mb = 1e6
+    lines = [
+        f"file {totals['file'] / mb:.1f} MB; {totals['chunks']} chunks, "
+        f"{totals['chunk_uncompressed_bytes'] / mb:.1f} MB of records compressed to "
+        f"{totals['chunk_bytes'] / mb:.1f} MB",
+        f"{'topic':64s} {'messages':>8s} {'payload MB':>10s} {'on disk MB':>10s} {'KB/msg':>8s}",
+    ]
+    for r in rows:
+        lines.append(
+            f"{r.topic:64s} {r.messages:8d} {r.message_bytes / mb:10.2f} {r.disk_bytes / mb:10.2f}"
+            f" {r.message_bytes / max(1, r.messages) / 1e3:8.1f}"
+        )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # python -m bridge.record FILE.mcap ...: bytes per topic
+    import sys
+
+    for arg in sys.argv[1:]:
+        print(arg)
+        print(format_channel_sizes(*channel_sizes(arg)))

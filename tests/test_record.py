@@ -15,7 +15,14 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from bridge.record import McapRecorder, mcap_info, normalize_msgtype, read_mcap
+from bridge.record import (
+    McapRecorder,
+    channel_sizes,
+    format_channel_sizes,
+    mcap_info,
+    normalize_msgtype,
+    read_mcap,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -213,6 +220,28 @@ def test_sigkill_leaves_every_finished_chunk_readable(tmp_path, caplog):
     # the indexed reader of the mcap library refuses the file (no footer); ours does not
     with open(out, "rb") as fh, pytest.raises(Exception):  # noqa: B017 - any failure of the library
         list(make_reader(fh).iter_messages())
+
+
+def test_channel_sizes_sum_each_topics_bytes_and_split_the_compressed_chunks(tmp_path, store):
+    """The per-topic table: exact payload sums; disk shares that add up to the chunks' bytes."""
+    out = tmp_path / "sizes.mcap"
+    noise = np.random.default_rng(0).integers(0, 256, 3000, dtype=np.uint8).tobytes()
+    with McapRecorder(out, typestore=store, chunk_size=8000, chunk_span_ns=None) as rec:
+        for i in range(30):
+            rec.write("scout/noise", "std_msgs/msg/UInt8MultiArray", b"\x00\x01\x00\x00" + noise, i)
+            rec.write("scout/zeros", "std_msgs/msg/UInt8MultiArray", bytes(3004), i)
+    rows, totals = channel_sizes(out)
+    by_topic = {r.topic: r for r in rows}
+    assert by_topic["/scout/noise"].messages == 30 and by_topic["/scout/noise"].message_bytes == 30 * 3004
+    assert by_topic["/scout/zeros"].message_bytes == 30 * 3004
+    assert totals["chunks"] > 1 and totals["chunk_bytes"] < totals["chunk_uncompressed_bytes"]
+    assert sum(r.disk_bytes for r in rows) <= totals["chunk_bytes"]
+    assert "/scout/noise" in format_channel_sizes(rows, totals)
+    # a file cut short: the finished chunks are still counted
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(out.read_bytes()[: out.stat().st_size // 2])
+    rows_cut, _ = channel_sizes(cut)
+    assert 0 < sum(r.messages for r in rows_cut) < 60
 
 
 def test_truncated_inside_a_chunk(tmp_path, store, caplog):
