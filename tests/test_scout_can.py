@@ -397,3 +397,37 @@ def test_the_system_state_count_reveals_lost_and_repeated_frames(host):
     assert node.protocol_version == 2
     assert node.count_gaps == 2 + 241 and node.count_repeats == 1  # 13 -> 255 skips 241
     rt.shutdown()
+
+
+def test_bench_seams_fake_firmware_in_process_and_a_log_of_every_frame(tmp_path):
+    """``fake_firmware`` answers on the node's own virtual bus; ``frame_log`` holds both directions,
+    the exit path's zero frame included; ``fake_firmware`` refuses a bus a real base could be on."""
+    log_path = tmp_path / "can0.log"
+    base = ScoutBaseNode(
+        interface="virtual", channel=f"bench-{uuid.uuid4().hex}", fake_firmware=True, frame_log=str(log_path)
+    )
+    bus = LocalBus()
+    rt = NodeRuntime(base, bus.transport(), lockstep=False)
+    put_cmd = bus.transport().declare_publisher("scout/cmd_vel", QOS["command"], False)
+    deadline = time.monotonic() + 30.0
+    try:
+        # Wall clock: the firmware's thread runs on it. Until it has obeyed a command and reported it.
+        while base.motion is None or base.motion.linear_mps < 0.05:
+            assert time.monotonic() < deadline, "the in-process firmware never moved"
+            put_cmd(msgs.serialize(msgs.twist(0.3, 0.0)), 0)
+            rt.poll_realtime(time.time())
+            time.sleep(0.01)
+        fake = base.fake
+        assert fake is not None and fake.control_mode == CONTROL_MODE_CAN and fake.commands_received > 0
+    finally:
+        rt.shutdown()
+    assert base.fake is None  # closed with the node
+    frames = list(can.LogReader(str(log_path)))
+    ids = {f.arbitration_id for f in frames}
+    assert {0x421, 0x111, 0x211, 0x221, 0x311} <= ids  # host and firmware frames alike
+    motion = [f for f in frames if f.arbitration_id == 0x111]
+    assert bytes(motion[-1].data) == bytes(8)  # the exit path's zero is logged
+    with pytest.raises(ValueError, match="fake_firmware needs interface 'virtual'"):
+        ScoutBaseNode(interface="socketcan", channel="can0", fake_firmware=True)
+    with pytest.raises(ValueError, match="frame_log"):
+        ScoutBaseNode(interface="can_msgs", channel="can0", frame_log=str(log_path))

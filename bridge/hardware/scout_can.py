@@ -357,6 +357,13 @@ class ScoutBaseNode(Node):
     Commands go out on the step grid (``period_s``, 50 Hz as ugv_sdk); a command frame is sent
     only while ``cmd_vel`` is fresh, then ``zero_hold_s`` of zero frames, then nothing, so an
     operator's remote control is not fought by a stale zero stream.
+
+    Bench parameters (no robot; never on the robot): ``fake_firmware`` runs
+    :class:`bridge.hardware.fake_scout.FakeScout` in this process on the same ``virtual`` bus, so the
+    unchanged launch description has a base to talk to (``cosim robot up --fake-base``);
+    ``frame_log`` writes every frame on the bus, both directions, to a python-can log file (format
+    by suffix: ``.log`` is candump's ``-l`` format, ``.asc``, ``.blf``, ``.csv``), the exit path's
+    zero frame included. ``frame_log`` also works on ``socketcan``.
     """
 
     name = "base"
@@ -381,6 +388,8 @@ class ScoutBaseNode(Node):
         odom_track_m: float | None = None,
         state_period_s: float = 0.5,
         enable_can_control: bool = True,
+        fake_firmware: bool = False,
+        frame_log: str | None = None,
     ):
         hw = _hardware_profile(hardware)
         can_cfg, limits = hw.get("can", {}), hw.get("limits", {})
@@ -426,7 +435,24 @@ class ScoutBaseNode(Node):
             tx, rx = carrier_ports(self.channel, end="host")
             self.outputs = [*type(self).outputs, tx]  # type: ignore[misc]
             self.inputs.append(rx)
+        # Bench seams (docs/hardware.md, "Bench checks"): a simulated firmware in this process on the
+        # same python-can virtual bus, and a log of every frame on the bus (candump -l and friends).
+        self.fake_firmware = bool(fake_firmware)
+        if self.fake_firmware and self.interface != "virtual":
+            raise ValueError(
+                f"ScoutBaseNode: fake_firmware needs interface 'virtual' (a bus no real base is on), "
+                f"got {self.interface!r}"
+            )
+        self.frame_log = str(frame_log) if frame_log else None
+        if self.frame_log and self.interface == CARRIER_INTERFACE:
+            raise ValueError(
+                "ScoutBaseNode: frame_log reads the bus as a second listener, which a can_msgs carrier "
+                "has not; record its topics instead (cosim robot record)"
+            )
         self.bus: can.BusABC | None = None
+        self.fake: Any = None  # bridge.hardware.fake_scout.FakeScout when fake_firmware
+        self._log_bus: can.BusABC | None = None
+        self._log_writer: Any = None
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -490,6 +516,20 @@ class ScoutBaseNode(Node):
 
     def start(self, io: NodeIO) -> None:
         self._reset_state()
+        if self.fake_firmware:
+            from bridge.hardware.fake_scout import FakeScout
+
+            # Listening before our CAN-mode request goes out, as a powered-on base is.
+            self.fake = FakeScout(self.channel, self.interface).start()
+            io.log.warning(
+                "fake_firmware: a simulated SCOUT firmware answers on %s, not a robot", self.channel
+            )
+        if self.frame_log:
+            # A second listener on the bus sees both directions (socketcan loops our own frames back
+            # to other sockets; a virtual bus delivers to every other instance on the channel).
+            self._log_bus = open_bus(self.interface, self.channel, self.bitrate)
+            self._log_writer = can.Logger(self.frame_log)
+            io.log.info("logging every frame on %s to %s", self.channel, self.frame_log)
         self.bus = open_bus(self.interface, self.channel, self.bitrate, io=io)
         io.log.info(
             "SCOUT base on %s:%s, limits %.2f m/s %.2f rad/s, odom track %.4f m",
@@ -516,6 +556,35 @@ class ScoutBaseNode(Node):
             except Exception:  # already gone
                 io.log.exception("CAN bus shutdown failed")
             self.bus = None
+            self._close_bench(io)
+
+    def _log_frames(self, wait_s: float = 0.0) -> None:
+        """Write every frame the log listener has seen so far (``frame_log``)."""
+        if self._log_bus is None or self._log_writer is None:
+            return
+        for _ in range(4000):
+            frame = self._log_bus.recv(timeout=wait_s)
+            if frame is None:
+                break
+            self._log_writer.on_message_received(frame)
+
+    def _close_bench(self, io: NodeIO) -> None:
+        """Flush and close the frame log (the exit path's zero frame included), stop the fake firmware."""
+        try:
+            self._log_frames(wait_s=0.02)  # socketcan's loopback is not synchronous
+        except Exception:
+            io.log.exception("CAN frame log: reading the last frames failed")
+        for what, close in (
+            ("frame log", getattr(self._log_writer, "stop", None)),
+            ("frame log bus", getattr(self._log_bus, "shutdown", None)),
+            ("fake firmware", getattr(self.fake, "close", None)),
+        ):
+            if close is not None:
+                try:
+                    close()
+                except Exception:
+                    io.log.exception("closing the %s failed", what)
+        self._log_writer = self._log_bus = self.fake = None
 
     # --- feedback ---
 
@@ -756,6 +825,7 @@ class ScoutBaseNode(Node):
                 self.mode = "silent"
         if self.mode != "silent" and self._send(io, self.protocol.motion_command(v, w)):
             self.last_sent = (v, w)
+        self._log_frames()
         if io.now >= self.next_state_t:
             self.next_state_t = io.now + self.state_period_s
             self._publish_state(io, reason or "")
