@@ -334,7 +334,16 @@ def cmd_robot(args: argparse.Namespace) -> int:
         print("preflight: " + ("OK" if status == 0 else f"FAIL ({sum(not r.ok for r in rows)} checks)"))
         return status
     if args.robot_command == "up":
-        return robot_cmd.up(args.launch, connect, args.namespace)
+        from cosim.launcher import LaunchError, load_launch
+
+        try:
+            robot_cmd.bench_base(load_launch(args.launch), args.fake_base, args.can_log)
+        except LaunchError as err:
+            print(f"error: {args.launch}: {err}", file=sys.stderr)
+            return 2
+        return robot_cmd.up(
+            args.launch, connect, args.namespace, fake_base=args.fake_base, can_log=args.can_log
+        )
     if args.robot_command == "dock":
         if not args.timeout > 0 or not args.silence_s > 0:
             print("error: --timeout and --silence-s: expected seconds > 0", file=sys.stderr)
@@ -683,7 +692,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--retime",
         action="store_true",
         help="rebase header stamps to now (the first stamped message gets the host's time), so a "
-        "simulation recording feeds nodes running in realtime, e.g. `cosim robot up` on a bench",
+        "simulation recording feeds nodes running in realtime, e.g. `cosim robot up` on a bench; the "
+        "schedule then follows the stamps (a lockstep run's log times are not realtime)",
     )
     rp.add_argument(
         "--zenoh-config",
@@ -718,6 +728,18 @@ def build_parser() -> argparse.ArgumentParser:
     pf.add_argument("--timeout", type=float, default=5.0, help="seconds to listen before judging (default 5)")
     rup = rbs.add_parser("up", help="start base node, controller and policy in realtime mode, supervised")
     robot_common(rup, launch=True)
+    rup.add_argument(
+        "--fake-base",
+        action="store_true",
+        help="bench without a robot: the base node's bus becomes a python-can virtual bus with a simulated "
+        "SCOUT firmware on it, in the base node's process (feed the sensors with `cosim replay --retime`)",
+    )
+    rup.add_argument(
+        "--can-log",
+        metavar="FILE",
+        default=None,
+        help="log every frame on the base's CAN bus to FILE (python-can format by suffix; .log = candump -l)",
+    )
     dk = rbs.add_parser("dock", help="send the docking request and print the typed outcome (exit 0 docked)")
     robot_common(dk, launch=False)
     dk.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")

@@ -7,10 +7,13 @@
   2 bad input.
 * ``up``: starts the launch description (base node, controller, policy) in realtime mode, supervised
   as in simulation (:class:`cosim.launcher.Launcher`: deaths and hangs reported); Ctrl-C stops the
-  base first (its exit path sends zero), then the rest.
+  base first (its exit path sends zero), then the rest. ``--fake-base`` puts the base node on a
+  virtual bus with the simulated SCOUT firmware (a bench without a robot), ``--can-log`` logs
+  every CAN frame.
 * ``dock``: sends the docking request and follows ``dock/status`` to a typed result: ``docked``
   (exit 0) or ``failed:<code>`` (exit 1), including ``controller_lost`` when the controller's
-  status stops for ``--silence-s`` or the base reports a stale ``cmd_vel``; Ctrl-C cancels.
+  status stops for ``--silence-s`` or the base reports a stale ``cmd_vel``; Ctrl-C and its own
+  ``--timeout`` cancel the request (the controller then commands zero).
 * ``record``: one MCAP of every known topic (base state and raw CAN frames included) until Ctrl-C
   or ``--duration``.
 
@@ -275,13 +278,52 @@ def print_rows(rows: list[Row], out=None) -> None:
 # --- up ---------------------------------------------------------------------------------------
 
 
+BASE_NODE = "bridge.hardware.scout_can:ScoutBaseNode"
+
+
+def bench_base(specs, fake_base: bool = False, can_log: str | Path | None = None) -> None:
+    """Point the launch description's base node at a bench instead of the robot, in place.
+
+    ``fake_base``: the base node's bus becomes a python-can ``virtual`` bus with the simulated SCOUT
+    firmware on it in the same process (``ScoutBaseNode(fake_firmware=True)``); nothing else in the
+    description changes. ``can_log``: every frame on the base's bus goes to that python-can log
+    file (``frame_log``; ``.log`` = candump ``-l`` format), on the robot's CAN as well.
+    Raises ``LaunchError`` when the description has no ``ScoutBaseNode``.
+    """
+    from cosim.launcher import LaunchError
+
+    if not fake_base and can_log is None:
+        return
+    base = next((s for s in specs if s.node == BASE_NODE), None)
+    if base is None:
+        raise LaunchError(f"--fake-base/--can-log need a {BASE_NODE} node in the launch description")
+    if fake_base:
+        base.params = {**base.params, "interface": "virtual", "fake_firmware": True}
+        base.params.pop("bitrate", None)
+    if can_log is not None:
+        base.params = {**base.params, "frame_log": str(Path(can_log).resolve())}
+
+
 def up(
-    launch: str | Path, connect: list[str], namespace: str = "scout", ready: threading.Event | None = None
+    launch: str | Path,
+    connect: list[str],
+    namespace: str = "scout",
+    ready: threading.Event | None = None,
+    fake_base: bool = False,
+    can_log: str | Path | None = None,
 ) -> int:
-    """Run the launch description until Ctrl-C/SIGTERM, the base stopped first; 0, or 1 after failures."""
+    """Run the launch description until Ctrl-C/SIGTERM, the base stopped first; 0, or 1 after failures.
+
+    ``fake_base``/``can_log``: see :func:`bench_base`.
+    """
     from cosim.launcher import Launcher, load_launch
 
     specs = load_launch(launch)
+    bench_base(specs, fake_base, can_log)
+    if fake_base:
+        print(
+            "bench: the base node talks to a simulated SCOUT firmware (--fake-base), not a robot", flush=True
+        )
     router = connect[0] if connect else None
 
     def on_failure(f) -> None:
@@ -371,12 +413,19 @@ def dock(
     pub.put(msgs.serialize(msgs.make(msgs.DOCK_COMMAND, header=time.time(), command="start", request_id=rid)))
     print(f"dock: request {rid} sent", flush=True)
     deadline = time.monotonic() + timeout_s
+
+    def cancel() -> None:
+        pub.put(
+            msgs.serialize(msgs.make(msgs.DOCK_COMMAND, header=time.time(), command="cancel", request_id=rid))
+        )
+
     try:
         with cond:
             while state["result"] is None:
                 now = time.monotonic()
                 if now > deadline:
                     state["result"] = "failed:timeout"
+                    cancel()  # giving up must not leave the robot docking unsupervised
                     break
                 if state["heard"] is None and now > deadline - timeout_s + 5.0:
                     state["result"] = "failed:controller_lost"  # nobody answered the request
@@ -386,9 +435,7 @@ def dock(
                     break
                 cond.wait(0.05)
     except KeyboardInterrupt:
-        pub.put(
-            msgs.serialize(msgs.make(msgs.DOCK_COMMAND, header=time.time(), command="cancel", request_id=rid))
-        )
+        cancel()
         state["result"] = "failed:cancelled"
     finally:
         for s in subs:

@@ -109,3 +109,21 @@ def test_preflight_passes_a_healthy_robot_and_names_each_fault(router, fault):
     else:
         assert status == 1 and failed and all(k.startswith("clock /") for k in failed)
         assert "ahead of this host" in failed["clock /odom"]
+
+
+def test_fake_base_changes_only_the_base_nodes_bus(tmp_path):
+    from cosim.launcher import LaunchError, load_launch
+    from cosim.robot_cmd import bench_base
+
+    real, bench = load_launch(LAUNCH_PATH), load_launch(LAUNCH_PATH)
+    bench_base(bench, fake_base=True, can_log=tmp_path / "can0.log")
+    for a, b in zip(real, bench, strict=True):
+        if a.name != "base":
+            assert a == b
+            continue
+        changed = {k for k in set(a.params) | set(b.params) if a.params.get(k) != b.params.get(k)}
+        assert changed == {"interface", "fake_firmware", "frame_log", "bitrate"}
+        assert b.params["interface"] == "virtual" and b.params["fake_firmware"] is True
+        assert b.params["frame_log"] == str((tmp_path / "can0.log").resolve())
+    with pytest.raises(LaunchError, match="ScoutBaseNode"):
+        bench_base([s for s in real if s.name != "base"], fake_base=True)
