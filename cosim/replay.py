@@ -65,23 +65,24 @@ def live_form(msg: RecordedMessage) -> tuple[str, bytes] | None:
 
 def _retimed(
     msg: RecordedMessage, topic: str, data: bytes, offset_s: float | None
-) -> tuple[bytes, float | None]:
-    """``data`` with its header stamp moved by ``offset_s`` (fixed on the first stamped message)."""
+) -> tuple[bytes, float | None, float | None]:
+    """``data`` with its header stamp moved by ``offset_s`` (fixed on the first stamped message),
+    the offset, and the stamp as recorded (None: the message has no header)."""
     msgtype = msgs.IMAGE if topic != msg.topic and msg.msgtype == COMPRESSED_IMAGE else msg.msgtype
     if not msgtype or "/msg/" not in msgtype:  # JSON channels (events) carry no header
-        return data, offset_s
+        return data, offset_s, None
     try:
         decoded = msgs.deserialize(data, msgtype)
     except (msgs.MessageError, KeyError):
-        return data, offset_s  # forwarded as recorded: the receiver counts the rejection
+        return data, offset_s, None  # forwarded as recorded: the receiver counts the rejection
     header = getattr(decoded, "header", None)
     if header is None:
-        return data, offset_s
+        return data, offset_s, None
     stamp = msgs.stamp_s(header)
     if offset_s is None:
         offset_s = time.time() - stamp
     header.stamp = msgs.time_msg(stamp + offset_s)
-    return msgs.serialize(decoded, msgtype), offset_s
+    return msgs.serialize(decoded, msgtype), offset_s, stamp
 
 
 def _with_transports(keys: list[str]) -> list[str]:
@@ -140,6 +141,10 @@ def replay(
     ``retime``: shift every header stamp by one offset so that the first stamped message is
     stamped "now" (the host's clock, as a live driver stamps): a recording made in simulation
     (stamps from 0) then passes the staleness and clock checks of nodes running in realtime.
+    The schedule then follows the header stamps instead of the log times: each stamped message
+    goes out when its new stamp comes due (divided by ``speed``), an unstamped one with the
+    message before it. A lockstep run's log times are the wall-clock times of a run slower (or
+    faster) than realtime; its stamps are the simulated time, the sensors' real rates.
 
     ``zenoh_config_file``: a Zenoh configuration file merged over the built-in one (e.g. the
     ``operator`` identity of docs/security.md); raises ZenohConfigError when it is bad.
@@ -173,21 +178,30 @@ def replay(
     t_first: int | None = None
     wall0 = 0.0
     offset_s: float | None = None
+    stamp_first: float | None = None  # retime: the schedule's origin in recorded stamps
+    due = 0.0
     try:
         for msg in read_mcap(path, selected):
             if t_first is None:
                 t_first, wall0 = msg.log_time_ns, time.monotonic()
-            # Decoded before the wait, so a frame's decoding time does not delay it.
+            # Decoded (and retimed) before the wait, so a frame's decoding time does not delay it.
             out = (msg.topic, msg.data) if as_recorded else live_form(msg)
-            due = wall0 + (msg.log_time_ns - t_first) * 1e-9 / speed
+            stamp = None
+            if out is not None and retime:
+                data, offset_s, stamp = _retimed(msg, out[0], out[1], offset_s)
+                out = (out[0], data)
+            if not retime:
+                due = wall0 + (msg.log_time_ns - t_first) * 1e-9 / speed
+            elif stamp is not None:
+                if stamp_first is None:
+                    stamp_first, wall0 = stamp, time.monotonic()
+                due = wall0 + (stamp - stamp_first) / speed
             left = due - time.monotonic()
             if left > 0:
                 time.sleep(left)
             if out is None:
                 continue
             topic, data = out
-            if retime:
-                data, offset_s = _retimed(msg, topic, data, offset_s)
             key = topic_key(topic, prefix)
             pub = publishers.get(key)
             if pub is None:

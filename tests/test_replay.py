@@ -260,3 +260,35 @@ def test_first_image_is_the_episode_start_frame_from_either_recording(tmp_path, 
     sent = msgs.image_to_array(msgs.deserialize(live["scout/camera/color/image_raw"], msgs.IMAGE))
     assert frame.shape == sent.shape and cv2.PSNR(sent, frame) > 30.0
     assert first_image(tmp_path / "episode_000.mcap", "/scout/other/image_raw") is None
+
+
+def test_retime_rebases_stamps_to_now_and_paces_by_them(tmp_path, router):
+    """A lockstep recording: log times 10x the stamps (a run at a tenth of realtime). Retimed, the
+    stamps start at the host's clock and the messages go out at their stamps' pace, not the log's."""
+    endpoint, rsession = router
+    path = tmp_path / "lockstep.mcap"
+    stamps = [0.0, 0.1, 0.25, 0.4, 0.6]
+    with McapRecorder(path) as rec:
+        for i, s in enumerate(stamps):
+            odom = msgs.odometry(s, 0.1 * i, 0.0, 0.0, 0.0, 0.0, "odom", "base_link")
+            rec.write("/scout/odom", msgs.ODOMETRY, msgs.serialize(odom), log_time_ns=T0_NS + int(s * 10e9))
+        rec.write(
+            "/scout/cmd_vel", msgs.TWIST, msgs.serialize(msgs.twist(0.1, 0.0)), log_time_ns=T0_NS + int(7e9)
+        )
+    tap = Tap(endpoint)
+    try:
+        tap.wait_routed(rsession)
+        wall0 = time.time()
+        n = replay(path, connect=[endpoint], retime=True)
+        got = tap.wait_count(n)
+    finally:
+        tap.close()
+    assert n == len(stamps) + 1 and [k for k, _, _ in got] == ["scout/odom"] * len(stamps) + ["scout/cmd_vel"]
+    new = [msgs.stamp_s(msgs.decode(p, msgs.ODOMETRY).header) for _, p, _ in got[:-1]]
+    assert wall0 <= new[0] <= wall0 + 2.0  # "now" when the replay began
+    assert [b - new[0] for b in new] == pytest.approx(stamps, abs=1e-6)  # one offset for all
+    # Never early; late by a busy CPU at most 0.5 s, where pacing by the log would be 10x the stamps.
+    arrived = [t - got[0][2] for _, _, t in got]
+    for a, s in zip(arrived, stamps, strict=False):
+        assert s - 0.02 <= a <= s + 0.5, (arrived, stamps)
+    assert arrived[-1] < 2.0  # the unstamped message follows the one before it, not its log time (7 s)
