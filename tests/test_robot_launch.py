@@ -48,7 +48,7 @@ SENSOR_KEYS = [
     "/scout/livox/imu",
 ]
 # A head-on start 2.5 m from the dock, the marker baseline's camera, no clutter; the episode ends
-# (as a timeout) after 5 s of simulated time: the shortest recording with the tag in view throughout.
+# (as a timeout) after about 6 s of simulated time: a short recording with the tag in view throughout.
 SOURCE_SCENARIO = """\
 name: robot_replay_source
 description: A short head-on approach whose sensor streams a realtime bench replays.
@@ -82,7 +82,7 @@ def _cosim(*args: str) -> list[str]:
 
 @pytest.fixture(scope="session")
 def sim_recording(tmp_path_factory) -> Path:
-    """The camera, depth, LiDAR and IMU of a 5 s simulated approach, recorded once per session."""
+    """The camera, depth, LiDAR and IMU of a short simulated approach, recorded once per session."""
     out = tmp_path_factory.mktemp("robot_replay_source")
     scenario = out / "scenario.yaml"
     scenario.write_text(SOURCE_SCENARIO)
