@@ -38,6 +38,8 @@ from bridge import messages as msgs
 from bridge.hardware.scout_can import ScoutCanProtocol
 from robots.scout_mini import LAUNCH_PATH
 
+pytestmark = pytest.mark.process
+
 ROOT = Path(__file__).resolve().parents[1]
 P = ScoutCanProtocol()
 SENSOR_KEYS = [
@@ -95,8 +97,6 @@ def sim_recording(tmp_path_factory) -> Path:
         timeout=900,
     )
     mcaps = sorted((out / "run" / "mcap").glob("*.mcap"))
-    if not mcaps and " hung: " in run.stderr + run.stdout:
-        pytest.skip("host too loaded: the simulated run's nodes missed their heartbeats, nothing recorded")
     assert mcaps, (
         f"cosim run recorded nothing (exit {run.returncode}):\n{run.stdout[-3000:]}{run.stderr[-3000:]}"
     )
@@ -284,19 +284,19 @@ def _starved(procs: Procs) -> list[str]:
     return [x for x in procs.lines.get("up", []) if "FAIL  node_hung:" in x]
 
 
+@pytest.mark.slow
 def test_launch_file_docks_on_a_bench_replay_and_ends_typed_with_zero_on_every_exit(
     sim_recording, router, procs, tmp_path
 ):
+    """Realtime processes: on a host that starves them for more than the stack's own limits
+    (cmd_vel 0.25 s, policy heartbeat 0.4 s, liveness 1.5 s) the safety paths take over and this
+    fails naming the starved process, so it runs in the slow tier, on a quiet machine."""
     try:
         _bench_run(sim_recording, router, procs, tmp_path)
     except AssertionError as err:
         hung = _starved(procs)
         if hung:
-            # The realtime stack's own limits (cmd_vel 0.25 s, policy heartbeat 0.4 s, liveness 1.5 s)
-            # were broken by a host that gave its processes no CPU: the outcome then shows that the
-            # safety paths work (the robot is stopped, typed as controller_lost/policy_lost), not the
-            # swap-in this test is about. Said, not passed.
-            pytest.skip(f"host too loaded for a realtime run ({hung[0].strip()}); first failed check: {err}")
+            raise AssertionError(f"{err}\n(starved: {hung[0].strip()})") from err
         raise
 
 
