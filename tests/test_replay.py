@@ -254,10 +254,10 @@ def test_first_image_is_the_episode_start_frame_from_either_recording(tmp_path, 
     assert first_image(tmp_path / "episode_000.mcap", "/scout/other/image_raw") is None
 
 
-def test_retime_rebases_stamps_to_now_and_paces_by_them(tmp_path, router):
+def test_retime_rebases_stamps_to_now_and_paces_by_them(tmp_path, zenoh_router):
     """A lockstep recording: log times 10x the stamps (a run at a tenth of realtime). Retimed, the
     stamps start at the host's clock and the messages go out at their stamps' pace, not the log's."""
-    endpoint, rsession = router
+    endpoint, rsession = zenoh_router
     path = tmp_path / "lockstep.mcap"
     stamps = [0.0, 0.1, 0.25, 0.4, 0.6]
     with McapRecorder(path) as rec:
