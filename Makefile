@@ -1,8 +1,9 @@
 # Two entry points for a fresh machine (see README):
 #   make demo   set up, then run the main job: docking scenario end to end (multi-process, lockstep)
 #   make test   set up, then lint, every test but the slow ones, and the CI robustness suite
-# Test tiers (README, "Tests"): make unit (in-process only), make test-process
-# (processes, Zenoh, Ray), make pytest (both), make test-slow (long closed-loop runs, on demand).
+# Test tiers (README, "Tests"): make unit (fast, in-process), make test-integration (in-process,
+# seconds each), make test-process (processes, Zenoh, Ray), make pytest (all three),
+# make test-slow (long closed-loop runs, on demand).
 PYTHON ?= python3
 VENV ?= .venv
 # The CPU build of torch (on the project's machines this version is served from a local file).
@@ -11,7 +12,7 @@ TORCH ?= torch==2.13.0
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint unit test-process pytest test-slow suite suite-full dataset train clean
+.PHONY: setup demo test lint unit test-integration test-process pytest test-slow suite suite-full dataset train clean
 
 setup: $(VENV)/.installed
 
@@ -41,9 +42,13 @@ PYTEST_ARGS ?=
 PYTEST_JOBS ?= 1
 XDIST := $(if $(filter-out 1,$(PYTEST_JOBS)),-n $(PYTEST_JOBS) --dist loadfile)
 
-# The fast tier: in-process tests only (no OS processes, Zenoh sessions or Ray).
+# The fast tier: in-process tests of a second or less (no OS processes, Zenoh sessions or Ray).
 unit: setup
-	$(BIN)/pytest -q -m "not process and not slow" $(PYTEST_ARGS)
+	$(BIN)/pytest -q -m "not process and not integration and not slow" $(PYTEST_ARGS)
+
+# In-process but seconds each: model fits and exports, closed-loop episodes, property sweeps.
+test-integration: setup
+	$(BIN)/pytest -q -m "integration and not process and not slow" $(PYTEST_ARGS)
 
 # Node graphs over Zenoh, cosim subprocesses, fresh interpreters, Ray.
 test-process: setup $(VENV)/.installed-ray

@@ -2,8 +2,10 @@
 
 Tiers (markers registered in ``pyproject.toml``; the README says which to run when):
 
-- unit: every test not marked ``process`` or ``slow`` (``make unit``); in-process only, the tier
-  to run every minute.
+- unit: every test not marked ``process``, ``integration`` or ``slow`` (``make unit``); in-process
+  tests of a second or less, the tier to run every minute.
+- ``integration``: in-process but seconds each (model fits and exports, closed-loop episodes,
+  property sweeps, rendering; ``make test-integration``).
 - ``process``: tests that start OS processes (node graphs, ``cosim`` subprocesses, fresh
   interpreters), open real Zenoh sessions or start Ray (``make test-process``).
 - ``slow``: long closed-loop runs, excluded by default (``make test-slow``).

@@ -119,6 +119,7 @@ def test_materialize_round_trips(tmp_path: Path) -> None:
 # ---- cheap: these fail within a few seconds of sim time and run in CI ---------------------------
 
 
+@pytest.mark.integration
 def test_lidar_silent_fails_lidar_dropout(tmp_path: Path) -> None:
     """95 % of LiDAR frames lost: the controller stops and, after 2 s without a cloud, gives up."""
     rep = run(harsher(ci_scenario("lidar_dropout"), "lidar", frame_drop=0.95), tmp_path)

@@ -201,6 +201,7 @@ def test_bad_arguments_are_named(tmp_path):
 # ---------------------------------------------------------------------------- generated content
 
 
+@pytest.mark.integration
 def test_samples_have_the_documented_fields(reference):
     root, summary = reference
     samples = _samples(root)
@@ -256,6 +257,7 @@ def _check_map(smp) -> None:
     assert path_collision_free(smp.traj_xy, smp.traj_yaw, smp.obstacle_map, res, org, margin_m=0.04)
 
 
+@pytest.mark.integration
 def test_expert_samples_end_docked(tmp_path):
     """Real generation keeps only successful expert episodes; their trajectories end docked."""
     summary = _gen(tmp_path, samples=1, require_success=True, timeout_s=15.0, max_attempts=4)

@@ -63,6 +63,7 @@ def test_without_depth_nothing_is_placed_so_nothing_is_seen() -> None:
     assert not det.detect(rgb, None, K, T_BC).visible
 
 
+@pytest.mark.integration
 def test_rendered_scenes_dock_in_view_seen_turned_away_not() -> None:
     """Nominal scenes (textures, lights, clutter randomized): facing the dock from the episode's
     start position it is seen; turned 90 or 180 degrees away (wood floors, warm walls) it is not."""

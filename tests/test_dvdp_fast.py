@@ -32,6 +32,7 @@ def _tiny(**kw):
     return build_model(get_config("dvdp", **{**TINY, **kw})).eval()
 
 
+@pytest.mark.integration
 def test_cached_decoding_equals_uncached_and_teacher_forcing():
     m = _tiny()
     mem = torch.randn(3, 12, TINY["d_model"], generator=torch.Generator().manual_seed(0))
@@ -115,6 +116,7 @@ def test_inference_copy_folds_batchnorm_and_keeps_outputs():
     assert fold_batchnorm(_tiny().train()) == 0
 
 
+@pytest.mark.integration
 def test_split_onnx_export_matches_eager(tmp_path):
     m = _tiny(num_points=6)
     b = synthetic_batch(np.random.default_rng(5), 1, (48, 64), 6)

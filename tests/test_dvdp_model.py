@@ -25,6 +25,7 @@ from policies.dvdp.modeling_dvdp import (
 )
 
 
+@pytest.mark.integration
 def test_paper_shapes_at_512():
     cfg = get_config("dvdp")
     torch.manual_seed(0)
@@ -185,6 +186,7 @@ def test_fps_and_ball_query_match_reference_loops():
             assert got <= inside and len(got) == min(6, len(inside))
 
 
+@pytest.mark.integration
 def test_small_model_fits_eight_samples_through_both_streams():
     m = _tiny_model(dropout=0.0)
     b = synthetic_batch(np.random.default_rng(4), 8, (48, 64), 8)

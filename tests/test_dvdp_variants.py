@@ -65,6 +65,7 @@ def test_registry_lists_every_variant_with_the_same_q():
     )
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("name", EXPECTED)
 def test_variant_trains_predicts_and_exports(name, tmp_path):
     m = _model(name)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from bridge.geometry import poses_from_frame
 from policies.control.dwa import BoxRegion, DwaController, DwaParams, footprint_distance
@@ -94,6 +95,7 @@ def test_goes_around_box_and_reaches_goal() -> None:
     assert min_clear[0] > p.clearance_margin_m * 0.5  # went around, never touched the box
 
 
+@pytest.mark.integration
 def test_tracks_vpg_plan_with_in_place_rotations_to_dock() -> None:
     """A VPG plan with ~pi rotations is tracked to the docked pose; the dock, inside an
     ignore region, does not block the last centimetres, which are driven straight and slow."""

@@ -322,6 +322,7 @@ def test_single_cases_match_golden(golden) -> None:
     _compare(_pack(run_single(dwa_under_test)), _split(golden, "single_"), "single cases")
 
 
+@pytest.mark.integration
 def test_closed_loop_replay_matches_golden(golden) -> None:
     rec = {"inputs": golden["seq_inputs"][:, 1:], "seq": golden["seq_inputs"][:, 0].astype(int)}
     rows, _ = run_sequences(dwa_under_test, rec)

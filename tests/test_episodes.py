@@ -94,6 +94,7 @@ def test_summary_counts_failures_and_medians() -> None:
     assert s["final_position_error_m"]["max"] == pytest.approx(0.03)
 
 
+@pytest.mark.integration
 def test_link_faults_act_in_an_in_process_episode() -> None:
     """Packet loss on cmd_vel reaches the in-memory bus (the sweeps of latency and loss need it)."""
     from cosim.episodes import run_episode

@@ -140,6 +140,7 @@ def test_preflight_refuses_bad_checkpoints_before_any_process(tmp_path, monkeypa
     assert cli.main(["scenario", "validate", scenario(f"policy_args: {{ckpt: {good}}}\n")]) == 0
 
 
+@pytest.mark.integration
 def test_receding_horizon_replans_on_the_newest_frame_while_far_from_the_plan_end(tmp_path):
     ckpt, cfg = _tiny_checkpoint(tmp_path / "model.safetensors")
     rng = np.random.default_rng(0)

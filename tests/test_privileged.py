@@ -79,6 +79,7 @@ def test_privileged_controller_reads_no_sensor_topic():
     assert {"dock/plan", "dock/start", "battery_state"} <= names
 
 
+@pytest.mark.integration
 def test_privileged_attempt_runs_without_lidar_or_render_state_and_matches_the_sensor_expert(monkeypatch):
     from bridge.transport import LocalBus
 

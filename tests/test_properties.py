@@ -153,6 +153,7 @@ TREES = st.recursive(
 )
 
 
+@pytest.mark.integration
 @BOUNDED
 @given(st.dictionaries(st.sampled_from(FIELD_NAMES), TREES, max_size=8))
 def test_documents_of_any_shape_are_parsed_or_refused_with_a_located_error(doc):
@@ -217,6 +218,7 @@ def test_the_fuzzer_reports_an_escape_saves_the_input_and_exits_1(tmp_path, monk
         fuzz.read_message(saved[0].read_bytes(), msgs.TWIST)
 
 
+@pytest.mark.integration
 def test_the_fuzzer_finds_no_escape_in_the_real_readers(capsys):
     rc = fuzz.main(["--inputs", "2000", "--seed", "2", "--no-progress", "--json", "--target", "all"])
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -164,6 +164,7 @@ def _trace(i: int, rng: np.random.Generator) -> EpisodeTrace:
     )
 
 
+@pytest.mark.integration
 def test_write_report_writes_json_markdown_and_real_plots(tmp_path):
     rng = np.random.default_rng(3)
     eps = [_ep(0), _ep(1, ok=False, pos=0.3, yaw=20.0), _ep(2, pos=0.01)]

@@ -542,6 +542,7 @@ def test_non_printable_characters_are_a_scenario_error():
     assert e.field == "" and "invalid YAML" in e.message and "special characters" in e.message
 
 
+@pytest.mark.integration
 def test_a_file_with_too_many_values_stops_while_composing():
     e = _err("name: x\nfaults:\n" + "  - 1\n" * 30_000)
     assert "more than 20000 values" in e.message and e.line is not None and e.line < 20_010

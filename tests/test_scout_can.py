@@ -317,6 +317,7 @@ def test_fake_firmware_obeys_only_can_mode_and_its_watchdog_stops_it(host):
         assert states[-1] == 0.0 and max(states) == pytest.approx(0.6)
 
 
+@pytest.mark.integration
 def test_threaded_fake_watchdog_on_the_wall_clock(host):
     """Realtime path: the fake runs in its own thread; the host stops commanding and watches 0x221."""
     with FakeScout(host.name).start() as fake:

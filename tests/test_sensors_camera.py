@@ -324,6 +324,7 @@ TWO_SCENES = [
 ]
 
 
+@pytest.mark.integration
 def test_pooled_offscreen_renderer_matches_mujoco_renderer_bit_for_bit_across_models():
     """The D455's renderer (GL contexts reused across models) vs a fresh mujoco.Renderer per model."""
     from cosim.sensors.offscreen import OffscreenRenderer, pooled_contexts

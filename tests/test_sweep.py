@@ -149,6 +149,7 @@ def _strip(records_dir: Path) -> dict[str, dict]:
     return out
 
 
+@pytest.mark.integration
 def test_an_interrupted_sweep_resumes_where_it_stopped(files) -> None:
     sw = load_sweep(files / "tiny.yaml")
     ran: list[str] = []
