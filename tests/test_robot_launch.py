@@ -329,7 +329,7 @@ def _bench_run(sim_recording: Path, router, procs: Procs, tmp_path: Path) -> Non
         )
         dock = procs.procs["dock"]
         dock.wait(timeout=240)
-        result = procs.wait_line("dock", "dock: failed", timeout_s=5)
+        result = procs.wait_line("dock", "dock: failed:", timeout_s=5)  # the typed result line
         assert replay.wait(timeout=60) == 0, procs.tail("replay")
         t_result = time.time()
         # The typed result (see the module docstring for why this one).
