@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bridge import messages as msgs
+from bridge.geometry import se2_relative
 from bridge.node import NodeIO
 
 if TYPE_CHECKING:
@@ -96,7 +97,6 @@ class MarkerPlanner(Planner):
         self._stamp = self._event = None
 
     def step(self, io: NodeIO, status: Any, wanted: tuple[int, int]) -> None:
-        from bridge.geometry import se2_relative
         from policies.nodes import _pose_at
 
         node = self.node
