@@ -20,19 +20,16 @@ same machine load, and the speed-up is reported as a ratio of medians.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-from cosim.bench.figures import figure
+from cosim.bench.figures import figure, load_reference_module
 from policies.control.dwa import DwaController, DwaParams
 from policies.control.ekf import PlanarEkf
 
@@ -73,16 +70,6 @@ def synthetic_lidar_frame(rng: np.random.Generator, n_points: int = 20000) -> np
     return pts
 
 
-def _load_module(path: str | Path, name: str = "dwa_reference") -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:
-        raise ValueError(f"bench_control: cannot load a module from {path!r} (--reference)")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod  # dataclasses resolve their module by name
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def bench_controller(
     n_points: int = 20000, repeats: int = 30, seed: int = 0, reference: str | Path | None = None
 ) -> dict:
@@ -95,7 +82,7 @@ def bench_controller(
     ctl = DwaController(DwaParams())
     ref = None
     if reference is not None:
-        mod = _load_module(reference)
+        mod = load_reference_module(reference, "dwa_reference", "bench_control")
         ref = mod.DwaController(mod.DwaParams())
     reach = 2.0 + 0.42 + 0.35
 

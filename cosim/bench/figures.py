@@ -9,7 +9,11 @@ the files under ``docs/results/`` that :mod:`cosim.bench.results` renders) it is
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
+import sys
 from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 
@@ -53,3 +57,15 @@ def figure(
     """One reported figure as JSON: value beside its same-run baseline, the ratio, the goal and
     verdict (:class:`Figure`)."""
     return Figure(name, value, unit, baseline, baseline_name, ratio=ratio, goal=goal, met=met).to_dict()
+
+
+def load_reference_module(path: str | Path, name: str, bench: str) -> ModuleType:
+    """Import the file at ``path`` as module ``name``: the older implementation a bench times
+    beside the current one (``--reference``); ValueError naming ``bench`` and the file."""
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ValueError(f"{bench}: cannot load a module from {path!r} (--reference)")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses resolve their module by name
+    spec.loader.exec_module(mod)
+    return mod

@@ -17,18 +17,15 @@ ratio to the same bare call: before / after figures from one run. Command line:
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import logging
 import statistics
-import sys
 import time
-from types import ModuleType
 from typing import Any
 
 import mujoco
 import numpy as np
 
-from cosim.bench.figures import figure
+from cosim.bench.figures import figure, load_reference_module
 from cosim.sensors.d455 import D455, D455Config, RenderQuality, gl_backend
 from cosim.sensors.lidar import Mid360, Mid360Config, ScanPattern, encode_points
 
@@ -199,7 +196,7 @@ def bench_lidar(
     lidar = Mid360(model, data, cfg, rng=np.random.default_rng(seed))
     ref = None
     if reference is not None:
-        mod = _load_module(reference, "lidar_reference")
+        mod = load_reference_module(reference, "lidar_reference", "bench_sensors")
         ref = mod.Mid360(model, data, mod.Mid360Config(**vars(cfg)), rng=np.random.default_rng(seed))
     n = cfg.points_per_frame
     pos, R = lidar.sensor_pose()
@@ -250,16 +247,6 @@ def bench_lidar(
         out["reference_frame_ms"] = _median_ms(t_ref[warmup:])
         out["reference_ratio"] = out["reference_frame_ms"] / out["bare_multiray_ms"]
     return out
-
-
-def _load_module(path: str, name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:
-        raise ValueError(f"bench_sensors: cannot load a module from {path!r}")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod  # dataclasses resolve their module by name
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def section(quick: bool = False) -> dict[str, Any]:
