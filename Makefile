@@ -81,7 +81,7 @@ dataset: setup
 
 train: setup
 	$(BIN)/cosim train --data $(DATA) --policy dvdp_compact --out $(TRAIN_OUT) --epochs 20 --lr 3e-4 \
-		--batch-size 16 --seed 0 --rollout-mix 1.0 --rollout-ramp-fraction 0.5 --no-progress
+		--batch-size 16 --seed 0 --rollout-mix 1.0 --rollout-ramp-fraction 0.5 --mirror-prob 0.5 --no-progress
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache

@@ -45,6 +45,7 @@ from safetensors.torch import save as st_save
 from tqdm import tqdm
 
 from policies import metrics as M
+from policies.augment import mirror_batch
 from policies.data import DockingDataset, atomic_write_bytes, load_index, make_loader
 from policies.evaluate import (
     CKPT_FORMAT,
@@ -268,6 +269,9 @@ class TrainSettings:
     ``rollout_mix``: the share of decoder inputs taken from the model's own greedy rollout
     (:func:`rollout_mix_at`, ``DockingPathModel.loss``), reached linearly over the first
     ``rollout_ramp_fraction`` of the steps; 0 is pure teacher forcing.
+    ``mirror_prob``: the chance that a training sample is mirrored left-right
+    (:func:`policies.augment.mirror_batch`: image, intrinsics, extrinsic and path together, so the
+    geometry stays exact); validation never mirrors.
     """
 
     config_file: str | Path | None = None
@@ -291,6 +295,7 @@ class TrainSettings:
     select_by: str = "sr"
     rollout_mix: float = 0.0
     rollout_ramp_fraction: float = 0.5
+    mirror_prob: float = 0.0
 
     def validate(self) -> TrainSettings:
         if self.batch_size < 1 or self.epochs < 0:
@@ -304,6 +309,8 @@ class TrainSettings:
                 f"need 0 <= rollout_mix <= 1 and 0 <= rollout_ramp_fraction <= 1; "
                 f"got {self.rollout_mix}, {self.rollout_ramp_fraction}"
             )
+        if not 0.0 <= self.mirror_prob <= 1.0:
+            raise TrainError(f"need 0 <= mirror_prob <= 1, got {self.mirror_prob}")
         if not (0.0 <= self.warmup_fraction < 1.0 and 0.0 <= self.min_lr_ratio <= 1.0 and self.lr > 0):
             raise TrainError(
                 f"need lr > 0, 0 <= warmup_fraction < 1, 0 <= min_lr_ratio <= 1; "
@@ -327,6 +334,7 @@ class TrainSettings:
             "select_by": self.select_by,
             "rollout_mix": self.rollout_mix,
             "rollout_ramp_fraction": self.rollout_ramp_fraction,
+            "mirror_prob": self.mirror_prob,
         }
 
 
@@ -477,6 +485,9 @@ class _Run:
         for group in self.opt.param_groups:
             group["lr"] = step_lr
         mix = rollout_mix_at(state["global_step"], self.total_steps, s.rollout_mix, s.rollout_ramp_fraction)
+        if s.mirror_prob > 0:
+            # drawn from the global generator, which the resume state restores
+            batch = mirror_batch(batch, torch.rand(len(batch["sample_id"])) < s.mirror_prob)
         on_device = _to(batch, self.dev)
         loss, _ = self.model.loss(on_device, rollout_mix=mix) if mix else self.model.loss(on_device)
         lv = float(loss.detach())
@@ -617,6 +628,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.5,
         help="share of all steps over which --rollout-mix rises linearly from 0",
     )
+    p.add_argument(
+        "--mirror-prob",
+        type=float,
+        default=0.0,
+        help="chance that a training sample is mirrored left-right (image, camera and path together)",
+    )
     p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
     p.add_argument("--checkpoint-every", type=int, default=200, help="steps between resume checkpoints")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT holds a resumable run")
@@ -651,6 +668,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             select_by=args.select_by,
             rollout_mix=args.rollout_mix,
             rollout_ramp_fraction=args.rollout_ramp_fraction,
+            mirror_prob=args.mirror_prob,
         )
     except (FileNotFoundError, TrainError, CheckpointError, ValueError) as e:
         print(f"cosim train: error: {e}", file=sys.stderr)

@@ -165,18 +165,43 @@ def test_training_lowers_loss_and_writes_checkpoints(data_dir, tmp_path):
     assert isinstance(model, TinyModel) and not model.training
 
 
-def test_resume_continues_exactly(data_dir, tmp_path):
+@pytest.mark.parametrize("mirror_prob", [0.0, 0.5])
+def test_resume_continues_exactly(data_dir, tmp_path, mirror_prob):
+    kw = {**KW, "mirror_prob": mirror_prob}
     ref = tmp_path / "ref"
-    T.train(data_dir, STANDIN, ref, **KW)
+    T.train(data_dir, STANDIN, ref, **kw)
     cut = tmp_path / "cut"
-    first = T.train(data_dir, STANDIN, cut, **KW, max_steps=5)  # 3 steps per epoch: stops mid-epoch 2
+    first = T.train(data_dir, STANDIN, cut, **kw, max_steps=5)  # 3 steps per epoch: stops mid-epoch 2
     assert first["stopped_early"] and first["epochs_done"] == 1
-    T.train(data_dir, STANDIN, cut, **KW)
+    T.train(data_dir, STANDIN, cut, **kw)
     a, b = weights(ref / "last.safetensors"), weights(cut / "last.safetensors")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     ha = [json.loads(x) for x in (ref / "history.jsonl").read_text().splitlines()]
     hb = [json.loads(x) for x in (cut / "history.jsonl").read_text().splitlines()]
     assert [h["train_loss"] for h in ha] == [h["train_loss"] for h in hb]
+
+
+def test_mirror_prob_trains_on_mirrored_samples_and_validates_on_the_originals(
+    data_dir, tmp_path, monkeypatch
+):
+    seen: list[tuple[bool, torch.Tensor, torch.Tensor]] = []
+    real_loss = TinyModel.loss
+
+    def loss(self, batch):
+        seen.append((self.training, batch["sample_id"].clone(), batch["path_xy"][..., 1].clone()))
+        return real_loss(self, batch)
+
+    monkeypatch.setattr(TinyModel, "loss", loss)
+    T.train(data_dir, STANDIN, tmp_path / "run", **{**KW, "epochs": 1, "mirror_prob": 1.0})
+    ds = D.DockingDataset(data_dir, split=None)
+    stored = {int(i): torch.from_numpy(ds.sample(k).path_xy[:, 1]) for k, i in enumerate(ds.ids)}
+    train_rows = [(i, y) for training, ids, ys in seen if training for i, y in zip(ids, ys, strict=True)]
+    val_rows = [(i, y) for training, ids, ys in seen if not training for i, y in zip(ids, ys, strict=True)]
+    assert train_rows and val_rows
+    assert all(torch.allclose(y, -stored[int(i)]) for i, y in train_rows)
+    assert all(torch.allclose(y, stored[int(i)]) for i, y in val_rows)
+    with pytest.raises(T.TrainError, match="mirror_prob"):
+        T.train(data_dir, STANDIN, tmp_path / "bad", **{**KW, "mirror_prob": 1.5})
 
 
 CHILD = r"""

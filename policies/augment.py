@@ -1,0 +1,82 @@
+"""Training-time augmentation that keeps a sample's geometry exact: the left-right mirror.
+
+Mirroring the world in the robot's x-z plane (base frame y -> -y) turns a valid docking sample
+into another valid one: the dock is symmetric, the expert's path is mirrored with it (y -> -y,
+yaw -> -yaw), and the camera sees the horizontally flipped image. For the flipped image to
+back-project to exactly the mirrored points, the intrinsics, distortion and extrinsic are
+mirrored too:
+
+- pixel u -> W-1-u, so the principal point cx -> W-1-cx (fx, fy, cy unchanged);
+- plumb_bob [k1, k2, p1, p2, k3]: the radial terms and p1 are even in x, p2 is odd: p2 -> -p2;
+- T_base_camera -> M T N, with M = diag(1,-1,1) the mirror in the base frame and
+  N = diag(-1,1,1) the mirror in the optical frame (x right): for a camera on the robot's
+  centre line looking straight ahead (the SCOUT Mini's D455) M T N == T.
+
+The flip is chosen per sample by the caller (``cosim train --mirror-prob``), from the global torch
+generator, so a resumed run (which restores that generator) flips the same samples.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+#: base-frame mirror (y -> -y) and optical-frame mirror (x -> -x)
+_M_BASE = torch.diag(torch.tensor([1.0, -1.0, 1.0, 1.0]))
+_N_OPTICAL = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
+_SIGNED_VIEW = {torch.uint16: torch.int16, torch.uint32: torch.int32}
+
+
+def mirror_batch(batch: dict[str, Tensor], flip: Tensor) -> dict[str, Tensor]:
+    """A copy of ``batch`` with the samples where ``flip`` (B,) bool is set mirrored left-right.
+
+    Fields (those present): ``rgb`` (B,H,W,3), ``depth`` (B,H,W), ``K`` (B,3,3),
+    ``dist_coeffs`` (B,5), ``T_base_camera`` (B,4,4), ``path_xy`` (B,Q,2), ``path_yaw`` (B,Q).
+    Other fields pass through unchanged. Mirroring twice gives the batch back exactly.
+    """
+    B = flip.shape[0]
+    if flip.dtype != torch.bool or flip.dim() != 1:
+        raise ValueError(f"flip must be a (B,) bool tensor, got {flip.dtype} {tuple(flip.shape)}")
+    out = dict(batch)
+    if not bool(flip.any()):
+        return out
+
+    def where(field: str, mirrored: Tensor, x: Tensor | None = None) -> Tensor:
+        x = batch[field] if x is None else x
+        if x.shape[0] != B:
+            raise ValueError(f"batch['{field}'] has {x.shape[0]} samples, flip has {B}")
+        mask = flip.to(x.device).reshape(B, *([1] * (x.dim() - 1)))
+        out[field] = torch.where(mask, mirrored, x)
+        return out[field]
+
+    width = None
+    for field in ("rgb", "depth"):
+        if field in batch:
+            x = batch[field]
+            width = x.shape[2]
+            # raw depth is uint16, which flip and where do not cover: the same bits viewed as
+            # signed are flipped and viewed back (bit-exact)
+            xs = x.view(_SIGNED_VIEW[x.dtype]) if x.dtype in _SIGNED_VIEW else x
+            out[field] = where(field, torch.flip(xs, dims=[2]), xs).view(x.dtype)
+    if "K" in batch:
+        if width is None:
+            raise ValueError("mirroring K needs the image width: batch has neither 'rgb' nor 'depth'")
+        K = batch["K"].clone()
+        K[:, 0, 2] = (width - 1) - K[:, 0, 2]
+        where("K", K)
+    if "dist_coeffs" in batch:
+        d = batch["dist_coeffs"].clone()
+        if d.shape[-1] > 3:
+            d[:, 3] = -d[:, 3]  # p2
+        where("dist_coeffs", d)
+    if "T_base_camera" in batch:
+        T = batch["T_base_camera"]
+        M, N = _M_BASE.to(T), _N_OPTICAL.to(T)
+        where("T_base_camera", M @ T @ N)
+    if "path_xy" in batch:
+        xy = batch["path_xy"].clone()
+        xy[..., 1] = -xy[..., 1]
+        where("path_xy", xy)
+    if "path_yaw" in batch:
+        where("path_yaw", -batch["path_yaw"])
+    return out
