@@ -1,6 +1,6 @@
 """Live view for Foxglove: the run's CDR messages on a foxglove-sdk WebSocket server (localhost).
 
-The recorder process (``cosim.recorder --live-port P``, started by ``cosim run --live``)
+The recorder process (``runtime.recorder --live-port P``, started by ``cosim run --live``)
 forwards every topic it records, as received (CDR bytes, ``ros2msg`` schemas from the same
 typestore the MCAP files use), so Foxglove's "Open connection" -> ``ws://localhost:P`` shows
 the same topics, types and payloads as the recording opened later. The server only binds to

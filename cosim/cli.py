@@ -30,8 +30,8 @@ def _setup_logging(verbose: bool) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from cosim import run_cmd
-    from cosim.progress import EpisodeProgress, progress_wanted
+    from cosim.run import command as run_cmd
+    from cosim.run.progress import EpisodeProgress, progress_wanted
     from cosim.scenario import ScenarioError, load_scenario
 
     try:
@@ -56,7 +56,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"error: {err_text}", file=sys.stderr)
         return 2
     if args.base == "can":
-        from cosim.virtual_base import unsupported_faults
+        from cosim.sim.virtual_base import unsupported_faults
 
         bad = unsupported_faults(sc.faults)
         if bad:
@@ -81,7 +81,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
     from bridge.zenoh_config_file import ZenohConfigError
-    from cosim.launcher import LaunchError
+    from runtime.launcher import LaunchError
 
     out = Path(args.out) if args.out else run_cmd.new_run_dir(Path("runs"), sc.name)
     live_port = None if args.live is None else (DEFAULT_LIVE_PORT if args.live == LIVE_AUTO else args.live)
@@ -119,11 +119,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_suite(args: argparse.Namespace) -> int:
     from bridge.zenoh_config_file import ZenohConfigError
-    from cosim import run_cmd
-    from cosim.launcher import LaunchError
-    from cosim.progress import EpisodeProgress, progress_wanted
-    from cosim.report import SuiteCase, write_junit
+    from cosim.run import command as run_cmd
+    from cosim.run.progress import EpisodeProgress, progress_wanted
+    from cosim.run.report import SuiteCase, write_junit
     from cosim.scenario import ScenarioError, load_scenario
+    from runtime.launcher import LaunchError
 
     files = sorted(Path(args.dir).glob("*.yaml"))
     if not files:
@@ -281,7 +281,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from bridge.zenoh_config_file import ZenohConfigError
-    from cosim.replay import replay
+    from runtime.replay import replay
 
     try:
         n = replay(
@@ -303,7 +303,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def _robot_launch_ok(path: str) -> str | None:
     """Why the launch description cannot be used, or None."""
-    from cosim.launcher import LaunchError, load_launch
+    from runtime.launcher import LaunchError, load_launch
 
     if not Path(path).is_file():
         return f"{path}: no such launch file"
@@ -317,7 +317,7 @@ def _robot_launch_ok(path: str) -> str | None:
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
-    from cosim import robot_cmd
+    from runtime import robot as robot_cmd
 
     connect = args.connect or ([] if args.robot_command == "up" else [robot_cmd.DEFAULT_ROUTER])
     if args.robot_command in ("preflight", "up"):
@@ -334,7 +334,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         print("preflight: " + ("OK" if status == 0 else f"FAIL ({sum(not r.ok for r in rows)} checks)"))
         return status
     if args.robot_command == "up":
-        from cosim.launcher import LaunchError, load_launch
+        from runtime.launcher import LaunchError, load_launch
 
         try:
             robot_cmd.bench_base(load_launch(args.launch), args.fake_base, args.can_log)
@@ -358,7 +358,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
-    from cosim.dataset import generate
+    from cosim.dataset.generate import generate
 
     try:
         summary = generate(
@@ -380,7 +380,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def cmd_dataset_manifest(args: argparse.Namespace) -> int:
-    from cosim.dataset_manifest import write_manifest
+    from cosim.dataset.manifest import write_manifest
 
     try:
         m = write_manifest(Path(args.dir), Path(args.out), args.name, progress=not args.no_progress)
@@ -395,7 +395,7 @@ def cmd_dataset_manifest(args: argparse.Namespace) -> int:
 
 
 def cmd_compare_experts(args: argparse.Namespace) -> int:
-    from cosim.expert_compare import compare_experts
+    from cosim.dataset.compare_experts import compare_experts
 
     try:
         summary = compare_experts(
@@ -414,7 +414,7 @@ def cmd_compare_experts(args: argparse.Namespace) -> int:
 
 def _episode_bar(json_mode: bool, desc: str):
     """A progress bar over episodes (a terminal only, never with --json); total set later."""
-    from cosim.progress import EpisodeProgress, progress_wanted
+    from cosim.run.progress import EpisodeProgress, progress_wanted
 
     return EpisodeProgress(0, enabled=progress_wanted(sys.stderr, json_mode), stream=sys.stderr, desc=desc)
 
@@ -422,12 +422,19 @@ def _episode_bar(json_mode: bool, desc: str):
 def _quiet_episode_logs(verbose: bool) -> None:
     """Many in-process episodes: the nodes' per-phase INFO lines would bury the result (-v keeps them)."""
     if not verbose:
-        for name in ("policies", "cosim.world_process", "cosim.sensors", "cosim.faults", "node", "bridge"):
+        for name in (
+            "policies",
+            "cosim.sim.world_process",
+            "cosim.sim.sensors",
+            "cosim.faults",
+            "node",
+            "bridge",
+        ):
             logging.getLogger(name).setLevel(logging.WARNING)
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from cosim.compare import CompareInputError, compare, parse_policies, parse_policy_args
+    from cosim.run.compare import CompareInputError, compare, parse_policies, parse_policy_args
     from cosim.scenario import ScenarioError
 
     _quiet_episode_logs(args.verbose)
@@ -453,7 +460,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.markdown:
-        from cosim.compare import render_markdown
+        from cosim.run.compare import render_markdown
 
         Path(args.markdown).write_text(render_markdown(result, command=_command_line(args)))
     if args.json:
@@ -465,9 +472,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from cosim.compare import CompareInputError, parse_policies, parse_policy_args
+    from cosim.run.compare import CompareInputError, parse_policies, parse_policy_args
+    from cosim.run.sweep import combined_markdown, expand_sweeps, load_sweep, run_sweep, sweep_tasks
     from cosim.scenario import ScenarioError
-    from cosim.sweep import combined_markdown, expand_sweeps, load_sweep, run_sweep, sweep_tasks
 
     _quiet_episode_logs(args.verbose)
     try:
@@ -534,7 +541,7 @@ def _command_line(args: argparse.Namespace) -> str:
 
 
 def _check_counts(args: argparse.Namespace) -> None:
-    from cosim.compare import CompareInputError
+    from cosim.run.compare import CompareInputError
 
     for name in ("episodes", "workers"):
         value = getattr(args, name, None)
@@ -543,19 +550,19 @@ def _check_counts(args: argparse.Namespace) -> None:
 
 
 def cmd_train(argv: list[str]) -> int:
-    from policies.train import main
+    from learning.train import main
 
     return main(argv)
 
 
 def cmd_eval(argv: list[str]) -> int:
-    from policies.evaluate import main
+    from learning.evaluate import main
 
     return main(argv)
 
 
 def cmd_ship(argv: list[str]) -> int:
-    from policies.ship import main
+    from learning.ship import main
 
     return main(argv)
 
@@ -850,7 +857,7 @@ def build_parser() -> argparse.ArgumentParser:
         "everywhere) as independent in-process episodes; writes OUT/NAME/sweep.csv, sweep.json, sweep.md "
         "and sweep.png (a curve per policy), and the envelope: the last value up to which the success rate "
         "stays >= the threshold, with an interval from Wilson 95 % bounds. Rerun the same command to "
-        "resume. The file format: cosim/sweep.py and docs/sweeps.md.",
+        "resume. The file format: cosim/run/sweep.py and docs/sweeps.md.",
     )
     sw.add_argument("sweeps", nargs="+", metavar="SWEEP_OR_DIR", help="sweep files (YAML) or folders of them")
     sw.add_argument(

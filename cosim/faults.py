@@ -76,8 +76,8 @@ from cosim.scenario import (
     OdometryFault,
     PoseDriftFault,
 )
-from cosim.scenes import DOCK_HALF_WIDTH
-from cosim.world import Odometry, World
+from cosim.sim.scenes import DOCK_HALF_WIDTH
+from cosim.sim.world import Odometry, World
 
 log = logging.getLogger(__name__)
 

@@ -46,7 +46,7 @@ SCENES = ("bedroom", "living_room", "dining_room", "study", "balcony", "yard")
 MODES = ("lockstep", "realtime")
 KNOWN_POLICIES = PolicyNames()
 """The registered policy names (``policies/registry.py``), looked up when first used."""
-#: Processes of a run's graph (``cosim/run_cmd.py``); a ``node`` fault kills one of them.
+#: Processes of a run's graph (``cosim/run/command.py``); a ``node`` fault kills one of them.
 PROCESS_NAMES = ("world", "camera", "lidar", "policy", "controller", "recorder")
 
 # Limits on what a scenario file may hold (documented in docs/scenario_format.md).
@@ -331,7 +331,7 @@ class LightingFault:
 
 @dataclass(frozen=True)
 class CameraFault:
-    """D455 colour stream imperfections, scaled or switched (the corruptors of cosim.sensors)."""
+    """D455 colour stream imperfections, scaled or switched (the corruptors of cosim.sim.sensors)."""
 
     enabled: bool = param(True, kind="bool", doc="false: the colour stream stops publishing")
     noise_scale: float = param(1.0, kind="float", lo=0.0, hi=50.0, doc="multiplier on shot/read noise")

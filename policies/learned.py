@@ -71,7 +71,7 @@ def check_learned_policy(policy_args: dict) -> LearnedPolicyConfig:
         if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
             raise ValueError(f"policy_args.{name}: expected a number >= 0, got {value!r}")
     path = cfg.checkpoint_path()
-    from policies.evaluate import load_checkpoint
+    from policies.checkpoint import load_checkpoint
 
     try:
         load_checkpoint(path)

@@ -343,8 +343,7 @@ class MarkerPolicy:
         changed = self._planned_for is None or (
             math.hypot(self._dock_odom[0] - self._planned_for[0], self._dock_odom[1] - self._planned_for[1])
             > cfg.replan_shift_m
-            or abs(wrap_angle_exact(self._dock_odom[2] - self._planned_for[2]))
-            > cfg.replan_yaw_rad
+            or abs(wrap_angle_exact(self._dock_odom[2] - self._planned_for[2])) > cfg.replan_yaw_rad
         )
         expected = det is not None or self._tag_expected_in_view(dock_base, T_base_camera, K, rgb.shape)
         xy = yaw = None

@@ -149,9 +149,9 @@ class LearnedPlanner(Planner):
     """A trained checkpoint on one RGB-D frame (receding horizon when ``replan_period_s > 0``)."""
 
     def __init__(self, node: PolicyNode, config: Any) -> None:
+        from policies.checkpoint import load_checkpoint
         from policies.dock_sighting import DockSightingDetector, default_sighting_config
         from policies.dvdp import inference_copy
-        from policies.evaluate import load_checkpoint
 
         super().__init__(node, config)
         model, self.model_cfg = load_checkpoint(config.checkpoint_path())

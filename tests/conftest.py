@@ -101,7 +101,7 @@ def zenoh_router():
     import zenoh
 
     from bridge.transport import zenoh_config
-    from cosim.launcher import free_tcp_port
+    from runtime.launcher import free_tcp_port
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     session = zenoh.open(zenoh_config(mode="router", listen=[endpoint]))

@@ -13,9 +13,9 @@ import math
 import pytest
 import torch
 
-from policies.augment import mirror_batch
+from learning.augment import mirror_batch
 from policies.dvdp.configuration_dvdp import DVDPConfig
-from policies.dvdp.modeling_dvdp import BackProjector
+from policies.dvdp.layers import BackProjector
 
 H, W = 12, 16
 

@@ -80,7 +80,7 @@ ALL = {
         },
         "dataset": {
             "figures": [],
-            "skipped": "cosim.bench_dataset is not available (x)",
+            "skipped": "cosim.bench.dataset is not available (x)",
             "bench_wall_s": 0.0,
         },
         "policy": {"figures": [], "error": "RuntimeError: no torch", "bench_wall_s": 0.1},
@@ -145,7 +145,7 @@ def test_page_has_every_figure_with_baseline_ratio_goal_and_verdict(tmp_path):
     assert "- machine: 2-core VM, shared; 16 CPUs (os.cpu_count)" in page
     # sections that failed or could not run say so; the summary counts goals
     assert "The section failed: RuntimeError: no torch" in page
-    assert "Not run: cosim.bench_dataset is not available (x)" in page
+    assert "Not run: cosim.bench.dataset is not available (x)" in page
     assert "Goals met: 2; missed: 2 (lockstep_ticks_per_s, dataset_projection_10k_on_2_cores)." in page
     assert page.index("### transport") < page.index("### run") < page.index("### dataset")
     # the same inputs give the same page

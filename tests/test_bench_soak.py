@@ -96,8 +96,8 @@ def test_random_kill_draws_a_process_and_time_per_episode_from_the_seed():
 
 
 def test_random_kill_restarts_every_candidate_as_often_as_there_are_episodes(tmp_path):
-    from cosim.run_cmd import launch_specs
-    from cosim.runner import GraphSpec
+    from cosim.run.command import launch_specs
+    from cosim.run.graph import GraphSpec
 
     sc = parse_scenario(CHAOS_SCENARIO, "chaos_unit.yaml").with_overrides(episodes=30)
     specs = {s.name: s for s in launch_specs(GraphSpec(sc, "expert", None), tmp_path, record=True)}

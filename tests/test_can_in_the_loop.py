@@ -2,7 +2,7 @@
 
 The carrier must be transparent (the bytes on it are the protocol's), the base node must behave on
 it exactly as on a python-can virtual bus, and the world's virtual SCOUT must map frame timing onto
-ticks as documented in ``cosim.virtual_base``: feedback of t_k sent at tick k, the base's commands
+ticks as documented in ``cosim.sim.virtual_base``: feedback of t_k sent at tick k, the base's commands
 of tick k applied at tick k+1, and the whole a function of the tick count.
 """
 
@@ -190,9 +190,9 @@ class _Sniffer(Node):
 
 
 def _lockstep(ticks: int):
-    from cosim.clock import LocalBarrier, LockstepMaster
-    from cosim.runner import sim_base_params
-    from cosim.world_process import EpisodeSpec, WorldNode
+    from cosim.run.graph import sim_base_params
+    from cosim.sim.world_process import EpisodeSpec, WorldNode
+    from runtime.clock import LocalBarrier, LockstepMaster
 
     spec = EpisodeSpec(
         index=0,

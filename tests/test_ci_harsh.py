@@ -6,7 +6,7 @@ takes the shipped file, turns its fault up in code (``dataclasses.replace`` on t
 criteria now reject the run, and for the reason the fault causes (not some unrelated one).
 That the shipped versions pass is what ``cosim suite scenarios/ci`` checks in ``make test``.
 
-Runs are in-process (``cosim.runner`` via ``run_scenario(in_process=True)``) where the fault
+Runs are in-process (``cosim.run.graph`` via ``run_scenario(in_process=True)``) where the fault
 acts in the world or the sensor nodes, and real processes over Zenoh where it needs them
 (``link`` faults live in the transport, ``node`` kills in the launcher). The harsher
 scenario is written to a YAML file first and loaded from there, because the world and
@@ -38,8 +38,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from cosim.report import RunReport, evaluate_pass
-from cosim.run_cmd import run_scenario
+from cosim.run.command import run_scenario
+from cosim.run.report import RunReport, evaluate_pass
 from cosim.scenario import Fault, OdometryFault, Scenario, load_scenario
 
 CI_DIR = Path(__file__).resolve().parents[1] / "scenarios" / "ci"

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from cosim import cli
-from cosim.compare import CompareInputError, compare, parse_policy_args
-from cosim.episodes import WALL_CLOCK_KEYS
+from cosim.run.compare import CompareInputError, compare, parse_policy_args
+from cosim.run.episodes import WALL_CLOCK_KEYS
 
 # Short episodes: a 3 s timeout ends each one early (deterministic all the same); small sensors.
 TINY = """\

@@ -12,9 +12,9 @@ import pytest
 import zenoh
 
 from bridge.transport import zenoh_config
-from cosim import run_cmd
-from cosim.launcher import Launcher
-from cosim.report import strip_wall_clock
+from cosim.run import command as run_cmd
+from cosim.run.report import strip_wall_clock
+from runtime.launcher import Launcher
 
 pytestmark = pytest.mark.process
 
@@ -100,7 +100,7 @@ def test_launchers_bind_port_zero_and_report_the_port_they_got():
 
 def test_live_view_moves_to_a_free_port_when_its_port_is_taken(tmp_path):
     from bridge.live import FoxgloveLive
-    from cosim.recorder import _start_live
+    from runtime.recorder import _start_live
 
     with FoxgloveLive(0) as other_run:
         with pytest.raises(RuntimeError):

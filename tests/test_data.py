@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from policies import data as D
+from learning import data as D
 
 ROOT = Path(__file__).resolve().parents[1]
 SEED = 11
@@ -132,7 +132,7 @@ CHILD = r"""
 import os, stat, sys
 sys.path.insert(0, {root!r})
 from pathlib import Path
-from policies import data as D
+from learning import data as D
 root = Path({out!r})
 real_fsync = os.fsync
 def fsync(fd):
@@ -258,7 +258,7 @@ def test_dataset_and_loader(tmp_path):
 
 
 def test_synthetic_paths_are_feasible_expert_paths():
-    from policies import metrics as M
+    from learning import metrics as M
 
     for i in range(10):
         s = D.synthetic_sample(SEED, i)
@@ -424,8 +424,8 @@ def test_temporary_files_are_created_exclusively_never_through_a_symlink(tmp_pat
 def test_eval_command_exits_2_on_a_corrupt_shard(tmp_path, monkeypatch, capsys):
     import test_train as TT
 
-    from policies import evaluate as E
-    from policies import train as T
+    from learning import evaluate as E
+    from learning import train as T
 
     TT.install_standin(monkeypatch.setattr)
     _small_dataset(tmp_path / "ds", n=5)  # ids 0-3 train, 4 eval

@@ -1,4 +1,5 @@
-"""Dataset generation from expert rollouts (cosim/dataset.py): content, determinism, resume, Zenoh parity.
+"""Dataset generation from expert rollouts (cosim/dataset/generate.py): content, determinism, resume,
+Zenoh parity.
 
 Short episodes (starts about 1 m in front of the dock) and 160 x 120 frames keep this file to a
 few minutes on two cores. The reference dataset is generated once per module with
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.dataset import (
+from cosim.dataset.generate import (
     GenSettings,
     StallWatch,
     generate,
@@ -30,7 +31,7 @@ from cosim.dataset import (
     start_frame_map,
     trim_trajectory,
 )
-from policies.data import DatasetReader, DockingDataset, build_index, collate, path_collision_free
+from learning.data import DatasetReader, DockingDataset, build_index, collate, path_collision_free
 
 SEED = 3
 N = 2
@@ -111,7 +112,7 @@ def test_attempt_plan_is_a_pure_function_of_seed_id_attempt():
 
 
 def test_start_frame_map_places_footprints_in_the_start_frame():
-    from cosim.scenes import Footprint
+    from cosim.sim.scenes import Footprint
 
     class Build:
         room = (-2.0, -2.0, 2.0, 2.0)
@@ -295,7 +296,7 @@ def test_resume_after_kill_9_gives_the_uninterrupted_dataset(reference, tmp_path
     root, _ = reference
     n = N + 1
     code = (
-        "import sys; from pathlib import Path; from cosim.dataset import generate; "
+        "import sys; from pathlib import Path; from cosim.dataset.generate import generate; "
         f"generate(Path(sys.argv[1]), {n}, workers=2, seed={SEED}, scenes={SCENES!r}, split={SPLIT}, "
         f"progress=False, **{SMALL!r})"
     )
@@ -349,8 +350,8 @@ def test_in_process_sample_equals_the_multi_process_zenoh_run(tmp_path):
     import yaml
 
     from bridge.record import read_mcap
-    from cosim.run_cmd import run_processes
-    from cosim.runner import GraphSpec
+    from cosim.run.command import run_processes
+    from cosim.run.graph import GraphSpec
     from cosim.scenario import load_scenario
 
     root = tmp_path / "sensors"
@@ -391,8 +392,8 @@ def test_manifest_hash_is_independent_of_shard_layout_and_counts_failures(refere
     any changed byte changes the hash; failures and runs come from the samples and runs.jsonl."""
     import shutil
 
-    from cosim.dataset_manifest import dataset_manifest
-    from policies.data import ShardWriter, split_of
+    from cosim.dataset.manifest import dataset_manifest
+    from learning.data import ShardWriter, split_of
 
     root, _ = reference
     m = dataset_manifest(root)

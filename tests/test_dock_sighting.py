@@ -68,8 +68,8 @@ def test_rendered_scenes_dock_in_view_seen_turned_away_not() -> None:
     """Nominal scenes (textures, lights, clutter randomized): facing the dock from the episode's
     start position it is seen; turned 90 or 180 degrees away (wood floors, warm walls) it is not."""
     from cosim.scenario import load_scenario
-    from cosim.sensors.d455 import D455, D455Config
-    from cosim.world_process import EpisodeSpec, build_world
+    from cosim.sim.sensors.d455 import D455, D455Config
+    from cosim.sim.world_process import EpisodeSpec, build_world
     from policies.dock_sighting import default_sighting_config
 
     det = DockSightingDetector(default_sighting_config())

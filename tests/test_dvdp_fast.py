@@ -15,16 +15,14 @@ from dvdp_tiny import TINY, one_torch_thread  # noqa: F401 (autouse fixture)
 
 from policies.dvdp import build_model, get_config, synthetic_batch
 from policies.dvdp.export import SplitOnnxPolicy, export_onnx_split
-from policies.dvdp.modeling_dvdp import (
+from policies.dvdp.layers import (
     IMAGENET_MEAN,
     IMAGENET_STD,
     ImagePreprocessor,
     _fps_torch,
     farthest_point_sample,
-    fold_batchnorm,
-    generate_pair,
-    inference_copy,
 )
+from policies.dvdp.modeling_dvdp import fold_batchnorm, generate_pair, inference_copy
 
 
 def _tiny(**kw):

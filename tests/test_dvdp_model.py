@@ -16,7 +16,7 @@ from policies.dvdp import (
     get_config,
     synthetic_batch,
 )
-from policies.dvdp.modeling_dvdp import (
+from policies.dvdp.layers import (
     BackProjector,
     SetAbstraction,
     ball_query,
@@ -266,7 +266,7 @@ def test_rollout_mix_feeds_the_decoders_their_own_rollout_and_keeps_ground_truth
 
 
 def test_rollout_mix_ramps_from_zero_and_is_validated(tmp_path):
-    from policies.train import TrainError, rollout_mix_at, train
+    from learning.train import TrainError, rollout_mix_at, train
 
     assert rollout_mix_at(0, 1000, 1.0, 0.5) == 0.0
     assert rollout_mix_at(250, 1000, 1.0, 0.5) == pytest.approx(0.5)

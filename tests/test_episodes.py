@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from cosim.episodes import EpisodeTask, ResultStore, run_tasks, summarize, wilson_interval
+from cosim.run.episodes import EpisodeTask, ResultStore, run_tasks, summarize, wilson_interval
 from cosim.scenario import parse_scenario
 
 SCENARIO = parse_scenario("name: engine\nepisodes: 3\n")
@@ -97,7 +97,7 @@ def test_summary_counts_failures_and_medians() -> None:
 @pytest.mark.integration
 def test_link_faults_act_in_an_in_process_episode() -> None:
     """Packet loss on cmd_vel reaches the in-memory bus (the sweeps of latency and loss need it)."""
-    from cosim.episodes import run_episode
+    from cosim.run.episodes import run_episode
 
     text = """\
 name: lossy

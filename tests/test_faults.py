@@ -13,9 +13,9 @@ import pytest
 
 from cosim.faults import FaultEvent, SensorFaults, WorldFaults, apply_render_state_extra, render_state_extra
 from cosim.scenario import parse_scenario
-from cosim.scenes import build_scene
-from cosim.sensors import D455, D455Config, D455Imperfections, ImuConfig, ImuModel, Mid360, Mid360Config
-from cosim.world import World
+from cosim.sim.scenes import build_scene
+from cosim.sim.sensors import D455, D455Config, D455Imperfections, ImuConfig, ImuModel, Mid360, Mid360Config
+from cosim.sim.world import World
 
 SCENE = ("living_room", 3, {"textures": True, "lighting": True, "clutter": 0})
 DT = 0.05

@@ -98,7 +98,7 @@ def test_all_variants_agree_away_from_the_boundary():
 
 def test_wrap_angle_bits_match_the_replaced_formulas():
     a = _angles()
-    w = np.remainder(a + np.pi, 2 * np.pi) - np.pi  # policies.metrics / policies.data
+    w = np.remainder(a + np.pi, 2 * np.pi) - np.pi  # learning.metrics / learning.data
     assert np.array_equal(_bits(wrap_angle(a)), _bits(np.where(w == -np.pi, np.pi, w)))
     w = np.mod(a + math.pi, 2.0 * math.pi) - math.pi  # policies.expert.vpg
     assert np.array_equal(_bits(wrap_angle(a)), _bits(np.where(w <= -math.pi, w + 2.0 * math.pi, w)))

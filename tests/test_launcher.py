@@ -20,8 +20,8 @@ from bridge.demo_nodes import DemoNoop
 from bridge.node import NodeRuntime
 from bridge.process import HEARTBEAT_PERIOD_S
 from bridge.transport import ZenohTransport, zenoh_config
-from cosim.clock import LockstepMaster, ZenohBarrier
-from cosim.launcher import HANG_TIMEOUT_S, POLL_S, Launcher, LaunchError, NodeFailure, NodeSpec
+from runtime.clock import LockstepMaster, ZenohBarrier
+from runtime.launcher import HANG_TIMEOUT_S, POLL_S, Launcher, LaunchError, NodeFailure, NodeSpec
 
 pytestmark = pytest.mark.process
 
@@ -138,7 +138,7 @@ def test_restart_on_failure_up_to_max_restarts_and_not_after_clean_exit(tmp_path
 
 LAUNCHER_SCRIPT = textwrap.dedent("""
     import json, sys, time
-    from cosim.launcher import Launcher, NodeSpec
+    from runtime.launcher import Launcher, NodeSpec
     specs = [NodeSpec(name=n, node="bridge.demo_nodes:DemoNoop", params={"name": n}) for n in ("one", "two")]
     with Launcher(specs, echo_logs=False) as launcher:
         launcher.wait_alive(60)

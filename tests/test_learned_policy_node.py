@@ -40,8 +40,8 @@ class _Feeder(Node):
 
 
 def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
+    from learning.train import save_checkpoint
     from policies.dvdp import build_model, get_config
-    from policies.train import save_checkpoint
 
     torch.manual_seed(0)
     cfg = get_config("dvdp_compact")
@@ -90,8 +90,8 @@ def test_missing_checkpoint_is_a_clear_error(tmp_path, monkeypatch):
 
 
 def _tiny_checkpoint(path):
+    from learning.train import save_checkpoint
     from policies.dvdp import build_model, get_config
-    from policies.train import save_checkpoint
 
     torch.manual_seed(0)
     cfg = get_config("dvdp_compact")
@@ -115,7 +115,7 @@ def test_preflight_refuses_bad_checkpoints_before_any_process(tmp_path, monkeypa
     save_file({"w": torch.zeros(2)}, str(not_ckpt))
     monkeypatch.setattr(L, "SHIPPED_CHECKPOINT", tmp_path / "absent.safetensors")
     spawned = []
-    monkeypatch.setattr("cosim.run_cmd.run_scenario", lambda *a, **k: spawned.append(a))
+    monkeypatch.setattr("cosim.run.command.run_scenario", lambda *a, **k: spawned.append(a))
 
     def scenario(args: str) -> str:
         f = tmp_path / f"s{len(list(tmp_path.glob('s*.yaml')))}.yaml"

@@ -29,7 +29,7 @@ def _recv_until(ws, pred, timeout_s: float = 5.0):
 
 def test_foxglove_client_gets_schemas_and_the_exact_cdr_bytes():
     from bridge.live import FoxgloveLive
-    from cosim.recorder import EpisodeRecorder
+    from runtime.recorder import EpisodeRecorder
 
     first = msgs.serialize(msgs.odometry(1.0, 0.5, -0.2, 0.3, 0.1, 0.0), msgs.ODOMETRY)
     second = msgs.serialize(msgs.odometry(1.1, 0.6, -0.2, 0.3, 0.1, 0.0), msgs.ODOMETRY)

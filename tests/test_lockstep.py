@@ -13,8 +13,8 @@ import zenoh
 from bridge.demo_nodes import DemoRelay, DemoSource
 from bridge.node import NodeRuntime
 from bridge.transport import LocalBus, zenoh_config
-from cosim.clock import LocalBarrier, LockstepMaster
-from cosim.launcher import Launcher, NodeSpec
+from runtime.clock import LocalBarrier, LockstepMaster
+from runtime.launcher import Launcher, NodeSpec
 
 pytestmark = pytest.mark.process
 
@@ -44,7 +44,7 @@ def run_three_processes(tmp_path, seed: int) -> dict[str, list[bytes]]:
         launcher.wait_alive(30)
         master_spec = NodeSpec(
             name="source",
-            module="cosim.clock",
+            module="runtime.clock",
             args=[
                 "--master",
                 "bridge.demo_nodes:DemoSource",

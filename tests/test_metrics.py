@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from policies import metrics as M
+from learning import metrics as M
 
 RES = 0.05
 

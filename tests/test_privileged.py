@@ -1,5 +1,5 @@
-"""The dataset's privileged expert (cosim/privileged.py): outline geometry, frames, what it reads, and
-that its labels match the full-sensor expert's on the same attempt plan."""
+"""The dataset's privileged expert (cosim/dataset/privileged_expert.py): outline geometry, frames,
+what it reads, and that its labels match the full-sensor expert's on the same attempt plan."""
 
 from __future__ import annotations
 
@@ -8,15 +8,15 @@ import math
 import numpy as np
 import pytest
 
-from cosim.dataset import GenSettings, plan_attempt, run_attempt
-from cosim.expert_compare import label_difference
-from cosim.privileged import (
+from cosim.dataset.compare_experts import label_difference
+from cosim.dataset.generate import GenSettings, plan_attempt, run_attempt
+from cosim.dataset.privileged_expert import (
     OUTLINE_STEP_M,
     PrivilegedControllerNode,
     obstacle_outline_points,
     to_base_frame,
 )
-from cosim.scenes import Footprint
+from cosim.sim.scenes import Footprint
 
 SMALL = dict(
     width=160,
@@ -113,7 +113,7 @@ def test_privileged_attempt_runs_without_lidar_or_render_state_and_matches_the_s
 
 
 def test_compare_summary_counts_outcomes_costs_and_label_differences():
-    from cosim.expert_compare import summarise
+    from cosim.dataset.compare_experts import summarise
 
     path = np.stack([np.linspace(0.1, 2.0, 32), np.zeros(32)], 1)
     yaw = np.zeros(32)

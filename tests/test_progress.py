@@ -9,9 +9,10 @@ import sys
 
 import pytest
 
-from cosim import cli, run_cmd
-from cosim.progress import EpisodeProgress, _terminal_size, progress_wanted
-from cosim.report import EpisodeResult, RunReport
+from cosim import cli
+from cosim.run import command as run_cmd
+from cosim.run.progress import EpisodeProgress, _terminal_size, progress_wanted
+from cosim.run.report import EpisodeResult, RunReport
 
 
 class Terminal(io.StringIO):

@@ -12,7 +12,7 @@ import pytest
 from bridge import messages as msgs
 from bridge.image_transport import COMPRESSED_IMAGE, DEPTH_TRANSPORT, decompress_image
 from bridge.record import mcap_info, read_mcap
-from cosim.recorder import EpisodeRecorder, SampleQueue
+from runtime.recorder import EpisodeRecorder, SampleQueue
 
 COLOUR = "scout/camera/color/image_raw"
 DEPTH = "scout/camera/aligned_depth_to_color/image_raw"
@@ -118,7 +118,7 @@ def test_foxglove_layout_shows_topics_the_recorder_writes():
     from pathlib import Path
 
     from bridge.image_transport import transport_topic
-    from cosim.recorder import topic_types
+    from runtime.recorder import topic_types
 
     layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "foxglove_layout.json").read_text())
     recorded = {"/" + k for k in topic_types("scout")}

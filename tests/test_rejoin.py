@@ -9,9 +9,9 @@ import time
 
 import pytest
 
-from cosim.run_cmd import run_scenario
+from cosim.run.command import run_scenario
 from cosim.scenario import parse_scenario
-from cosim.world_process import run_episodes, wait_for_rejoin
+from cosim.sim.world_process import run_episodes, wait_for_rejoin
 
 # Seed 416 draws the LiDAR's kill 1.67 s into episode 0 and 186 s into episode 1 (after that
 # episode's end): episode 0 loses its LiDAR, episode 1 must not.

@@ -16,7 +16,7 @@ import zenoh
 from bridge import messages as msgs
 from bridge.record import McapRecorder, read_mcap
 from bridge.transport import zenoh_config
-from cosim.replay import replay
+from runtime.replay import replay
 
 SPEED = 4.0
 # (topic, type, message, log time in s): irregular gaps so pacing errors show.
@@ -142,8 +142,8 @@ def test_replay_opens_own_router_and_logs_its_endpoint(recording, caplog):
                 found.set()
 
     handler = Catch()
-    logging.getLogger("cosim.replay").addHandler(handler)
-    logging.getLogger("cosim.replay").setLevel(logging.INFO)
+    logging.getLogger("runtime.replay").addHandler(handler)
+    logging.getLogger("runtime.replay").setLevel(logging.INFO)
     result: list[int] = []
     worker = threading.Thread(
         target=lambda: result.append(replay(recording, keys=["/scout/odom"], speed=20.0, wait_s=4.0))
@@ -156,7 +156,7 @@ def test_replay_opens_own_router_and_logs_its_endpoint(recording, caplog):
         tap.close()
     finally:
         worker.join(30.0)
-        logging.getLogger("cosim.replay").removeHandler(handler)
+        logging.getLogger("runtime.replay").removeHandler(handler)
     assert result == [2]
     assert [(k, p) for k, p, _ in got] == [(k, p) for k, p, _ in expected({"/scout/odom"})]
 
@@ -170,7 +170,7 @@ def test_replay_rejects_missing_file_and_bad_speed(recording, tmp_path):
 
 def _camera_recording(path, images: str) -> dict[str, bytes]:
     """An episode of camera frames recorded the recorder's way; returns the live (raw) frames by key."""
-    from cosim.recorder import EpisodeRecorder
+    from runtime.recorder import EpisodeRecorder
 
     rng = np.random.default_rng(5)
     x = np.linspace(0, 1, 64)[None, :, None]
@@ -245,7 +245,7 @@ def test_replay_as_recorded_publishes_the_compressed_topics(tmp_path, zenoh_rout
 
 @pytest.mark.parametrize("images", ["compressed", "raw"])
 def test_first_image_is_the_episode_start_frame_from_either_recording(tmp_path, images):
-    from cosim.replay import first_image
+    from runtime.replay import first_image
 
     live = _camera_recording(tmp_path, images)
     frame = first_image(tmp_path / "episode_000.mcap", "/scout/camera/color/image_raw")

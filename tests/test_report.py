@@ -13,7 +13,7 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from cosim.report import (
+from cosim.run.report import (
     EPISODE_KEYS,
     REPORT_KEYS,
     CameraView,

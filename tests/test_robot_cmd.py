@@ -10,8 +10,8 @@ import pytest
 
 from bridge import messages as msgs
 from cosim.cli import main
-from cosim.robot_cmd import ROBOT_TOPICS, preflight
 from robots.scout_mini import LAUNCH_PATH
+from runtime.robot import ROBOT_TOPICS, preflight
 
 
 def test_with_nothing_publishing_every_missing_topic_is_named_within_the_timeout(zenoh_router, capsys):
@@ -99,8 +99,8 @@ def test_preflight_passes_a_healthy_robot_and_names_each_fault(zenoh_router, fau
 
 
 def test_fake_base_changes_only_the_base_nodes_bus(tmp_path):
-    from cosim.launcher import LaunchError, load_launch
-    from cosim.robot_cmd import bench_base
+    from runtime.launcher import LaunchError, load_launch
+    from runtime.robot import bench_base
 
     real, bench = load_launch(LAUNCH_PATH), load_launch(LAUNCH_PATH)
     bench_base(bench, fake_base=True, can_log=tmp_path / "can0.log")

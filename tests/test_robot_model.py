@@ -80,7 +80,7 @@ def test_one_robot_description_for_camera_and_lidar_extrinsics():
 
     import yaml
 
-    from cosim.runner import camera_extrinsic, simulated_camera_extrinsic
+    from cosim.run.graph import camera_extrinsic, simulated_camera_extrinsic
     from policies.nodes import ControllerNode, PolicyNode
     from robots.scout_mini import LAUNCH_PATH, T_base_camera, lidar_mount_xyz
 

@@ -18,9 +18,9 @@ import pytest
 
 from bridge.record import read_mcap
 from bridge.transport import LocalBus
-from cosim.report import strip_wall_clock
-from cosim.run_cmd import run_scenario
-from cosim.runner import run_in_process
+from cosim.run.command import run_scenario
+from cosim.run.graph import run_in_process
+from cosim.run.report import strip_wall_clock
 from cosim.scenario import parse_scenario
 
 SCENARIO = """
@@ -125,7 +125,7 @@ def test_lockstep_run_is_a_function_of_scenario_and_seed(tmp_path):
 
 
 def test_a_different_seed_gives_a_different_start(tmp_path):
-    from cosim.world_process import EpisodeSpec, build_world
+    from cosim.sim.world_process import EpisodeSpec, build_world
 
     starts = []
     for seed in (11, 12):

@@ -474,7 +474,7 @@ def test_files_are_bounded_before_they_are_read(tmp_path):
 
 
 def test_every_shipped_scenario_still_validates():
-    from cosim.sweep import load_sweep
+    from cosim.run.sweep import load_sweep
 
     sweeps = REPO / "scenarios" / "sweeps"
     files = sorted((REPO / "scenarios").rglob("*.yaml"))
@@ -505,7 +505,7 @@ def test_suite_reports_a_bad_file_as_an_error_case_and_runs_the_others(tmp_path,
     import types
     import xml.etree.ElementTree as ET
 
-    import cosim.run_cmd
+    import cosim.run.command
     from cosim.cli import main
 
     ran = []
@@ -514,7 +514,7 @@ def test_suite_reports_a_bad_file_as_an_error_case_and_runs_the_others(tmp_path,
         ran.append(sc.name)
         return types.SimpleNamespace(scenario=sc.name, passed=True, wall_time_s=0.1, extra={})
 
-    monkeypatch.setattr(cosim.run_cmd, "run_scenario", fake_run)
+    monkeypatch.setattr(cosim.run.command, "run_scenario", fake_run)
     (tmp_path / "a_bad.yaml").write_text("name: bad\ndescription: 2001-13-45\n")
     (tmp_path / "b_bomb.yaml").write_text("name: bomb\npolicy_args: &a {x: *a}\n")
     (tmp_path / "c_good.yaml").write_text("name: good\n")

@@ -9,8 +9,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from cosim.scenes import SCENES, _tag_texture, build_scene, rects_overlap
-from cosim.world import World
+from cosim.sim.scenes import SCENES, _tag_texture, build_scene, rects_overlap
+from cosim.sim.world import World
 
 START = {"distance_m": [1.0, 2.5], "bearing_deg": [-60, 60], "heading_deg": [-180, 180]}
 

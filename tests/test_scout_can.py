@@ -351,7 +351,7 @@ def test_launch_robot_description_loads_and_names_match():
     from pathlib import Path
 
     from bridge.process import load_node_class
-    from cosim.launcher import load_launch
+    from runtime.launcher import load_launch
 
     path = Path(__file__).resolve().parents[1] / "robots" / "scout_mini" / "launch_robot.yaml"
     specs = load_launch(path)

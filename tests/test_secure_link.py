@@ -272,7 +272,7 @@ def test_workstation_router_watches_everything_but_cmd_vel(sessions, request):
 def test_launcher_supervises_robot_processes_through_the_secured_router(profile, robot_router, tmp_path):
     """The real launcher and node processes, each with its certificate: alive, then stopped by
     the launcher's shutdown message alone (every process exits 0 on its own)."""
-    from cosim.launcher import Launcher, load_launch
+    from runtime.launcher import Launcher, load_launch
 
     specs = [s for s in load_launch("robots/scout_mini/launch_robot.yaml") if s.name != "base"]  # no CAN here
     launcher = Launcher(

@@ -11,8 +11,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from cosim.sensors import corruptors as C
-from cosim.sensors.d455 import D455, D455Config, D455Imperfections, intrinsics_from_fov
+from cosim.sim.sensors import corruptors as C
+from cosim.sim.sensors.d455 import D455, D455Config, D455Imperfections, intrinsics_from_fov
 
 W, H = 320, 240  # small modes keep the software renderer fast; geometry scales exactly
 
@@ -297,7 +297,7 @@ def test_T_base_camera_maps_optical_axes_onto_base_frame():
 
 def test_colour_noise_table_path_is_bit_identical_to_the_per_pixel_formula():
     """ShotReadNoise on uint8 frames (sigma from a 256-level table) vs its float path."""
-    from cosim.sensors.corruptors import ShotReadNoise
+    from cosim.sim.sensors.corruptors import ShotReadNoise
 
     x = np.random.default_rng(1).integers(0, 256, (48, 64, 3), dtype=np.uint8)
     fast = ShotReadNoise(np.random.default_rng(9), shot=0.4, read=2.0)
@@ -327,7 +327,7 @@ TWO_SCENES = [
 @pytest.mark.integration
 def test_pooled_offscreen_renderer_matches_mujoco_renderer_bit_for_bit_across_models():
     """The D455's renderer (GL contexts reused across models) vs a fresh mujoco.Renderer per model."""
-    from cosim.sensors.offscreen import OffscreenRenderer, pooled_contexts
+    from cosim.sim.sensors.offscreen import OffscreenRenderer, pooled_contexts
 
     for xml in [*TWO_SCENES, TWO_SCENES[0]]:  # the third reuses a context that rendered another model
         model = mujoco.MjModel.from_xml_string(xml)

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from cosim.sensors.imu import G, ImuConfig, ImuModel, read_ideal_imu
+from cosim.sim.sensors.imu import G, ImuConfig, ImuModel, read_ideal_imu
 
 XML = """
 <mujoco>

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from cosim.sensors.lidar import (
+from cosim.sim.sensors.lidar import (
     Mid360,
     Mid360Config,
     Mid360Imperfections,
@@ -230,7 +230,7 @@ def test_a_sweep_cast_in_slices_equals_one_cast_when_the_robot_stands_still():
 
 def test_beam_pointing_error_is_isotropic_in_the_tangent_plane_with_the_configured_sigma():
     """The sensor's fast tilt (per-beam angle basis) and the generic projected 3-D noise agree."""
-    from cosim.sensors.corruptors import AngularNoise
+    from cosim.sim.sensors.corruptors import AngularNoise
 
     cfg = Mid360Config()
     n = cfg.points_per_frame

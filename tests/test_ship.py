@@ -9,10 +9,10 @@ import pytest
 import torch
 from dvdp_tiny import TINY, one_torch_thread  # noqa: F401 - autouse fixture
 
-from policies.data import synthetic_sample
-from policies.evaluate import CheckpointError, load_checkpoint, read_checkpoint_meta
-from policies.ship import main, ship_checkpoint
-from policies.train import save_checkpoint
+from learning.data import synthetic_sample
+from learning.ship import main, ship_checkpoint
+from learning.train import save_checkpoint
+from policies.checkpoint import CheckpointError, load_checkpoint, read_checkpoint_meta
 
 
 def _source(tmp_path):

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 from cosim import cli
-from cosim.episodes import WALL_CLOCK_KEYS, EpisodeTask, run_episode
+from cosim.run.episodes import WALL_CLOCK_KEYS, EpisodeTask, run_episode
+from cosim.run.sweep import apply_field, envelopes, load_sweep, parse_sweep, run_sweep
 from cosim.scenario import ScenarioError
-from cosim.sweep import apply_field, envelopes, load_sweep, parse_sweep, run_sweep
 
 BASE = """\
 name: tiny_base
@@ -117,7 +117,7 @@ def test_values_land_in_the_scenario_each_level_runs(files) -> None:
 
 
 def _points(rates: list[tuple[int, int]], values: list[float]) -> list[dict]:
-    from cosim.episodes import summarize
+    from cosim.run.episodes import summarize
 
     pts = []
     for level, ((k, n), v) in enumerate(zip(rates, values, strict=True)):
@@ -190,7 +190,7 @@ def test_ray_path_gives_the_records_of_local_workers(files) -> None:
 
 
 def test_a_policy_that_cannot_start_is_reported_not_run_and_adds_no_episodes(files) -> None:
-    from cosim.sweep import sweep_tasks
+    from cosim.run.sweep import sweep_tasks
 
     sw = load_sweep(files / "tiny.yaml")
     tasks, not_run = sweep_tasks(sw, ["expert", "dvdp"], None, {})

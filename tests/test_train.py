@@ -24,9 +24,10 @@ from safetensors.torch import save as st_save
 from torch import nn
 
 import policies.dvdp as dvdp_mod
-from policies import data as D
-from policies import evaluate as E
-from policies import train as T
+from learning import data as D
+from learning import evaluate as E
+from learning import train as T
+from policies import checkpoint as C
 
 ROOT = Path(__file__).resolve().parents[1]
 STANDIN = "tiny_standin"
@@ -161,7 +162,7 @@ def test_training_lowers_loss_and_writes_checkpoints(data_dir, tmp_path):
     assert cfg["train"]["n_train"] == 12 and cfg["train"]["n_val"] == 4  # 16 train ids, every 4th held out
     for name in ("last.safetensors", "best.safetensors", "resume.safetensors"):
         assert (out / name).is_file()
-    model, _ = E.load_checkpoint(out)
+    model, _ = C.load_checkpoint(out)
     assert isinstance(model, TinyModel) and not model.training
 
 
@@ -209,7 +210,7 @@ import sys, torch
 sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
 torch.set_num_threads(1)
 import test_train as tt
-from policies import train as T
+from learning import train as T
 tt.install_standin()
 calls = [0]
 real_loss = tt.TinyModel.loss
@@ -243,7 +244,7 @@ def test_kill9_mid_epoch_then_rerun_continues(data_dir, tmp_path):
     finally:
         if child.poll() is None:
             child.kill()
-    meta = E.read_checkpoint_meta(out / T.RESUME_FILE)
+    meta = C.read_checkpoint_meta(out / T.RESUME_FILE)
     assert json.loads(meta["progress"])["global_step"] == 4
     T.train(data_dir, STANDIN, out, checkpoint_every=4, **KW)  # the same command again
     a, b = weights(ref / "last.safetensors"), weights(out / "last.safetensors")
@@ -256,7 +257,7 @@ def test_save_load_bit_identical(data_dir, tmp_path):
     torch.manual_seed(0)
     model = dvdp_mod.build_model(cfg).eval()
     T.save_checkpoint(tmp_path / "m.safetensors", model, cfg, note="x")
-    loaded, cfg2 = E.load_checkpoint(tmp_path / "m.safetensors")
+    loaded, cfg2 = C.load_checkpoint(tmp_path / "m.safetensors")
     assert cfg2 == cfg
     batch = next(iter(D.make_loader(D.DockingDataset(data_dir, "eval"), batch_size=4, shuffle=False)))
     p1, p2 = model.predict(batch), loaded.predict(batch)
@@ -269,30 +270,30 @@ def test_config_mismatch_gives_clear_error(tmp_path):
     sd = {k: v.contiguous() for k, v in model.state_dict().items()}
 
     def write(name, cfg_dict, tensors=sd):
-        meta = {"format": E.CKPT_FORMAT, "version": E.CKPT_VERSION, "config": json.dumps(cfg_dict)}
+        meta = {"format": C.CKPT_FORMAT, "version": C.CKPT_VERSION, "config": json.dumps(cfg_dict)}
         (tmp_path / name).write_bytes(st_save(tensors, metadata=meta))
         return tmp_path / name
 
     good = dataclasses.asdict(cfg)
     p = write("extra.safetensors", {**good, "dropout": 0.1})  # a field the config does not have
-    with pytest.raises(E.CheckpointError, match=r"extra\.safetensors: its config does not match the code"):
-        E.load_checkpoint(p)
+    with pytest.raises(C.CheckpointError, match=r"extra\.safetensors: its config does not match the code"):
+        C.load_checkpoint(p)
     p = write("shape.safetensors", {**good, "width": 4})  # config fine, weights from another width
-    with pytest.raises(E.CheckpointError, match=r"weights do not fit .* of other shape"):
-        E.load_checkpoint(p)
+    with pytest.raises(C.CheckpointError, match=r"weights do not fit .* of other shape"):
+        C.load_checkpoint(p)
     p = write("name.safetensors", {**good, "model": "dvdp_v0"})
-    with pytest.raises(E.CheckpointError, match="'dvdp_v0', which this code does not know"):
-        E.load_checkpoint(p)
+    with pytest.raises(C.CheckpointError, match="'dvdp_v0', which this code does not know"):
+        C.load_checkpoint(p)
     (tmp_path / "junk.safetensors").write_bytes(b"not a checkpoint at all")
-    with pytest.raises(E.CheckpointError, match="junk.safetensors"):
-        E.load_checkpoint(tmp_path / "junk.safetensors")
+    with pytest.raises(C.CheckpointError, match="junk.safetensors"):
+        C.load_checkpoint(tmp_path / "junk.safetensors")
 
 
 def test_missing_checkpoint_and_cli_exit_codes(data_dir, tmp_path, capsys):
     with pytest.raises(FileNotFoundError, match="nope.safetensors does not exist"):
-        E.load_checkpoint(tmp_path / "nope.safetensors")
+        C.load_checkpoint(tmp_path / "nope.safetensors")
     with pytest.raises(FileNotFoundError, match="holds none of"):
-        E.load_checkpoint(tmp_path)
+        C.load_checkpoint(tmp_path)
     assert E.main(["--data", str(data_dir), "--ckpt", str(tmp_path / "nope.safetensors")]) == 2
     assert "nope.safetensors does not exist" in capsys.readouterr().err
     assert T.main(["--data", str(data_dir), "--policy", "no_such_net", "--out", str(tmp_path / "o")]) == 2
@@ -316,7 +317,7 @@ def test_resume_refuses_another_config_and_init_checks_model(data_dir, tmp_path)
     fine = T.train(data_dir, STANDIN, tmp_path / "fine", init=out / "last.safetensors", **{**KW, "epochs": 1})
     assert fine["epochs_done"] == 1
     other = dataclasses.asdict(dvdp_mod.get_config(STANDIN, width=4))
-    with pytest.raises(E.CheckpointError, match="weights do not fit"):
+    with pytest.raises(C.CheckpointError, match="weights do not fit"):
         T._init_from(out / "last.safetensors", dvdp_mod.build_model(TinyConfig(width=4)), other)
 
 
@@ -353,7 +354,7 @@ def test_real_registered_models_round_trip(tmp_path):
     torch.manual_seed(0)
     model = dvdp_mod.build_model(cfg).eval()
     T.save_checkpoint(tmp_path / "c.safetensors", model, cfg)
-    loaded, _ = E.load_checkpoint(tmp_path / "c.safetensors")
+    loaded, _ = C.load_checkpoint(tmp_path / "c.safetensors")
     a, b = model.state_dict(), loaded.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
 
@@ -409,7 +410,7 @@ def _write_ckpt(path: Path, config_text: str, tensors: dict[str, torch.Tensor] |
     if tensors is None:
         model = dvdp_mod.build_model(dvdp_mod.get_config(STANDIN))
         tensors = {k: v.contiguous() for k, v in model.state_dict().items()}
-    full = {"format": E.CKPT_FORMAT, "version": E.CKPT_VERSION, "config": config_text, **meta}
+    full = {"format": C.CKPT_FORMAT, "version": C.CKPT_VERSION, "config": config_text, **meta}
     path.write_bytes(st_save(tensors, metadata=full))
     return path
 
@@ -437,8 +438,8 @@ GOOD_CONFIG = dataclasses.asdict(TinyConfig())
 )
 def test_malformed_config_metadata_fails_with_the_file_and_field(tmp_path, config_text, expect):
     p = _write_ckpt(tmp_path / "bad.safetensors", config_text)
-    with pytest.raises(E.CheckpointError) as info:
-        E.load_checkpoint(p)
+    with pytest.raises(C.CheckpointError) as info:
+        C.load_checkpoint(p)
     assert str(info.value).startswith(f"{p}: ") and expect in str(info.value), str(info.value)
 
 
@@ -449,9 +450,9 @@ def test_a_config_sizing_a_huge_model_fails_fast_without_allocating(tmp_path):
     p = _write_ckpt(tmp_path / "huge.safetensors", json.dumps({**GOOD_CONFIG, "width": 10**9}))
     t0 = time.perf_counter()
     with pytest.raises(
-        E.CheckpointError, match=r"huge\.safetensors: its config describes a model with more weights"
+        C.CheckpointError, match=r"huge\.safetensors: its config describes a model with more weights"
     ):
-        E.load_checkpoint(p)
+        C.load_checkpoint(p)
     assert time.perf_counter() - t0 < 30  # the meta build stops at the first oversized parameter
 
 
@@ -460,31 +461,31 @@ def test_non_finite_weights_are_refused(tmp_path):
     tensors = {k: v.contiguous().clone() for k, v in model.state_dict().items()}
     tensors["head.weight"][3, 5] = float("nan")
     p = _write_ckpt(tmp_path / "nan.safetensors", json.dumps(GOOD_CONFIG), tensors)
-    with pytest.raises(E.CheckpointError, match=r"nan\.safetensors: tensor 'head\.weight' holds NaN"):
-        E.load_checkpoint(p)
+    with pytest.raises(C.CheckpointError, match=r"nan\.safetensors: tensor 'head\.weight' holds NaN"):
+        C.load_checkpoint(p)
 
 
 def test_the_content_hash_is_saved_and_verified_and_older_files_still_load(tmp_path):
     cfg = dvdp_mod.get_config(STANDIN)
     model = dvdp_mod.build_model(cfg)
     p = T.save_checkpoint(tmp_path / "m.safetensors", model, cfg)
-    meta = E.read_checkpoint_meta(p)
-    assert meta[E.CONTENT_HASH_KEY] == E.tensors_sha256(weights(p)) == E.tensors_sha256(model.state_dict())
-    E.load_checkpoint(p)
+    meta = C.read_checkpoint_meta(p)
+    assert meta[C.CONTENT_HASH_KEY] == C.tensors_sha256(weights(p)) == C.tensors_sha256(model.state_dict())
+    C.load_checkpoint(p)
     # the same metadata over weights changed by one value: refused
     tampered = weights(p)
     tampered["head.bias"][0] += 1.0
     q = tmp_path / "tampered.safetensors"
     q.write_bytes(st_save(tampered, metadata=meta))
     with pytest.raises(
-        E.CheckpointError, match=r"tampered\.safetensors: weights differ from the content hash"
+        C.CheckpointError, match=r"tampered\.safetensors: weights differ from the content hash"
     ):
-        E.load_checkpoint(q)
+        C.load_checkpoint(q)
     # a checkpoint written before the hash existed loads as before
-    older = {k: v for k, v in meta.items() if k != E.CONTENT_HASH_KEY}
+    older = {k: v for k, v in meta.items() if k != C.CONTENT_HASH_KEY}
     r = tmp_path / "older.safetensors"
     r.write_bytes(st_save(tampered, metadata=older))
-    loaded, _ = E.load_checkpoint(r)
+    loaded, _ = C.load_checkpoint(r)
     assert torch.equal(loaded.state_dict()["head.bias"], tampered["head.bias"])
 
 

@@ -25,8 +25,8 @@ from bridge import messages as msgs
 from bridge.demo_nodes import ECHO_TYPES
 from bridge.node import Input, Node, NodeRuntime, Output
 from bridge.transport import QOS, LocalBus, ZenohTransport, key_matches, resolve_key, zenoh_config
-from cosim.clock import LocalBarrier, LockstepMaster
-from cosim.launcher import Launcher, NodeSpec
+from runtime.clock import LocalBarrier, LockstepMaster
+from runtime.launcher import Launcher, NodeSpec
 
 pytestmark = pytest.mark.process
 

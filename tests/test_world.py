@@ -8,8 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from cosim.scenes import build_scene
-from cosim.world import World, WorldParams, measure_effective_track_factor
+from cosim.sim.scenes import build_scene
+from cosim.sim.world import World, WorldParams, measure_effective_track_factor
 
 FLAT = {"textures": False, "lighting": False, "clutter": 0}
 CTRL = 0.02

@@ -14,8 +14,8 @@ import zenoh
 
 from bridge import messages as msgs
 from bridge.transport import zenoh_config
-from cosim.launcher import Launcher, NodeSpec
 from robots.scout_mini import load_params
+from runtime.launcher import Launcher, NodeSpec
 
 pytestmark = pytest.mark.process
 
@@ -34,7 +34,7 @@ def test_base_watchdog_stops_the_robot_half_a_second_after_cmd_vel_falls_silent(
     scen.write_text(SCENARIO)
     spec = NodeSpec(
         name="world",
-        module="cosim.world_process",
+        module="cosim.sim.world_process",
         args=["--scenario", str(scen), "--participants", "", "--results", str(tmp_path / "r.jsonl")],
     )
     odom: list[tuple[float, float]] = []

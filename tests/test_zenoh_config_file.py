@@ -104,7 +104,7 @@ def test_a_process_exits_2_naming_file_and_key(tmp_path):
     bad = _write(tmp_path, "{transport: {link: {tls: {enable_mtls: 3}}}}")
     for argv in (
         ["-m", "bridge.process", "--node", "bridge.demo_nodes:DemoSource"],
-        ["-m", "cosim.recorder", "--out", str(tmp_path / "mcap")],
+        ["-m", "runtime.recorder", "--out", str(tmp_path / "mcap")],
     ):
         proc = subprocess.run(
             [sys.executable, *argv, "--connect", "tcp/127.0.0.1:9", "--zenoh-config", str(bad)],
@@ -134,7 +134,7 @@ def test_cosim_run_refuses_a_bad_file_before_starting_anything(tmp_path, capsys)
 
 @pytest.mark.process
 def test_launcher_checks_every_node_file_up_front(tmp_path):
-    from cosim.launcher import Launcher, LaunchError, NodeSpec
+    from runtime.launcher import Launcher, LaunchError, NodeSpec
 
     specs = [NodeSpec(name="controller", node="policies.nodes:ControllerNode")]
     folder = tmp_path / "identities"

@@ -17,7 +17,7 @@ world          :mod:`cosim.bench.world`      ``World.step`` vs bare ``mj_step``
 sensors        :mod:`cosim.bench.sensors`    D455 and MID-360 frames vs the bare MuJoCo calls
 policy         :mod:`cosim.bench.policy`     DVDP variants' latency vs the bare DLA-34 trunk
 controller     :mod:`cosim.bench.control`    DWA cycle and EKF step vs bare numpy
-dataset        :mod:`cosim.bench.dataset`    generation throughput (:mod:`cosim.bench_dataset`)
+dataset        :mod:`cosim.bench.dataset`    generation throughput, privileged vs full-sensor expert
 run            :mod:`cosim.bench.run`        one nominal episode as processes, recorder on/off
 =============  ==========================  =================================================
 

@@ -43,13 +43,14 @@ import torch
 
 from cosim.bench.figures import figure
 from policies.dvdp import build_model, get_config
-from policies.dvdp.modeling_dvdp import DLASeg, inference_copy, synthetic_batch
+from policies.dvdp.layers import DLASeg
+from policies.dvdp.modeling_dvdp import inference_copy, synthetic_batch
 
 log = logging.getLogger(__name__)
 
 GOALS_S = {"dvdp": 0.5, "dvdp_compact": 0.05}
 MODES = ("eager_fp32", "channels_last", "optimized", "onnxruntime", "onnxruntime_split")
-_DVDP_FILES = ("__init__.py", "configuration_dvdp.py", "modeling_dvdp.py")
+_DVDP_FILES = ("__init__.py", "configuration_dvdp.py", "layers.py", "modeling_dvdp.py")
 
 
 def _time_interleaved(fns: dict[str, Callable[[], Any]], repeats: int, warmup: int) -> dict[str, dict]:

@@ -1,4 +1,4 @@
-"""``cosim bench run``: one nominal episode with every process (``cosim.run_cmd.run_scenario``),
+"""``cosim bench run``: one nominal episode with every process (``cosim.run.command.run_scenario``),
 with and without the recorder, same call: wall time, realtime factor, recorder overhead."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ def section(quick: bool = False, scenario_path: str | Path = "scenarios/nominal.
     """
     import yaml
 
-    from cosim.run_cmd import run_scenario
+    from cosim.run.command import run_scenario
     from cosim.scenario import load_scenario
 
     src = Path(scenario_path)

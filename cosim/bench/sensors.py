@@ -26,8 +26,8 @@ import mujoco
 import numpy as np
 
 from cosim.bench.figures import figure, load_reference_module
-from cosim.sensors.d455 import D455, D455Config, RenderQuality, gl_backend
-from cosim.sensors.lidar import Mid360, Mid360Config, ScanPattern, encode_points
+from cosim.sim.sensors.d455 import D455, D455Config, RenderQuality, gl_backend
+from cosim.sim.sensors.lidar import Mid360, Mid360Config, ScanPattern, encode_points
 
 log = logging.getLogger(__name__)
 
@@ -109,7 +109,7 @@ def bench_camera(
     cam = D455(model, data, cfg, rng=np.random.default_rng(seed))
     cam.renderer  # noqa: B018 - made before timing, as the baseline's is
     # The baseline is mujoco's own Renderer on the same model copy (the D455 renders through
-    # cosim.sensors.offscreen, which is checked bit for bit against it).
+    # cosim.sim.sensors.offscreen, which is checked bit for bit against it).
     r = mujoco.Renderer(model, cfg.height, cfg.width)
 
     def full(k: int) -> int:

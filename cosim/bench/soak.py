@@ -203,7 +203,7 @@ def _run(
     out: Path | None,
     monitor_factory: Callable[[Path], EpisodeSampler],
 ):
-    from cosim import run_cmd
+    from cosim.run import command as run_cmd
     from cosim.scenario import load_scenario
 
     out = out or run_cmd.new_run_dir(Path("runs"), f"bench-{kind}")

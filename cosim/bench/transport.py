@@ -7,7 +7,7 @@ processes, with the same congestion settings (BLOCK, express: what lockstep runs
 one way, stop-and-wait, measured on the system-wide ``CLOCK_MONOTONIC`` (both processes read the
 same clock); throughput is back-to-back sending until the last pair is decoded. Layer and raw are
 interleaved in blocks so load from other processes hits both alike. (c) the lockstep tick rate
-with 5 no-op participant processes (launched by :class:`~cosim.launcher.Launcher`) and a no-op
+with 5 no-op participant processes (launched by :class:`~runtime.launcher.Launcher`) and a no-op
 master process, vs a raw zenoh ping-pong: one master process publishes 8 bytes, 5 responder
 processes answer from their callbacks, the master waits for all 5. Beside the rates, the CPU a
 tick costs all processes together (``/proc`` on Linux) vs a raw round, and that CPU over the
@@ -327,7 +327,7 @@ def bench_transport_messages(quick: bool = False, seed: int = 0) -> dict[str, An
     """(a) RGB-D pair latency and throughput, (b) Twist latency: our layer vs raw zenoh."""
     import zenoh
 
-    from cosim.launcher import free_tcp_port
+    from runtime.launcher import free_tcp_port
 
     n_pair, n_twist, n_tput, block = (30, 100, 20, 5) if quick else (100, 400, 60, 10)
     rng = np.random.default_rng(seed)
@@ -576,7 +576,7 @@ def _cpu_split(
 
 def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]:
     """Lockstep ticks/s with ``participants`` no-op processes vs a raw ping-pong round with as many."""
-    from cosim.launcher import Launcher, NodeSpec
+    from runtime.launcher import Launcher, NodeSpec
 
     ticks = 600 if quick else 3000
     names = [f"noop{i}" for i in range(participants)]
@@ -593,7 +593,7 @@ def bench_lockstep(quick: bool = False, participants: int = 5) -> dict[str, Any]
         master_cmd = [
             sys.executable,
             "-m",
-            "cosim.clock",
+            "runtime.clock",
             "--master",
             "bridge.demo_nodes:DemoNoop",
             "--params",

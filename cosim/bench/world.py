@@ -14,8 +14,8 @@ from typing import Any
 import mujoco
 
 from cosim.bench.figures import figure
-from cosim.scenes import build_scene
-from cosim.world import World
+from cosim.sim.scenes import build_scene
+from cosim.sim.world import World
 
 CONTROL_PERIOD = 0.02  # 50 Hz cmd_vel, as the controller node sends
 
@@ -64,7 +64,7 @@ def bench_world(scenes: list[str], seconds: float) -> dict:
 
 
 def section(quick: bool = False) -> dict[str, Any]:
-    from cosim.scenes import SCENES
+    from cosim.sim.scenes import SCENES
 
     scenes = ["living_room"] if quick else list(SCENES)
     res = bench_world(scenes, 2.0 if quick else 5.0)
@@ -85,6 +85,6 @@ def section(quick: bool = False) -> dict[str, Any]:
 if __name__ == "__main__":  # pragma: no cover
     import json
 
-    from cosim.scenes import SCENES
+    from cosim.sim.scenes import SCENES
 
     print(json.dumps(bench_world(list(SCENES), 5.0)))

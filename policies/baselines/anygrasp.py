@@ -24,7 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from policies.dvdp.modeling_dvdp import StreamInputs, farthest_point_sample, gather_points, mlp
+from policies.dvdp.encoders import register_encoder
+from policies.dvdp.layers import StreamInputs, farthest_point_sample, gather_points, mlp
 
 
 def conv3(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
@@ -64,6 +65,7 @@ class DenseUNet3D(nn.Module):
         return self.dec0(torch.cat([self.up0(d1), e0], 1))
 
 
+@register_encoder("anygrasp")
 class AnyGraspEncoder(nn.Module):
     uses_rgb = False
     uses_depth = True

@@ -13,9 +13,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from policies.dvdp.modeling_dvdp import DLASeg, StreamInputs, adaptive_pool
+from policies.dvdp.encoders import register_encoder
+from policies.dvdp.layers import DLASeg, StreamInputs, adaptive_pool
 
 
+@register_encoder("centerpose")
 class CenterPoseEncoder(nn.Module):
     uses_rgb = True
     uses_depth = False

@@ -22,12 +22,14 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from policies.dvdp.modeling_dvdp import PointNet2, StreamInputs, mlp
+from policies.dvdp.encoders import register_encoder
+from policies.dvdp.layers import PointNet2, StreamInputs, mlp
 
 from .pvn3d import DenseFusion, sample_pixels
 from .resnet import ResNetPSP
 
 
+@register_encoder("hoang")
 class HoangEncoder(nn.Module):
     uses_rgb = True
     uses_depth = True

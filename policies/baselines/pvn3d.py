@@ -21,7 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from policies.dvdp.modeling_dvdp import PointNet2, StreamInputs, mlp
+from policies.dvdp.encoders import register_encoder
+from policies.dvdp.layers import PointNet2, StreamInputs, mlp
 
 from .resnet import ResNetPSP
 
@@ -56,6 +57,7 @@ class DenseFusion(nn.Module):
         return self.out(torch.cat([e1, e2, g.expand(-1, e1.shape[1], -1)], -1))  # (B,M,d)
 
 
+@register_encoder("pvn3d")
 class PVN3DEncoder(nn.Module):
     uses_rgb = True
     uses_depth = True

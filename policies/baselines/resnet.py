@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from policies.dvdp.modeling_dvdp import BasicBlock, adaptive_pool, conv_bn_relu, upsample_bilinear
+from policies.dvdp.layers import BasicBlock, adaptive_pool, conv_bn_relu, upsample_bilinear
 
 
 class _Stage(nn.Module):

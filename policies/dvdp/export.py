@@ -63,7 +63,7 @@ class InferenceGraph(nn.Module):
 
 def example_inputs(batch: dict[str, Tensor]) -> tuple[Tensor, ...]:
     """The exported graph's inputs from a model batch (missing T_base_camera -> optical->body)."""
-    from .modeling_dvdp import R_BODY_OPTICAL
+    from .layers import R_BODY_OPTICAL
 
     B = batch["rgb"].shape[0]
     T = batch.get("T_base_camera")

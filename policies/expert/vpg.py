@@ -36,6 +36,7 @@ from policies.registry import register_policy
 
 log = logging.getLogger(__name__)
 
+
 def _check_pose(name: str, pose) -> np.ndarray:
     p = np.asarray(pose, dtype=np.float64).reshape(-1)
     if p.shape != (3,) or not np.all(np.isfinite(p)):

@@ -1,4 +1,4 @@
-# Real-robot launch description for cosim.launcher (realtime mode): the SCOUT Mini's CAN base
+# Real-robot launch description for runtime.launcher (realtime mode): the SCOUT Mini's CAN base
 # adapter plus the unchanged policy and controller processes. See docs/hardware.md.
 #
 # The sensors are NOT started here: they come from ROS 2 drivers on the robot computer, bridged

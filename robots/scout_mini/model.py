@@ -19,7 +19,7 @@ from . import ScoutMiniParams, camera_rotation, load_params
 
 WHEELS = ("wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")
 
-# Collision bit masks shared with cosim.scenes.
+# Collision bit masks shared with cosim.sim.scenes.
 COL_WORLD = 1  # floor, walls, furniture, dock housing, chassis, tyres
 COL_PLATE = 2  # charging plates collide only with each other
 COL_GROUND = 4  # tyres touch only the ground (floor / terrain carry COL_WORLD | COL_GROUND)

@@ -45,7 +45,7 @@ motion:
 skid:
   # Effective track / geometric track for an in-place turn on flat floor: the wheel-speed difference
   # needed for a yaw rate is this many times the geometric one. Measured with
-  # `python -c "from cosim.world import measure_effective_track_factor as m; print(m())"`.
+  # `python -c "from cosim.sim.world import measure_effective_track_factor as m; print(m())"`.
   effective_track_factor: {value: 2.08, source: "[SIM] in-place turn, wheels +-2.4 rad/s (what a 1 rad/s cmd gives), flat floor, mu 0.9; 2.23 at +-6 rad/s", verified: false}
   # Track the emulated base firmware uses to turn (v, w) into wheel speeds. 1.0 = geometric track,
   # as a firmware that does not know the floor; the robot then turns slower than commanded, by

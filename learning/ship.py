@@ -6,7 +6,7 @@ bytes; the model is rebuilt in float32 and the weights are widened on load, so i
 in float32 exactly as during validation), the model config, the training info of the source
 checkpoint and a ``shipped`` record (source file name, its content hash, the storage dtype and
 the release's free-form notes). The content hash covers the stored tensors, so a shipped file
-that was truncated or edited is refused by ``policies.evaluate.load_checkpoint`` like any other.
+that was truncated or edited is refused by ``learning.evaluate.load_checkpoint`` like any other.
 
 float16 keeps about three significant decimal digits: the paths a float16 release plans differ
 from its float32 source's by far less than the metrics' thresholds (the shipping test bounds it).
@@ -24,8 +24,8 @@ from typing import Any
 import torch
 from safetensors.torch import save as st_save
 
-from policies.data import atomic_write_bytes
-from policies.evaluate import (
+from learning.data import atomic_write_bytes
+from policies.checkpoint import (
     CKPT_FORMAT,
     CKPT_VERSION,
     CONTENT_HASH_KEY,

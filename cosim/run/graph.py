@@ -19,9 +19,9 @@ from typing import Any
 
 from bridge.node import Node, NodeRuntime
 from bridge.transport import LocalBus
-from cosim.clock import LocalBarrier, LockstepMaster
 from cosim.scenario import Scenario
-from cosim.world_process import TICK_DT_S, EpisodeSpec, WorldNode
+from cosim.sim.world_process import TICK_DT_S, EpisodeSpec, WorldNode
+from runtime.clock import LocalBarrier, LockstepMaster
 
 log = logging.getLogger(__name__)
 
@@ -40,8 +40,8 @@ def sim_base_params(channel: str = CAN_CHANNEL) -> dict[str, Any]:
     Limits, timeouts and hold times are the robot's own (one source: launch_robot.yaml); only the
     bus differs: frames travel as can_msgs/Frame to the world's virtual SCOUT.
     """
-    from cosim.launcher import load_launch
     from robots.scout_mini import LAUNCH_PATH
+    from runtime.launcher import load_launch
 
     base = next((s for s in load_launch(LAUNCH_PATH) if s.name == "base"), None)
     if base is None:
@@ -57,7 +57,7 @@ CONTACT_OVERDRIVE_M = 0.012
 
 def contact_offset_m(scenario: Scenario) -> float:
     """base_link -> dock mouth distance the robot side aims for (robot + dock geometry, overdrive)."""
-    from cosim.scenes import DOCK_PLATE_FRONT_X
+    from cosim.sim.scenes import DOCK_PLATE_FRONT_X
     from robots.scout_mini import load_params
 
     return float(DOCK_PLATE_FRONT_X + load_params().contact_front_x_m - CONTACT_OVERDRIVE_M)
@@ -82,9 +82,9 @@ def simulated_camera_extrinsic() -> list[list[float]]:
 @functools.cache
 def _camera_extrinsic() -> tuple[tuple[float, ...], ...]:
     # Built once per process: it compiles a scene and opens a renderer (0.2 s per dataset sample).
-    from cosim.scenes import build_scene
-    from cosim.sensors.d455 import D455
-    from cosim.world import World
+    from cosim.sim.scenes import build_scene
+    from cosim.sim.sensors.d455 import D455
+    from cosim.sim.world import World
 
     w = World(build_scene("empty", 0, {"textures": False, "lighting": False, "clutter": 0}))
     w.reset((0.0, 0.0, 0.0))
@@ -171,14 +171,14 @@ def run_in_process(
     ``results_path``: append each finished episode there as one JSON line, as the world process
     does in a multi-process run (what finished survives a crash of a later episode).
     ``controller_factory(world_node, **controller_params)`` replaces the robot's controller node
-    (the dataset's privileged expert: :class:`cosim.privileged.PrivilegedControllerNode`);
+    (the dataset's privileged expert: :class:`cosim.dataset.privileged_expert.PrivilegedControllerNode`);
     ``with_lidar=False`` leaves the LiDAR node out (for a controller that does not read it).
     ``base="can"``: the world answers on CAN and the robot's base node runs beside it
-    (:mod:`cosim.virtual_base`).
+    (:mod:`cosim.sim.virtual_base`).
     ``with_link_faults``: apply the scenario's ``link`` faults (latency, loss) on the in-memory bus
     with the sender-side shaper a process uses; off by default, as before it existed.
     """
-    from cosim.sensor_nodes import CameraNode, LidarNode
+    from cosim.sim.sensor_nodes import CameraNode, LidarNode
     from policies.nodes import ControllerNode, PolicyNode
 
     policy = policy or scenario.policy

@@ -37,8 +37,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from cosim.sensors import corruptors as C
-from cosim.sensors.d455 import _from_dict
+from cosim.sim.sensors import corruptors as C
+from cosim.sim.sensors.d455 import _from_dict
 
 log = logging.getLogger(__name__)
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from bridge import messages as msgs
 from bridge.node import Input, Node, NodeIO, Output
-from cosim.world_process import build_world, full_render_state, unpack_render_state
+from cosim.sim.world_process import build_world, full_render_state, unpack_render_state
 
 log = logging.getLogger(__name__)
 
@@ -83,13 +83,13 @@ class CameraNode(_SceneFollower):
 
     def __init__(self, scenario: str | None = None, d455: dict[str, Any] | None = None):
         super().__init__(scenario)
-        from cosim.sensors.d455 import D455Config
+        from cosim.sim.sensors.d455 import D455Config
 
         self.config = D455Config.from_dict(d455 or {}, "camera.d455")
         self.camera = None
 
     def make_sensor(self, world, seed: int) -> None:
-        from cosim.sensors.d455 import D455
+        from cosim.sim.sensors.d455 import D455
 
         if self.camera is not None:
             self.camera.close()
@@ -152,8 +152,8 @@ class LidarNode(_SceneFollower):
         imu: dict[str, Any] | None = None,
     ):
         super().__init__(scenario)
-        from cosim.sensors.imu import ImuConfig
-        from cosim.sensors.lidar import Mid360Config
+        from cosim.sim.sensors.imu import ImuConfig
+        from cosim.sim.sensors.lidar import Mid360Config
 
         self.lidar_config = Mid360Config.from_dict(mid360 or {}, "lidar.mid360")
         self.imu_config = ImuConfig.from_dict(imu or {}, "lidar.imu")
@@ -162,8 +162,8 @@ class LidarNode(_SceneFollower):
         self._next_imu_t: float | None = None
 
     def make_sensor(self, world, seed: int) -> None:
-        from cosim.sensors.imu import ImuModel
-        from cosim.sensors.lidar import Mid360
+        from cosim.sim.sensors.imu import ImuModel
+        from cosim.sim.sensors.lidar import Mid360
 
         self.lidar = Mid360(
             world.model,

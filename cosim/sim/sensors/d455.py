@@ -39,8 +39,8 @@ import cv2
 import mujoco
 import numpy as np
 
-from cosim.sensors import corruptors as C
-from cosim.sensors.offscreen import OffscreenRenderer
+from cosim.sim.sensors import corruptors as C
+from cosim.sim.sensors.offscreen import OffscreenRenderer
 from robots.scout_mini.model import R_MJCAM_OPTICAL
 
 log = logging.getLogger(__name__)

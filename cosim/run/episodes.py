@@ -2,7 +2,7 @@
 
 One task is one episode: a scenario (policy and policy arguments applied), a policy, an episode
 index. :func:`run_episode` runs it in-process (every node of the graph on the in-memory bus,
-lockstep, :func:`cosim.runner.run_in_process` with only that episode), so its result is a pure
+lockstep, :func:`cosim.run.graph.run_in_process` with only that episode), so its result is a pure
 function of the task: the same whatever the number of workers, which worker runs it, in which
 order, or whether it ran before an interruption. Seeds follow ``cosim run``: episode ``i`` uses
 ``seed + i``, so every policy meets the same starts.
@@ -63,8 +63,8 @@ class EpisodeTask:
 
 def run_episode(task: EpisodeTask) -> dict[str, Any]:
     """Run ``task`` in this process; the episode's record (final errors, verdict, failure)."""
-    from cosim.report import EpisodeResult, episode_failures
-    from cosim.runner import run_in_process
+    from cosim.run.graph import run_in_process
+    from cosim.run.report import EpisodeResult, episode_failures
 
     t0 = time.perf_counter()
     results = run_in_process(task.scenario, task.policy, episodes=[task.index], with_link_faults=True)

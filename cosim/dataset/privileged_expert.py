@@ -2,7 +2,7 @@
 
 The expert that collects the docking dataset is a data collector, not the system under test, so
 during ``cosim dataset generate`` it may read what only the simulator knows (the ``privileged``
-expert, :data:`cosim.dataset.EXPERTS`):
+expert, :data:`cosim.dataset.generate.EXPERTS`):
 
 - the robot's pose and velocity from MuJoCo's state instead of wheel odometry + IMU through the
   EKF (no IMU stream, no fusion);
@@ -13,7 +13,7 @@ expert, :data:`cosim.dataset.EXPERTS`):
 Everything else is the controller the robot runs (:class:`policies.nodes.ControllerNode`): the
 docking state machine, the DWA and its parameters, the plan handling. Physics stays MuJoCo with
 wheel slip, so the label is still the path the robot actually drove. It exists in-process only
-(it holds a reference to the world node's :class:`cosim.world.World`); ``docs/dataset_format.md``
+(it holds a reference to the world node's :class:`cosim.sim.world.World`); ``docs/dataset_format.md``
 says what this changes in the labels and what it saves.
 """
 
@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from bridge.node import Input, NodeIO
-from cosim.world_process import TICK_DT_S, WorldNode
+from cosim.sim.world_process import TICK_DT_S, WorldNode
 from policies.nodes import ControllerNode
 
 #: Spacing of the outline points: the DWA keeps one point per 2 cm voxel near the robot anyway.

@@ -252,7 +252,7 @@ def master_process(
 
 
 def run_master_process(argv: list[str] | None = None) -> int:
-    """A bare master over Zenoh for tests and benchmarks: ``python -m cosim.clock --master ...``."""
+    """A bare master over Zenoh for tests and benchmarks: ``python -m runtime.clock --master ...``."""
     import argparse
     import json
     import sys

@@ -15,7 +15,7 @@ Launch description (YAML or dict)::
 
     nodes:
       - name: world                 # must equal the node's own name
-        module: cosim.world_process # run as `python -m module ARGS`, or:
+        module: cosim.sim.world_process # run as `python -m module ARGS`, or:
       - name: controller
         node: policies.nodes:ControllerNode   # any bridge.node.Node, via bridge.process
         params: {max_speed: 0.8}

@@ -7,7 +7,7 @@ Output directory layout:
   epoch with the best autoregressive validation metrics (:func:`selection_key`: highest SR, then
   lowest FDPE / 5 cm + FDOE / 5 deg; ``select_by="loss"`` picks the lowest teacher-forced
   validation loss instead); the config JSON is in the safetensors metadata, so
-  ``policies.evaluate.load_checkpoint`` rebuilds the model from the file alone.
+  ``learning.evaluate.load_checkpoint`` rebuilds the model from the file alone.
 - ``resume.safetensors``: weights + Adam state + RNG state + progress (epoch, batch within the
   epoch), one file written atomically every ``checkpoint_every`` steps and at each epoch end.
   After ``kill -9`` the same command continues from there; the batch order is a pure function
@@ -44,10 +44,11 @@ import torch
 from safetensors.torch import save as st_save
 from tqdm import tqdm
 
-from policies import metrics as M
-from policies.augment import mirror_batch
-from policies.data import DockingDataset, atomic_write_bytes, load_index, make_loader
-from policies.evaluate import (
+from learning import metrics as M
+from learning.augment import mirror_batch
+from learning.data import DockingDataset, atomic_write_bytes, load_index, make_loader
+from learning.evaluate import predict_dataset, score_predictions
+from policies.checkpoint import (
     CKPT_FORMAT,
     CKPT_VERSION,
     CONTENT_HASH_KEY,
@@ -57,10 +58,8 @@ from policies.evaluate import (
     config_from_checkpoint,
     dvdp_api,
     load_tensors,
-    predict_dataset,
     read_checkpoint_meta,
     resolve_device,
-    score_predictions,
     tensors_sha256,
 )
 
@@ -270,7 +269,7 @@ class TrainSettings:
     (:func:`rollout_mix_at`, ``DockingPathModel.loss``), reached linearly over the first
     ``rollout_ramp_fraction`` of the steps; 0 is pure teacher forcing.
     ``mirror_prob``: the chance that a training sample is mirrored left-right
-    (:func:`policies.augment.mirror_batch`: image, intrinsics, extrinsic and path together, so the
+    (:func:`learning.augment.mirror_batch`: image, intrinsics, extrinsic and path together, so the
     geometry stays exact); validation never mirrors.
     """
 
@@ -588,7 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="cosim train", description="Train a registered policy on a docking dataset"
     )
-    p.add_argument("--data", required=True, help="dataset directory (policies.data format)")
+    p.add_argument("--data", required=True, help="dataset directory (learning.data format)")
     p.add_argument("--policy", required=True, help="registered model name, e.g. dvdp, dvdp_compact")
     p.add_argument("--out", required=True, help="output directory (checkpoints, history)")
     p.add_argument("--config", default=None, help="JSON/YAML file of config fields overriding the defaults")

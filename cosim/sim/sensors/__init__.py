@@ -4,9 +4,9 @@
 MID-360's IMU); imperfections are seeded, composable objects in ``corruptors``.
 """
 
-from cosim.sensors.d455 import D455, D455Config, D455Imperfections, RenderQuality, sample_render_quality
-from cosim.sensors.imu import ImuConfig, ImuModel, read_ideal_imu
-from cosim.sensors.lidar import Mid360, Mid360Config, Mid360Imperfections, encode_points
+from cosim.sim.sensors.d455 import D455, D455Config, D455Imperfections, RenderQuality, sample_render_quality
+from cosim.sim.sensors.imu import ImuConfig, ImuModel, read_ideal_imu
+from cosim.sim.sensors.lidar import Mid360, Mid360Config, Mid360Imperfections, encode_points
 
 __all__ = [
     "D455",

@@ -34,7 +34,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from cosim.sensors.d455 import _from_dict
+from cosim.sim.sensors.d455 import _from_dict
 
 log = logging.getLogger(__name__)
 

@@ -36,7 +36,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from bridge.geometry import wrap_angle
-from policies.metrics import path_collision_free
+from learning.metrics import path_collision_free
 
 log = logging.getLogger(__name__)
 
@@ -1104,7 +1104,7 @@ def render_synthetic_sample(
         "dock_pose_start_frame": [float(dock_xy[0]), float(dock_xy[1]), dock_yaw],
         "success": True,
         "duration_s": (len(traj_xy) - 1) / rate,
-        "source": "policies.data.render_synthetic_sample",
+        "source": "learning.data.render_synthetic_sample",
     }
     return Sample(
         rgb=rgb,

@@ -2,7 +2,7 @@
 
 One sample = one expert episode (VPG + DWA, ``policy: expert``) run closed-loop with the
 *same node classes* as ``cosim run`` (world, camera, LiDAR, policy, controller), in this
-process on the in-memory bus (:func:`cosim.runner.run_in_process`, lockstep, no Zenoh).
+process on the in-memory bus (:func:`cosim.run.graph.run_in_process`, lockstep, no Zenoh).
 From the episode it keeps:
 
 - the colour + aligned depth frame the camera node published at docking start (the newest
@@ -10,7 +10,7 @@ From the episode it keeps:
   until then), its ``camera_info`` and depth scale, tapped off the bus;
 - the executed trajectory from ground truth (the world's 10 Hz trace, :data:`TRAJ_RATE_HZ`)
   in the start ``base_link`` frame, from the docking-start tick to the end of motion, and
-  its fixed-length Q-point version (:func:`policies.data.resample_path`);
+  its fixed-length Q-point version (:func:`learning.data.resample_path`);
 - an obstacle map rasterised directly in the start frame from the scene's footprints
   (clutter + dock housing) and room bounds (outside the room = occupied);
 - metadata: scene, seeds, start pose relative to the dock, success, duration, and the
@@ -26,8 +26,8 @@ Speed: once the start frame is captured the camera node leaves the lockstep barr
 expert and the controller never read camera topics, so the rollout is unchanged; the test
 against the multi-process run over Zenoh checks that). Workers are separate processes
 (``spawn``: MuJoCo/EGL contexts are created inside each), each with its own
-:class:`policies.data.ShardWriter`; a killed run resumes with
-:func:`~policies.data.cleanup_partial` + :func:`~policies.data.missing_sample_ids`.
+:class:`learning.data.ShardWriter`; a killed run resumes with
+:func:`~learning.data.cleanup_partial` + :func:`~learning.data.missing_sample_ids`.
 The optional Ray path (``ray_address``) runs :func:`generate_ids`, the same function body
 the local workers run, as remote tasks (the output folder must be shared by the nodes).
 """
@@ -55,8 +55,8 @@ from bridge.geometry import se2_relative, wrap_angle_exact
 from bridge.malloc import tune_malloc
 from bridge.transport import resolve_key
 from cosim.scenario import SCENES
-from cosim.world_process import START_DELAY_S, TICK_DT_S, TRACE_PERIOD_S
-from policies.data import (
+from cosim.sim.world_process import START_DELAY_S, TICK_DT_S, TRACE_PERIOD_S
+from learning.data import (
     DEFAULT_NUM_POINTS,
     DatasetReader,
     Sample,
@@ -72,6 +72,7 @@ from policies.data import (
 
 log = logging.getLogger(__name__)
 
+#: The generator's name as every dataset.json records it: kept when the code moves.
 GENERATOR = "cosim.dataset"
 #: Rate of the recorded trajectory: the world's ground-truth trace (``TRACE_PERIOD_S``).
 TRAJ_RATE_HZ = 1.0 / TRACE_PERIOD_S
@@ -82,8 +83,8 @@ SUMMARY_FILE = "summary.json"
 #: One line per generation run (start and end events): how the set was made, resumes included.
 RUNS_FILE = "runs.jsonl"
 #: Who drives the episodes: ``privileged`` reads the simulator's pose and obstacle geometry
-#: (:mod:`cosim.privileged`), ``sensors`` is the robot's own stack (wheel odometry + IMU through
-#: the EKF, DWA on the simulated MID-360 cloud). Both plan with VPG on the true dock pose.
+#: (:mod:`cosim.dataset.privileged_expert`), ``sensors`` is the robot's own stack (wheel odometry +
+#: IMU through the EKF, DWA on the simulated MID-360 cloud). Both plan with VPG on the true dock pose.
 EXPERTS = ("privileged", "sensors")
 
 
@@ -221,7 +222,7 @@ class AttemptPlan:
 
 def plan_attempt(seed: int, sample_id: int, attempt: int, scenes: list[str], s: GenSettings) -> AttemptPlan:
     """The draw of one attempt. Scenes are taken round-robin by id (balanced counts), the rest at random."""
-    from cosim.sensors.d455 import sample_render_quality
+    from cosim.sim.sensors.d455 import sample_render_quality
 
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(sample_id), int(attempt)]))
     scene = scenes[(sample_id + attempt) % len(scenes)]
@@ -239,7 +240,7 @@ def plan_attempt(seed: int, sample_id: int, attempt: int, scenes: list[str], s: 
         "quality": {"shadows": q.shadows, "shadow_size": q.shadow_size},
     }
     if s.sensor_noise:
-        # Ranges around the D455 model's defaults (cosim/sensors/d455.py): exposure and white
+        # Ranges around the D455 model's defaults (cosim/sim/sensors/d455.py): exposure and white
         # balance of an auto-exposing colour imager, stereo matching noise and IR dropout.
         d455["imperfections"] = {
             "exposure_gain": round(float(rng.uniform(0.75, 1.25)), 4),
@@ -444,7 +445,7 @@ _T_BC: np.ndarray | None = None
 def _camera_extrinsic() -> np.ndarray:
     global _T_BC  # per-process cache of a constant (the simulated mount), not random state
     if _T_BC is None:
-        from cosim.runner import camera_extrinsic
+        from cosim.run.graph import camera_extrinsic
 
         _T_BC = np.asarray(camera_extrinsic(), dtype=np.float64)
     return _T_BC
@@ -479,8 +480,7 @@ class StallWatch:
         if t - self._poses[0][0] < self.window_s - 1e-9:
             return False
         return all(
-            math.hypot(px - x, py - y) <= self.move_m
-            and abs(wrap_angle_exact(pyaw - yaw)) <= self.turn_rad
+            math.hypot(px - x, py - y) <= self.move_m and abs(wrap_angle_exact(pyaw - yaw)) <= self.turn_rad
             for _, px, py, pyaw in self._poses
         )
 
@@ -488,7 +488,7 @@ class StallWatch:
 def run_attempt(plan: AttemptPlan, s: GenSettings, seed: int) -> tuple[Sample | None, str | None]:
     """Run one expert episode in-process; return (sample, None) or (None, failure reason)."""
     from bridge.transport import LocalBus
-    from cosim.runner import run_in_process
+    from cosim.run.graph import run_in_process
 
     scenario = plan.scenario(s)
     bus = LocalBus()
@@ -526,7 +526,7 @@ def run_attempt(plan: AttemptPlan, s: GenSettings, seed: int) -> tuple[Sample | 
     privileged = s.expert == "privileged"
     extra: dict[str, Any] = {}
     if privileged:
-        from cosim.privileged import PrivilegedControllerNode
+        from cosim.dataset.privileged_expert import PrivilegedControllerNode
 
         extra = {"with_lidar": False, "controller_factory": PrivilegedControllerNode}
     try:
@@ -555,7 +555,7 @@ def sample_from_messages(
     ``messages`` are (key, CDR payload) pairs of the camera and ``dock/start`` topics; the scene is
     rebuilt from the plan (scene builds are deterministic). Same code path as in-process generation.
     """
-    from cosim.world_process import build_world
+    from cosim.sim.world_process import build_world
 
     tap = FrameTap(namespace)
     for key, payload in messages:
@@ -922,7 +922,7 @@ def write_summary(out: Path, samples: int, run: dict[str, Any] | None = None) ->
     }
     if metas:
         summary["plots"] = _plots(out, metas, trajs, lengths, reader, index.ids())
-    from policies.data import atomic_write_bytes
+    from learning.data import atomic_write_bytes
 
     atomic_write_bytes(out / SUMMARY_FILE, json.dumps(summary, indent=2).encode())
     reader.close()

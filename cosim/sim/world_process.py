@@ -119,7 +119,7 @@ def unpack_render_state(msg: Any, template: dict[str, np.ndarray]) -> dict[str, 
 
 
 def build_world(spec_scene: str, seed: int, randomize: dict[str, Any]):
-    """A fresh :class:`~cosim.world.World` of the scene draw ``(scene, seed, randomize)``.
+    """A fresh :class:`~cosim.sim.world.World` of the scene draw ``(scene, seed, randomize)``.
 
     In one process the world, camera and LiDAR nodes of an in-process run each need the same
     draw (0.3 s a compile, a third of a dataset sample's wall time before this cache): it is
@@ -127,12 +127,12 @@ def build_world(spec_scene: str, seed: int, randomize: dict[str, Any]):
     ``MjModel`` is a bit-exact deep copy, < 1 ms), so faults that edit one node's model leave
     the others' alone.
     """
-    from cosim.world import World
+    from cosim.sim.world import World
 
     key = (spec_scene, int(seed), json.dumps(randomize, sort_keys=True, default=str))
     pristine = _SCENE_CACHE.pop(key, None)
     if pristine is None:
-        from cosim.scenes import build_scene
+        from cosim.sim.scenes import build_scene
 
         pristine = build_scene(spec_scene, seed, randomize)
     _SCENE_CACHE[key] = pristine  # most recent last
@@ -179,7 +179,7 @@ class WorldNode(Node):
         base: str = "direct",
         can_channel: str = "can0",
     ):
-        from cosim.virtual_base import BASES
+        from cosim.sim.virtual_base import BASES
 
         if base not in BASES:
             raise ValueError(f"WorldNode: base must be one of {', '.join(BASES)}, got {base!r}")
@@ -187,7 +187,7 @@ class WorldNode(Node):
         self.virtual_base = None
         if base == "can":
             from bridge.hardware.can_carrier import carrier_ports
-            from cosim.virtual_base import VirtualScoutBase
+            from cosim.sim.virtual_base import VirtualScoutBase
 
             # The world is the device end of the bus: frames in on to_can_bus, feedback out on
             # from_can_bus; the robot's base node publishes odom and reads cmd_vel instead.
@@ -420,7 +420,7 @@ class WorldNode(Node):
 
         Both describe the tick boundary ``io.now``: the commands the base node sent while handling
         the previous tick, and the state the next physics step starts from (module docstring of
-        :mod:`cosim.virtual_base`).
+        :mod:`cosim.sim.virtual_base`).
         """
         from bridge.hardware.can_carrier import frame_to_msg, msg_to_frame
 
@@ -550,7 +550,7 @@ class WorldNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m cosim.world_process --scenario FILE --participants a,b --results FILE``."""
+    """``python -m cosim.sim.world_process --scenario FILE --participants a,b --results FILE``."""
     import argparse
     import sys
 
@@ -558,8 +558,8 @@ def main(argv: list[str] | None = None) -> int:
 
     tune_malloc()
     from bridge.zenoh_config_file import ZENOH_CONFIG_HELP, ZenohConfigError, overlay_from_arg
-    from cosim.clock import ParticipantsMissing, master_process
     from cosim.scenario import ScenarioError, load_scenario
+    from runtime.clock import ParticipantsMissing, master_process
 
     parser = argparse.ArgumentParser(description="The world process (lockstep master) of a cosim run.")
     parser.add_argument("--scenario", required=True, help="scenario file (YAML)")

@@ -24,11 +24,11 @@ from typing import Any
 import numpy as np
 
 from bridge import messages as msgs
-from cosim.launcher import Launcher, NodeFailure, NodeSpec
-from cosim.progress import EpisodeProgress
-from cosim.report import CameraView, EpisodeResult, EpisodeTrace, RunReport, write_report
-from cosim.runner import CAN_CHANNEL, GraphSpec, participants, run_in_process
+from cosim.run.graph import CAN_CHANNEL, GraphSpec, participants, run_in_process
+from cosim.run.progress import EpisodeProgress
+from cosim.run.report import CameraView, EpisodeResult, EpisodeTrace, RunReport, write_report
 from cosim.scenario import KILL_RANDOM, Scenario
+from runtime.launcher import Launcher, NodeFailure, NodeSpec
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +100,7 @@ def launch_specs(
     specs = [
         NodeSpec(
             name="camera",
-            node="cosim.sensor_nodes:CameraNode",
+            node="cosim.sim.sensor_nodes:CameraNode",
             params=params["camera"],
             link_faults=link_faults,
             restart=restart.get("camera", "never"),
@@ -108,7 +108,7 @@ def launch_specs(
         ),
         NodeSpec(
             name="lidar",
-            node="cosim.sensor_nodes:LidarNode",
+            node="cosim.sim.sensor_nodes:LidarNode",
             params=params["lidar"],
             link_faults=link_faults,
             restart=restart.get("lidar", "never"),
@@ -132,7 +132,7 @@ def launch_specs(
         ),
         NodeSpec(
             name="world",
-            module="cosim.world_process",
+            module="cosim.sim.world_process",
             args=[
                 "--scenario",
                 str(graph.scenario_path),
@@ -184,7 +184,7 @@ def launch_specs(
         specs.append(
             NodeSpec(
                 name="recorder",
-                module="cosim.recorder",
+                module="runtime.recorder",
                 args=args,
                 restart=restart.get("recorder", "never"),
                 max_restarts=max_restarts.get("recorder", 3),
@@ -330,8 +330,8 @@ def _announce_live(url_file: Path, progress: EpisodeProgress | None) -> str | No
 def plot_geometry(sc: Scenario) -> tuple[tuple[float, float], CameraView]:
     """The robot's footprint (length, width) and the colour camera's mount and horizontal FOV,
     for the top-down plots: from the robot parameters and the run's camera settings."""
-    from cosim.runner import camera_extrinsic
-    from cosim.sensors.d455 import D455Config, intrinsics_from_fov
+    from cosim.run.graph import camera_extrinsic
+    from cosim.sim.sensors.d455 import D455Config, intrinsics_from_fov
     from robots.scout_mini import load_params
 
     params = load_params()
@@ -357,7 +357,7 @@ def start_frame(mcap_dir: Path, index: int, namespace: str) -> np.ndarray | None
     path = mcap_dir / f"episode_{index:03d}.mcap"
     if not path.is_file():
         return None
-    from cosim.replay import first_image
+    from runtime.replay import first_image
 
     try:
         return first_image(path, f"/{namespace}/camera/color/image_raw")
@@ -457,7 +457,7 @@ def run_scenario(
     (``live_any_port``: on a free port if that one is taken); ``progress``: counts each episode as
     it finishes (a terminal's progress bar); ``base``: ``direct`` (the world obeys cmd_vel) or
     ``can`` (the robot's base node on a virtual SCOUT); ``zenoh_config`` / ``node_zenoh_config``:
-    the launcher's and the processes' Zenoh configuration files (:class:`cosim.launcher.Launcher`).
+    the launcher's and the processes' Zenoh configuration files (:class:`runtime.launcher.Launcher`).
     Raises :class:`RunDirBusy` when another run holds ``out_dir``."""
     if in_process and live_port is not None:
         raise ValueError("run_scenario: the live view needs the multi-process run (the recorder serves it)")

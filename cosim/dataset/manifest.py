@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from policies.data import SHARD_DIR, build_index, read_dataset_info
+from learning.data import SHARD_DIR, build_index, read_dataset_info
 
 log = logging.getLogger(__name__)
 

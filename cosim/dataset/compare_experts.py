@@ -1,8 +1,8 @@
 """``cosim dataset compare-experts``: the privileged expert against the full-sensor one, same plans.
 
 Both experts plan with VPG on the true dock pose; they differ in what the controller is fed
-(:mod:`cosim.privileged`): ground-truth pose and scene outlines, or wheel odometry + IMU through
-the EKF and the simulated MID-360 cloud. Every attempt plan (scene, scene seed, clutter, camera
+(:mod:`cosim.dataset.privileged_expert`): ground-truth pose and scene outlines, or wheel odometry +
+IMU through the EKF and the simulated MID-360 cloud. Every attempt plan (scene, scene seed, clutter, camera
 imperfections, start pose) is run once with each, and the labels are compared where both docked:
 the distance between corresponding points of the 32-point paths (mean and max per sample) and
 the heading difference. Also per expert: success, failure reasons, CPU and wall time per
@@ -33,7 +33,7 @@ LABEL_GOAL_M = 0.02
 def run_plan(args: tuple[int, int, str, dict[str, Any]]) -> dict[str, Any]:
     """One attempt plan (sample ``sid``, attempt 0) with one expert: outcome, label, times."""
     from bridge.malloc import tune_malloc
-    from cosim.dataset import GenSettings, plan_attempt, run_attempt
+    from cosim.dataset.generate import GenSettings, plan_attempt, run_attempt
     from cosim.scenario import SCENES
 
     tune_malloc()
@@ -151,7 +151,7 @@ def compare_experts(
     """Run sample ids ``0 .. plans-1`` (attempt 0) with both experts; return (and write) the summary."""
     if plans < 1 or workers < 1:
         raise ValueError(f"compare-experts: --plans and --workers must be >= 1, got {plans}, {workers}")
-    from cosim.dataset import GenSettings
+    from cosim.dataset.generate import GenSettings
 
     GenSettings.from_kwargs(settings)  # bad settings fail here, before any worker starts
     tasks = [(seed, i, e, settings) for i in range(plans) for e in ("privileged", "sensors")]

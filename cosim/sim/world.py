@@ -1,6 +1,6 @@
 """Physics core of the world process (no transport): the SCOUT Mini base emulation in MuJoCo.
 
-The world process's node (:class:`cosim.world_process.WorldNode`) wraps :class:`World`.
+The world process's node (:class:`cosim.sim.world_process.WorldNode`) wraps :class:`World`.
 What this class does and why:
 
 * Fixed physics step (``WorldParams.timestep``, 2 ms); ``step(dt)`` runs ``round(dt / timestep)``
@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from bridge.geometry import se2_relative, wrap_angle_atan2
-from cosim.scenes import HIDDEN_Z, Footprint, SceneBuild, build_scene, rects_overlap
+from cosim.sim.scenes import HIDDEN_Z, Footprint, SceneBuild, build_scene, rects_overlap
 from robots.scout_mini.model import WHEELS
 
 log = logging.getLogger(__name__)

@@ -3,7 +3,7 @@
 For each (scenario, policy) cell the scenario runs ``episodes`` episodes (default: the file's
 count) with that policy, episode ``i`` on seed ``seed + i`` for every policy, so the policies meet
 the same starts, scenes and fault draws. Episodes are independent tasks of
-:mod:`cosim.episodes` (in-process, local workers or Ray, resumable from ``OUT/episodes``).
+:mod:`cosim.run.episodes` (in-process, local workers or Ray, resumable from ``OUT/episodes``).
 
 The ``expert`` is the privileged reference: it reads the true dock pose
 (``oracle/dock_pose``), so its row says what the controller can do when perception is perfect;
@@ -31,7 +31,7 @@ from typing import Any
 
 import yaml
 
-from cosim.episodes import EpisodeTask, run_tasks, summarize
+from cosim.run.episodes import EpisodeTask, run_tasks, summarize
 from cosim.scenario import KNOWN_POLICIES, Scenario, ScenarioError, load_scenario, policy_args_problem
 
 log = logging.getLogger(__name__)

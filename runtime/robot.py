@@ -6,7 +6,7 @@
   the camera extrinsic in use. One OK/FAIL row each with the reason; exit 0 all OK, 1 any FAIL,
   2 bad input.
 * ``up``: starts the launch description (base node, controller, policy) in realtime mode, supervised
-  as in simulation (:class:`cosim.launcher.Launcher`: deaths and hangs reported); Ctrl-C stops the
+  as in simulation (:class:`runtime.launcher.Launcher`: deaths and hangs reported); Ctrl-C stops the
   base first (its exit path sends zero), then the rest. ``--fake-base`` puts the base node on a
   virtual bus with the simulated SCOUT firmware (a bench without a robot), ``--can-log`` logs
   every CAN frame.
@@ -241,7 +241,7 @@ def preflight(
     """The checks' rows and the exit status (0 all OK, 1 any FAIL). Raises ``LaunchError``/``OSError``."""
     import zenoh
 
-    from cosim.launcher import load_launch
+    from runtime.launcher import load_launch
 
     specs = load_launch(launch)
     try:
@@ -290,7 +290,7 @@ def bench_base(specs, fake_base: bool = False, can_log: str | Path | None = None
     file (``frame_log``; ``.log`` = candump ``-l`` format), on the robot's CAN as well.
     Raises ``LaunchError`` when the description has no ``ScoutBaseNode``.
     """
-    from cosim.launcher import LaunchError
+    from runtime.launcher import LaunchError
 
     if not fake_base and can_log is None:
         return
@@ -316,7 +316,7 @@ def up(
 
     ``fake_base``/``can_log``: see :func:`bench_base`.
     """
-    from cosim.launcher import Launcher, load_launch
+    from runtime.launcher import Launcher, load_launch
 
     specs = load_launch(launch)
     bench_base(specs, fake_base, can_log)
@@ -456,7 +456,7 @@ def record(
     import zenoh
 
     from bridge.record import McapRecorder
-    from cosim.recorder import topic_types
+    from runtime.recorder import topic_types
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

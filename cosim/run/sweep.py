@@ -26,7 +26,7 @@ the field's range is an error at that value's line. Values are listed in order o
 parameter strictly increasing or strictly decreasing: light intensity falls as it gets harder).
 
 Episode ``i`` of every value and policy runs seed ``seed + i`` (the same starts everywhere); the
-episodes are independent tasks of :mod:`cosim.episodes`, so an interrupted sweep rerun with the same
+episodes are independent tasks of :mod:`cosim.run.episodes`, so an interrupted sweep rerun with the same
 ``--out`` runs only what is missing (one file per (value, policy, episode)).
 
 The envelope of a policy is the last value (in order of severity) up to which the success rate
@@ -52,8 +52,8 @@ from typing import Any
 
 import yaml
 
-from cosim.compare import cell_scenario, policy_start_problem
-from cosim.episodes import EpisodeTask, run_episode, run_tasks, summarize
+from cosim.run.compare import cell_scenario, policy_start_problem
+from cosim.run.episodes import EpisodeTask, run_episode, run_tasks, summarize
 from cosim.scenario import (
     FAULT_TYPES,
     KNOWN_POLICIES,
