@@ -74,6 +74,10 @@ class Node:
     def stop(self, io: NodeIO) -> None:  # noqa: B027 - optional hook
         """Called on every exit path (shutdown, SIGTERM, error): leave the robot safe."""
 
+    def timings(self) -> dict[str, float]:
+        """Wall seconds spent in named parts of ``step`` so far (profiling); none by default."""
+        return {}
+
 
 @dataclass
 class KeyStats:

@@ -13,6 +13,7 @@ import contextlib
 import json
 import logging
 import math
+import time
 from collections import deque
 from typing import Any, ClassVar
 
@@ -236,6 +237,7 @@ class ControllerNode(Node):
         self.lidar_mount = np.asarray(lidar_mount_xyz or _default_lidar_mount(), dtype=np.float64)
         self.use_ekf = use_ekf
         self.docking_params = DockingParams(contact_offset_m=self.contact_offset_m, **(docking or {}))
+        self._docking_s = 0.0  # wall time in the docking state machine (profiling: timings())
         self._cloud_msg: Any = None  # the last decoded LiDAR message and its obstacle points
         self._cloud_obstacles: np.ndarray | None = None
         self._new_episode()
@@ -344,7 +346,9 @@ class ControllerNode(Node):
             if self.policy_timeout_s is None
             else io.now - self._policy_heard_t <= self.policy_timeout_s + 1e-9,
         )
+        t0 = time.perf_counter()
         (v, w), status = self.sm.update(io.now, inputs)
+        self._docking_s += time.perf_counter() - t0
         io.publish("cmd_vel", msgs.twist(v, w))
         io.publish(
             "dock/status",
@@ -384,6 +388,9 @@ class ControllerNode(Node):
         obstacles.flags.writeable = False  # shared by the cycles of this frame
         self._cloud_msg, self._cloud_obstacles = cloud, obstacles
         return obstacles
+
+    def timings(self) -> dict[str, float]:
+        return {"docking": self._docking_s}
 
     def stop(self, io: NodeIO) -> None:
         # Zero velocity on every exit path; the base watchdog stops it anyway after 0.5 s.

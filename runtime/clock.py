@@ -44,15 +44,24 @@ class Barrier:
 
 
 class LocalBarrier(Barrier):
-    """Participants in this process, stepped one after another in a fixed order."""
+    """Participants in this process, stepped one after another in a fixed order.
 
-    def __init__(self, participants: list[NodeRuntime]):
+    ``step_times`` (profiling): node name -> wall seconds each participant spent on its ticks.
+    """
+
+    def __init__(self, participants: list[NodeRuntime], step_times: dict[str, float] | None = None):
         self.participants = participants
+        self.step_times = step_times
 
     def run_tick(self, tick: int, now: float, dt: float, expected: dict[str, int]) -> dict[str, int]:
         total: dict[str, int] = defaultdict(int)
         for rt in self.participants:
-            for k, n in rt.handle_tick(tick, now, expected, tick + 1).items():
+            t0 = time.perf_counter()
+            counts = rt.handle_tick(tick, now, expected, tick + 1)
+            if self.step_times is not None:
+                name = rt.node.name
+                self.step_times[name] = self.step_times.get(name, 0.0) + time.perf_counter() - t0
+            for k, n in counts.items():
                 total[k] += n
         return dict(total)
 
@@ -175,8 +184,16 @@ class ZenohBarrier(Barrier):
 class LockstepMaster:
     """Drives the master runtime (the world) and a barrier of participants, tick by tick."""
 
-    def __init__(self, master: NodeRuntime, barrier: Barrier, dt: float, realtime: bool = False):
+    def __init__(
+        self,
+        master: NodeRuntime,
+        barrier: Barrier,
+        dt: float,
+        realtime: bool = False,
+        step_times: dict[str, float] | None = None,
+    ):
         self.master = master
+        self.step_times = step_times  # profiling: the master's node name -> wall s on its ticks
         self.barrier = barrier
         self.dt = dt
         self.realtime = realtime
@@ -195,7 +212,11 @@ class LockstepMaster:
             lag = (now - self._sim_start) - (time.monotonic() - self._wall_start)
             if lag > 0:
                 time.sleep(lag)
+        t0 = time.perf_counter()
         own = self.master.handle_tick(k, now, self._expected_for_master, k)
+        if self.step_times is not None:
+            name = self.master.node.name
+            self.step_times[name] = self.step_times.get(name, 0.0) + time.perf_counter() - t0
         expected = dict(self._expected_for_master)
         for key, n in own.items():
             expected[key] = expected.get(key, 0) + n

@@ -188,6 +188,27 @@ def test_a_stalled_attempt_ends_early_and_is_rejected_as_stalled(tmp_path):
     assert summary["run"]["rejected_this_run"] == {"stalled": 1}
 
 
+@pytest.mark.integration
+def test_the_profile_splits_the_wall_time_and_changes_nothing(tmp_path):
+    """generate(step_times=...) times every node and its measured parts; the sample is the same."""
+    short = dict(stall_window_s=1.0, stall_move_m=5.0, stall_turn_deg=360.0)  # ends 1 s in
+    acc: dict[str, float] = {}
+    t0 = time.perf_counter()
+    _gen(tmp_path / "profiled", samples=1, step_times=acc, **short)
+    wall = time.perf_counter() - t0
+    nodes = {"world", "camera", "policy", "controller"}  # the privileged expert runs no LiDAR
+    assert set(acc) == nodes | {"world.physics", "controller.docking", "writing"}, sorted(acc)
+    assert all(v > 0 for v in acc.values()), acc
+    assert acc["world.physics"] < acc["world"] and acc["controller.docking"] < acc["controller"]
+    assert sum(acc[n] for n in nodes) + acc["writing"] < wall
+    _gen(tmp_path / "plain", samples=1, **short)
+    _assert_same(
+        DatasetReader(tmp_path / "profiled").sample(0), DatasetReader(tmp_path / "plain").sample(0), "profile"
+    )
+    with pytest.raises(ValueError, match="step_times.*workers=1"):
+        generate(tmp_path / "two", 2, workers=2, progress=False, step_times={})
+
+
 def test_bad_arguments_are_named(tmp_path):
     with pytest.raises(ValueError, match="scenes.*kitchen"):
         generate(tmp_path, 1, scenes=["kitchen"], progress=False)

@@ -6,11 +6,12 @@
 Three measurements in one run, same seed, same sample ids:
 
 1. ``samples`` samples on one worker in this process with the default (privileged) expert, the
-   wall time split by wrapping the steps of the node classes for the duration of the bench:
+   wall time split from the generator's own profile (``generate(step_times=...)``: each node's
+   ticks timed by the lockstep executor, and the parts a node measures itself):
    ``physics`` (``World.step``: MuJoCo and the base emulation), ``world_publish`` (the rest of the
    world node's step: odometry, ground truth, battery messages), ``rendering`` (the camera node
    until the start frame), ``lidar`` (the MID-360 node: the sensor expert only), ``dwa``
-   (``DockingStateMachine.update``), ``controller_other`` (pose source, obstacle points, messages
+   (the docking state machine), ``controller_other`` (pose source, obstacle points, messages
    of the controller node), ``policy`` (VPG), ``writing`` (sample building, PNG encoding, shard
    writes) and ``other`` (scene builds, barrier and bus overhead).
 2. The baseline: the same samples with the full-sensor expert (``expert="sensors"``: odometry +
@@ -26,13 +27,10 @@ Rejected attempts count against the rate (a sample costs all of its attempts).
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 import tempfile
-import time
 from collections import defaultdict
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -45,75 +43,22 @@ GOAL_HOURS = 2.0
 GOAL_CORES = 2
 
 
-@contextlib.contextmanager
-def _timed(patches: list[tuple[type, str, str]], acc: dict[str, float]) -> Iterator[None]:
-    """Temporarily wrap ``cls.name`` so each call adds its wall time to ``acc[label]``."""
-    saved = []
-    for cls, name, label in patches:
-        orig = getattr(cls, name)
-        saved.append((cls, name, orig))
-
-        def wrapper(*a: Any, _orig=orig, _label=label, **k: Any) -> Any:
-            t0 = time.perf_counter()
-            try:
-                return _orig(*a, **k)
-            finally:
-                acc[_label] += time.perf_counter() - t0
-
-        setattr(cls, name, wrapper)
-    try:
-        yield
-    finally:
-        for cls, name, orig in reversed(saved):
-            setattr(cls, name, orig)
-
-
 def _timed_generate(out: Path, samples: int, seed: int, acc: dict[str, float], **settings: Any) -> dict:
-    """``generate`` on one worker in this process with the node steps wrapped (acc: label -> s)."""
+    """``generate`` on one worker in this process, profiled (``acc``: node or part -> wall s)."""
     import cosim.dataset.generate as ds
-    import learning.data as pdata
-    from cosim.sim.sensor_nodes import CameraNode, LidarNode
-    from cosim.sim.world import World
-    from cosim.sim.world_process import WorldNode
-    from policies.control.docking import DockingStateMachine
-    from policies.nodes import ControllerNode, PolicyNode
 
-    patches = [
-        (World, "step", "physics"),
-        (WorldNode, "step", "world_node"),
-        (CameraNode, "step", "rendering"),
-        (LidarNode, "step", "lidar"),
-        (DockingStateMachine, "update", "dwa"),
-        (ControllerNode, "step", "controller_node"),
-        (PolicyNode, "step", "policy"),
-        (pdata.ShardWriter, "add", "writing"),
-        (pdata.ShardWriter, "flush", "writing"),
-    ]
-    orig_build = ds.build_sample
-
-    def timed_build(*a: Any, **k: Any) -> Any:
-        t0 = time.perf_counter()
-        try:
-            return orig_build(*a, **k)
-        finally:
-            acc["writing"] += time.perf_counter() - t0
-
-    ds.build_sample = timed_build
-    try:
-        with _timed(patches, acc):
-            return ds.generate(out, samples, workers=1, seed=seed, progress=False, **settings)
-    finally:
-        ds.build_sample = orig_build
+    return ds.generate(out, samples, workers=1, seed=seed, progress=False, step_times=acc, **settings)
 
 
 def _split(acc: dict[str, float], wall: float) -> dict[str, float]:
+    """The profile of :func:`_timed_generate` as the time split of the module docstring."""
     split = {
-        "physics": acc["physics"],
-        "world_publish": acc["world_node"] - acc["physics"],
-        "rendering": acc["rendering"],
-        "lidar": acc["lidar"],
-        "dwa": acc["dwa"],
-        "controller_other": acc["controller_node"] - acc["dwa"],
+        "physics": acc["world.physics"],
+        "world_publish": acc["world"] - acc["world.physics"],
+        "rendering": acc.get("camera", 0.0),
+        "lidar": acc.get("lidar", 0.0),
+        "dwa": acc["controller.docking"],
+        "controller_other": acc["controller"] - acc["controller.docking"],
         "policy": acc["policy"],
         "writing": acc["writing"],
     }

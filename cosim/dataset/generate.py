@@ -34,6 +34,7 @@ the local workers run, as remote tasks (the output folder must be shared by the 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -44,7 +45,7 @@ import threading
 import time
 import traceback
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -485,8 +486,14 @@ class StallWatch:
         )
 
 
-def run_attempt(plan: AttemptPlan, s: GenSettings, seed: int) -> tuple[Sample | None, str | None]:
-    """Run one expert episode in-process; return (sample, None) or (None, failure reason)."""
+def run_attempt(
+    plan: AttemptPlan, s: GenSettings, seed: int, step_times: dict[str, float] | None = None
+) -> tuple[Sample | None, str | None]:
+    """Run one expert episode in-process; return (sample, None) or (None, failure reason).
+
+    ``step_times`` (profiling): per-node wall seconds (:func:`cosim.run.graph.run_in_process`) and
+    ``writing`` (building the sample).
+    """
     from bridge.transport import LocalBus
     from cosim.run.graph import run_in_process
 
@@ -530,7 +537,9 @@ def run_attempt(plan: AttemptPlan, s: GenSettings, seed: int) -> tuple[Sample | 
 
         extra = {"with_lidar": False, "controller_factory": PrivilegedControllerNode}
     try:
-        (result,) = run_in_process(scenario, camera=plan.d455, bus=bus, on_tick=on_tick, **extra)
+        (result,) = run_in_process(
+            scenario, camera=plan.d455, bus=bus, on_tick=on_tick, step_times=step_times, **extra
+        )
     except ValueError as err:
         if "sample_start" in str(err):  # no free, reachable start pose in this scene draw
             return None, "no_start_pose"
@@ -539,7 +548,19 @@ def run_attempt(plan: AttemptPlan, s: GenSettings, seed: int) -> tuple[Sample | 
         return None, str(result.get("failure") or "not_docked")
     if tap.select() is None:
         return None, "no_start_frame"
-    return build_sample(result, tap, state["build"], _camera_extrinsic(), plan, s, seed), None
+    with _timed(step_times, "writing"):
+        return build_sample(result, tap, state["build"], _camera_extrinsic(), plan, s, seed), None
+
+
+@contextlib.contextmanager
+def _timed(step_times: dict[str, float] | None, label: str) -> Iterator[None]:
+    """Add the block's wall seconds to ``step_times[label]`` (when profiling)."""
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        if step_times is not None:
+            step_times[label] = step_times.get(label, 0.0) + time.perf_counter() - t0
 
 
 def sample_from_messages(
@@ -571,21 +592,28 @@ def sample_from_messages(
 
 
 def _run_samples(
-    out: Path, ids: Iterable[int], cfg: dict[str, Any], tag: str, report: Callable[[dict[str, Any]], None]
+    out: Path,
+    ids: Iterable[int],
+    cfg: dict[str, Any],
+    tag: str,
+    report: Callable[[dict[str, Any]], None],
+    step_times: dict[str, float] | None = None,
 ) -> None:
     """Generate and write the given sample ids (the body of every worker, local or Ray)."""
     s = GenSettings.from_kwargs(cfg["settings"])
     seed, scenes, n, split = cfg["seed"], cfg["scenes"], cfg["samples"], cfg["split"]
-    with ShardWriter(out, tag=tag, chunk_size=s.chunk_size, rgb_codec=s.rgb_codec) as writer:
+    writer = ShardWriter(out, tag=tag, chunk_size=s.chunk_size, rgb_codec=s.rgb_codec)
+    try:
         for i in ids:
             rejected: list[dict[str, Any]] = []
             t0 = time.perf_counter()
             for a in range(s.max_attempts):
                 plan = plan_attempt(seed, i, a, scenes, s)
-                sample, failure = run_attempt(plan, s, seed)
+                sample, failure = run_attempt(plan, s, seed, step_times)
                 if sample is not None:
                     sample.meta["rejected_attempts"] = rejected
-                    writer.add(i, sample, split_of(i, n, split))
+                    with _timed(step_times, "writing"):
+                        writer.add(i, sample, split_of(i, n, split))
                     report(
                         {
                             "event": "sample",
@@ -600,6 +628,9 @@ def _run_samples(
                 report({"event": "rejected", "id": i, "scene": plan.scene, "failure": failure})
             else:
                 report({"event": "gave_up", "id": i, "rejected": rejected})
+    finally:
+        with _timed(step_times, "writing"):
+            writer.close()
 
 
 def generate_ids(out: str, ids: list[int], cfg: dict[str, Any], tag: str) -> list[dict[str, Any]]:
@@ -658,6 +689,7 @@ def generate(
     split: float = 0.8,
     progress: bool = True,
     ray_address: str | None = None,
+    step_times: dict[str, float] | None = None,
     **settings: Any,
 ) -> dict:
     """Generate (or resume) the dataset in ``out``; returns the summary (also in summary.json).
@@ -665,12 +697,16 @@ def generate(
     Extra keyword arguments are :class:`GenSettings` fields (camera size, start ranges,
     timeout, chunk size ...). Rerunning the same call after an interruption produces exactly
     the missing samples; the result equals an uninterrupted run whatever ``workers``.
+    ``step_times`` (profiling, one worker in this process only): where the wall time goes, per
+    node and part (:func:`run_attempt`); ``cosim bench dataset`` reads it.
     """
     out = Path(out)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
         raise ValueError(f"generate: --samples must be an integer >= 1, got {samples!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"generate: --workers must be an integer >= 1, got {workers!r}")
+    if step_times is not None and (workers != 1 or ray_address):
+        raise ValueError("generate: step_times profiles one worker in this process (workers=1, no Ray)")
     if not 0.0 <= float(split) <= 1.0:
         raise ValueError(f"generate: --split must be in [0, 1], got {split!r}")
     scenes = list(scenes) if scenes else list(SCENES)
@@ -730,7 +766,7 @@ def generate(
         if todo and ray_address:
             _run_ray(out, todo, cfg, workers, ray_address, on_event)
         elif todo and workers == 1:
-            _run_samples(out, todo, cfg, "w000", on_event)
+            _run_samples(out, todo, cfg, "w000", on_event, step_times)
         elif todo:
             _run_local(out, todo, cfg, workers, on_event)
     finally:

@@ -165,6 +165,7 @@ def run_in_process(
     controller_factory: Callable[..., Node] | None = None,
     base: str = "direct",
     with_link_faults: bool = False,
+    step_times: dict[str, float] | None = None,
 ) -> list[dict[str, Any]]:
     """Run episodes of ``scenario`` with every node in this process on the in-memory bus.
 
@@ -176,7 +177,9 @@ def run_in_process(
     ``base="can"``: the world answers on CAN and the robot's base node runs beside it
     (:mod:`cosim.sim.virtual_base`).
     ``with_link_faults``: apply the scenario's ``link`` faults (latency, loss) on the in-memory bus
-    with the sender-side shaper a process uses; off by default, as before it existed.
+    with the sender-side shaper a process uses; off by default.
+    ``step_times`` (profiling): accumulates each node's wall seconds on its ticks under its name,
+    and the named parts a node measures (:meth:`bridge.node.Node.timings`) as ``name.part``.
     """
     from cosim.sim.sensor_nodes import CameraNode, LidarNode
     from policies.nodes import ControllerNode, PolicyNode
@@ -217,7 +220,7 @@ def run_in_process(
     # As in cosim run: the robot-side and sensor processes shape what they send, the world does not.
     master_rt = NodeRuntime(world, bus.transport(), namespace=ns, seed=seed)
     part_rts = [NodeRuntime(n, bus.transport(), namespace=ns, seed=seed, link_faults=links) for n in parts]
-    master = LockstepMaster(master_rt, LocalBarrier(part_rts), TICK_DT_S)
+    master = LockstepMaster(master_rt, LocalBarrier(part_rts, step_times), TICK_DT_S, step_times=step_times)
     wall0 = time.perf_counter()
     done = 0
     try:
@@ -235,4 +238,9 @@ def run_in_process(
     finally:
         for rt in [master_rt, *part_rts]:
             rt.shutdown()
+        if step_times is not None:
+            for node in [world, *parts]:
+                for part, seconds in node.timings().items():
+                    key = f"{node.name}.{part}"
+                    step_times[key] = step_times.get(key, 0.0) + seconds
     return world.results

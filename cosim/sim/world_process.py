@@ -185,6 +185,7 @@ class WorldNode(Node):
             raise ValueError(f"WorldNode: base must be one of {', '.join(BASES)}, got {base!r}")
         self.base = base
         self.virtual_base = None
+        self._physics_s = 0.0  # wall time in World.step (profiling: timings())
         if base == "can":
             from bridge.hardware.can_carrier import carrier_ports
             from cosim.sim.virtual_base import VirtualScoutBase
@@ -408,7 +409,9 @@ class WorldNode(Node):
                 {"t_s": round(t_ep, 3), "kind": "mission", "phase": "retry", "request_id": rid}
             )
             self._send_start(io, rid)
+        t0 = time.perf_counter()
         w.step(self.tick_dt_s)
+        self._physics_s += time.perf_counter() - t0
         self._publish_state(io, t_ep)
         if self.end_at is None and t_ep >= self.episode.timeout_s:
             self.end_at, self.end_reason = io.now, "timeout"
@@ -543,6 +546,9 @@ class WorldNode(Node):
             "dock/start",
             msgs.make(msgs.DOCK_COMMAND, header=io.now, command="start", request_id=request_id),
         )
+
+    def timings(self) -> dict[str, float]:
+        return {"physics": self._physics_s}
 
     def stop(self, io: NodeIO) -> None:
         if self.world is not None:
