@@ -881,6 +881,19 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--validate-only", action="store_true", help="check the sweep files and exit (0, or 2)")
     sw.set_defaults(func=cmd_sweep)
 
+    from cosim import check_plans  # light at import: numpy and the recording reader
+
+    ck = sub.add_parser(
+        "check-plans",
+        help="a policy's plans on a recording's camera frames against the driven path and the expert",
+        description="Runs the policy node on every N-th colour frame of a recording and compares each "
+        "plan with the path the robot then drove (wheel odometry, EKF; ground truth in simulation) and with "
+        "the expert's plan from the true dock pose (simulation only): L2 Dis, max distance, FDPE, FDOE "
+        "per frame. Writes check_plans.json, check_plans.md and plots/. Exit 0, or 2 on bad input.",
+    )
+    check_plans.add_arguments(ck)
+    ck.set_defaults(func=check_plans.command)
+
     sub.add_parser("train", help="train a registered policy (see `cosim train --help`)", add_help=False)
     sub.add_parser("eval", help="the paper's offline metrics table (see `cosim eval --help`)", add_help=False)
     sub.add_parser(
