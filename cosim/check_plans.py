@@ -31,13 +31,13 @@ across the checked frames, as within one docking request.
 for camera policies, the oracle message's for the expert); the driven path is every odometry (or
 ground-truth) pose after that stamp, expressed in the robot frame at the stamp (interpolated
 between samples), its stationary tail cut as the dataset's labels are
-(:func:`cosim.dataset.trim_trajectory`). The plan, the driven path and the expert's plan are each
-resampled with :func:`policies.data.resample_path` to the plan's number of poses after its start
+(:func:`cosim.dataset.generate.trim_trajectory`). The plan, the driven path and the expert's plan are each
+resampled with :func:`learning.data.resample_path` to the plan's number of poses after its start
 pose: evenly in the combined length ``|dp| + 0.3 m/rad * |dyaw|``, the start excluded, the last
 point on the path's end, exactly as dataset labels are made from a driven trajectory. Per frame
 and reference: the paper's L2 Dis (mean point distance), the largest point distance, FDPE (final
 position error), FDOE (final heading error) and AER (mean heading error), computed by
-:func:`policies.metrics.sample_metrics`.
+:func:`learning.metrics.sample_metrics`.
 
 Each plan is the whole docking path from the frame's pose, so the expert's plan from a frame
 past its virtual docking point goes back to that point (the live expert re-plans differently
@@ -213,7 +213,7 @@ class Track:
         """The poses from ``t`` on, in the robot frame at ``t`` (first row the origin), the
         stationary tail cut as for dataset labels; None when ``t`` is outside the track."""
         from bridge.geometry import poses_to_frame
-        from cosim.dataset import trim_trajectory
+        from cosim.dataset.generate import trim_trajectory
 
         origin = self.pose_at(t)
         if origin is None:
@@ -225,7 +225,7 @@ class Track:
 
     def motion_end(self) -> float:
         """When the robot last moved: the stamp of the first pose of the stationary tail."""
-        from cosim.dataset import trim_trajectory
+        from cosim.dataset.generate import trim_trajectory
 
         if len(self.t) == 0:
             return -math.inf
@@ -440,7 +440,7 @@ def contact_offset(simulation: bool) -> float:
     """``contact_offset_m`` the policy node is given: the run graph's in simulation, the robot's
     (the policy node's default, what ``launch_robot.yaml`` leaves it at) otherwise."""
     if simulation:
-        from cosim.runner import contact_offset_m
+        from cosim.run.graph import contact_offset_m
 
         return contact_offset_m(None)  # robot and dock geometry; no scenario field changes it
     from policies.nodes import DEFAULT_CONTACT_OFFSET_M
@@ -626,12 +626,12 @@ def frames_with_images(
 
     ``image_inputs``: the node's image inputs (name -> ROS topic); ``pairing``: what
     :func:`pair_images` chose. The second pass over the file: only the chosen images are
-    decompressed (``cosim.replay.live_form``: what the live topic carried, depth bit for bit), and a
+    decompressed (``runtime.replay.live_form``: what the live topic carried, depth bit for bit), and a
     frame is handed on as soon as its images have been read, so the memory held is a frame or two
     whatever the file's size.
     """
     from bridge.image_transport import COMPRESSED_IMAGE, split_transport_topic
-    from cosim.replay import live_form
+    from runtime.replay import live_form
 
     selected = sorted(pairing)
     if not image_inputs:
@@ -685,7 +685,7 @@ def compare_paths(
     plan_xy: np.ndarray, plan_yaw: np.ndarray, ref_xy: np.ndarray, ref_yaw: np.ndarray
 ) -> dict[str, float]:
     """The errors of one resampled plan against one resampled reference (same length)."""
-    from policies.metrics import sample_metrics
+    from learning.metrics import sample_metrics
 
     m = sample_metrics(plan_xy, plan_yaw, ref_xy, ref_yaw)
     dist = np.linalg.norm(np.asarray(plan_xy, np.float64) - np.asarray(ref_xy, np.float64), axis=1)
@@ -701,7 +701,7 @@ def compare_paths(
 
 def resampled(poses_xy: np.ndarray, poses_yaw: np.ndarray, q: int) -> tuple[np.ndarray, np.ndarray]:
     """A path (first pose its start) as ``q`` poses, the way dataset labels are made."""
-    from policies.data import resample_path
+    from learning.data import resample_path
 
     xy, yaw = resample_path(np.asarray(poses_xy, np.float64), np.asarray(poses_yaw, np.float64), q)
     return xy.astype(np.float64), yaw.astype(np.float64)
@@ -960,7 +960,7 @@ def _frame_result(scan: Scan, stamp: int, attempt: PlanAttempt, offset: float) -
         row = _row(scan, stamp, "failed", "the plan's stamp lies outside the recorded odometry")
         row["plan_stamp_s"] = attempt.stamp_s
         return FrameResult(row)
-    from policies.metrics import plausibility_violation
+    from learning.metrics import plausibility_violation
 
     errors, paths = compare_frame(scan, attempt, offset)
     plan_xy, plan_yaw = paths["plan"]
@@ -1033,7 +1033,7 @@ def add_arguments(parser: Any) -> None:
 def command(args: Any) -> int:
     """``cosim check-plans``: exit 0 with the report written, 2 on bad input."""
     from cosim.check_plans_report import write_report
-    from cosim.progress import progress_wanted
+    from cosim.run.progress import progress_wanted
 
     try:
         policy_args = parse_policy_args(args.policy_arg)
@@ -1052,7 +1052,7 @@ def command(args: Any) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
     else:
-        from cosim.run_cmd import new_run_dir
+        from cosim.run.command import new_run_dir
 
         out = new_run_dir(Path("runs"), f"check-plans-{Path(args.recording).stem}")
     write_report(result, out)

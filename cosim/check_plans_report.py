@@ -89,7 +89,7 @@ def markdown(report: dict[str, Any], plots: dict[str, Path]) -> str:
         f"selected; **{s['planned']} planned**, {s['failed']} without a plan, {s['skipped']} skipped",
         "- Each plan (in `base_link` at its stamp) against the path the robot then drove, in the robot "
         "frame at that stamp, and in simulation against the expert's plan from the true poses; every "
-        "path resampled to the plan's poses as dataset labels are (`policies.data.resample_path`).",
+        "path resampled to the plan's poses as dataset labels are (`learning.data.resample_path`).",
         "",
         "## Errors per reference (median / mean / max over the planned frames)",
         "",
@@ -141,7 +141,7 @@ def markdown(report: dict[str, Any], plots: dict[str, Path]) -> str:
     if implausible:
         lines += [
             "",
-            f"{len(implausible)} plans are not drivable by a skid-steer base (`policies.metrics`), e.g. "
+            f"{len(implausible)} plans are not drivable by a skid-steer base (`learning.metrics`), e.g. "
             f"frame {implausible[0]['frame']}: {implausible[0]['implausible_reason']}",
         ]
     if plots:

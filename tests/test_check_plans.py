@@ -33,7 +33,7 @@ HEAD, TAIL = 25, 25  # stationary samples before and after the drive
 FRAME_EVERY = 5  # a colour frame every 5 samples (10 Hz)
 START_WORLD = (2.0, 0.6, 3.0)
 DOCK_WORLD = (0.0, 0.0, 0.0)
-CONTACT_OFFSET_M = 0.314  # cosim.runner.contact_offset_m(): what a simulation recording is checked with
+CONTACT_OFFSET_M = 0.314  # cosim.run.graph.contact_offset_m(): what a simulation recording is checked with
 OFFSET_XY = np.array([0.06, -0.08])  # the stand-in's plan: the driven path shifted by 0.1 m ...
 OFFSET_YAW = math.radians(4.0)  # ... and turned by 4 degrees
 W, H = 32, 24
@@ -282,9 +282,9 @@ def test_the_learned_policy_plans_from_the_recorded_frame(tmp_path):
     import torch
 
     from cosim.check_plans import check_plans, resampled
+    from learning.train import save_checkpoint
     from policies.dvdp import build_model, get_config
     from policies.nodes import default_T_base_camera
-    from policies.train import save_checkpoint
 
     torch.manual_seed(0)
     cfg = get_config("dvdp_compact")
@@ -440,9 +440,9 @@ def expert_recording(tmp_path_factory) -> Path:
     at 5 Hz) in-process, every topic through the recorder as ``cosim run`` records it (LiDAR, IMU
     and sim/state left out: nothing here reads them, and they are most of the bytes)."""
     from bridge.transport import LocalBus
-    from cosim.recorder import EpisodeRecorder
-    from cosim.runner import run_in_process
+    from cosim.run.graph import run_in_process
     from cosim.scenario import load_scenario
+    from runtime.recorder import EpisodeRecorder
 
     out = tmp_path_factory.mktemp("expert_run")
     sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "ci" / "nominal.yaml")
