@@ -336,11 +336,15 @@ class _ExactReader:
         return data
 
 
-def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
+def read_mcap(
+    path: str | Path, topics: Iterable[str] | None = None, strict: bool = False
+) -> Iterator[RecordedMessage]:
     """Yields ``(topic, msgtype, data, log_time_ns)`` in file order.
 
     Streams the file record by record (no summary needed), so it reads a file whose writer
     was killed: every complete chunk is returned, and a warning says where the file ends.
+    ``strict``: a file cut short or damaged anywhere raises :class:`McapError` instead (after
+    yielding what came before), for readers that need the whole recording.
     ``topics`` filters by topic (Zenoh keys or ROS names).
     """
     wanted = None if topics is None else {normalize_topic(t) for t in topics}
@@ -368,6 +372,11 @@ def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> Iterator
                     yield RecordedMessage(channel.topic, msgtype, record.data, record.log_time)
             finished = True
         except EndOfFile:
+            if strict:
+                raise McapError(
+                    f"{path}: the recording ends early (truncated after {count} messages; a recorder "
+                    "that was killed leaves such a file)"
+                ) from None
             log.warning(
                 "%s: file ends early (writer killed?); read %d messages up to the last complete chunk",
                 path,
@@ -376,6 +385,11 @@ def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> Iterator
         except Exception as exc:  # a damaged chunk: CRC, decompression, bad record
             # Only parsing runs inside this try (consumer code runs outside the generator),
             # so this catches damage, not bugs of the caller.
+            if strict:
+                raise McapError(
+                    f"{path}: not a readable MCAP recording ({type(exc).__name__}: {exc}; "
+                    f"{count} messages read before it)"
+                ) from None
             log.warning(
                 "%s: damaged record (%s: %s); read %d messages before it",
                 path,

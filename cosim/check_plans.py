@@ -66,7 +66,7 @@ from typing import Any
 import numpy as np
 
 from bridge import messages as msgs
-from bridge.record import RecordedMessage, normalize_topic
+from bridge.record import McapError, RecordedMessage, normalize_topic, read_mcap
 
 log = logging.getLogger(__name__)
 
@@ -112,69 +112,22 @@ class CheckPlansError(ValueError):
 # --------------------------------------------------------------------------------------------
 
 
-class _ExactRead:
-    """A file whose reads return exactly what was asked for, or raise ``EndOfFile`` (a truncated
-    record is then an error, not bytes parsed as something else)."""
-
-    def __init__(self, fh: Any) -> None:
-        self._fh = fh
-
-    def read(self, n: int = -1) -> bytes:
-        from mcap.exceptions import EndOfFile
-
-        data = self._fh.read(n)
-        if n is not None and n >= 0 and len(data) != n:
-            raise EndOfFile()
-        return data
-
-
 def read_recording(path: Path, topics: set[str] | None = None) -> Iterator[RecordedMessage]:
     """The messages of ``path`` (ROS topic names ``topics``, or all), in file order; a file that is
     missing, not an MCAP, cut short or damaged anywhere raises :class:`CheckPlansError`.
 
-    Unlike :func:`bridge.record.read_mcap`, which reads a crashed recorder's file up to its last
-    complete chunk, a check of plans refuses an incomplete file: its end is what was driven.
+    Unlike the default of :func:`bridge.record.read_mcap`, which reads a crashed recorder's file up
+    to its last complete chunk, a check of plans refuses an incomplete file: its end is what was
+    driven.
     """
-    from mcap.exceptions import EndOfFile
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
-
     if not path.is_file():
         raise CheckPlansError(f"{path}: no such recording")
-    schemas: dict[int, str] = {}
-    channels: dict[int, Channel] = {}
-    count = 0
     try:
-        fh = open(path, "rb")  # noqa: SIM115 - closed below, around the yields
+        yield from read_mcap(path, topics, strict=True)
+    except McapError as err:
+        raise CheckPlansError(f"{err}: a plan check needs the whole recording") from None
     except OSError as err:
         raise CheckPlansError(f"{path}: cannot read: {err.strerror or err}") from None
-    with fh:
-        try:
-            for record in StreamReader(_ExactRead(fh), validate_crcs=True).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Message):
-                    channel = channels.get(record.channel_id)
-                    if channel is None:
-                        raise ValueError(f"message on unknown channel {record.channel_id}")
-                    if topics is not None and channel.topic not in topics:
-                        continue
-                    count += 1
-                    yield RecordedMessage(
-                        channel.topic, schemas.get(channel.schema_id, ""), record.data, record.log_time
-                    )
-        except EndOfFile:
-            raise CheckPlansError(
-                f"{path}: the recording ends early (truncated after {count} messages; a recorder that "
-                "was killed leaves such a file): a plan check needs the whole recording"
-            ) from None
-        except Exception as exc:  # only parsing runs in here: damage, not a bug of the caller
-            raise CheckPlansError(
-                f"{path}: not a readable MCAP recording ({type(exc).__name__}: {exc}; {count} messages "
-                "read before it)"
-            ) from None
 
 
 def _stamp_ns(header: Any) -> int:

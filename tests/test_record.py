@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -261,6 +262,12 @@ def test_truncated_inside_a_chunk(tmp_path, store, caplog):
             with caplog.at_level(logging.WARNING, logger="bridge.record"):
                 n = sum(1 for _ in read_mcap(cut))
             assert n == durable
+            # strict: the same messages, then an error naming the file instead of a warning
+            got = []
+            with pytest.raises(McapError, match=r"cut\.mcap.*(ends early|not a readable)"):
+                got.extend(read_mcap(cut, strict=True))
+            assert len(got) == durable
+    assert sum(1 for _ in read_mcap(out, strict=True)) == 60  # the whole file is no error
 
 
 def test_default_typestore_records_the_project_messages(tmp_path):
