@@ -797,23 +797,12 @@ def check_plans(
     check_inputs(scan, node, namespace, policy)
     odom_topic = normalize_topic(resolve_key(ODOM_TOPIC, namespace))
 
-    t_end = scan.odom.motion_end()
-    t_first = float(scan.odom.t[0])
-    colour = scan.colour_stamps
-    pending: list[tuple[int, int, str | None]] = []  # (frame index, stamp ns, why not planned)
-    for k in range(0, len(colour), every):
-        t = colour[k] / 1e9
-        skip = None
-        if t < t_first - 1e-9:
-            skip = f"before the first message on {odom_topic}"
-        elif t >= t_end - 1e-9:
-            skip = "the robot did not move after this frame"
-        pending.append((k, colour[k], skip))
+    pending = _select_frames(scan, every, odom_topic)
     selected = [stamp for _, stamp, skip in pending if skip is None]
     log.info(
         "check-plans: %d colour frames, every %d: %d to plan with %s, %d skipped (after the robot's "
         "last motion or before odometry)",
-        len(colour),
+        len(scan.colour_stamps),
         every,
         len(selected),
         policy,
@@ -824,7 +813,50 @@ def check_plans(
             f"{path}: no colour frame to check: none lies between the first message on {odom_topic} "
             "and the robot's last motion"
         )
+    results = _plan_frames(scan, node, namespace, selected, offset, progress)
+    frames = []
+    for k, stamp, skip in pending:
+        fr = FrameResult(_row(scan, stamp, "skipped", skip)) if skip is not None else results[stamp]
+        fr.row["frame"] = k
+        frames.append(fr)
+    report = {
+        "recording": str(path),
+        "policy": policy,
+        "policy_args": policy_args,
+        "namespace": namespace,
+        "every": every,
+        "simulation": scan.simulation,
+        "contact_offset_m": offset,
+        **_references(scan, namespace, odom_topic),
+        "summary": summarise([f.row for f in frames], len(scan.colour_stamps)),
+        "frames": [f.row for f in frames],
+    }
+    s = report["summary"]
+    log.info("check-plans: %d planned, %d failed, %d skipped", s["planned"], s["failed"], s["skipped"])
+    return CheckResult(report, frames)
 
+
+def _select_frames(scan: Scan, every: int, odom_topic: str) -> list[tuple[int, int, str | None]]:
+    """(frame index, stamp ns, why not planned or None) of every ``every``-th colour frame."""
+    t_end = scan.odom.motion_end()
+    t_first = float(scan.odom.t[0])
+    colour = scan.colour_stamps
+    pending: list[tuple[int, int, str | None]] = []
+    for k in range(0, len(colour), every):
+        t = colour[k] / 1e9
+        skip = None
+        if t < t_first - 1e-9:
+            skip = f"before the first message on {odom_topic}"
+        elif t >= t_end - 1e-9:
+            skip = "the robot did not move after this frame"
+        pending.append((k, colour[k], skip))
+    return pending
+
+
+def _plan_frames(
+    scan: Scan, node: Any, namespace: str, selected: list[int], offset: float, progress: bool
+) -> dict[int, FrameResult]:
+    """Feed the node each selected frame (with its paired images) and score its plan."""
     topics = input_topics(node, namespace)
     image_inputs = {i.name: topics[i.name] for i in node.inputs if i.msgtype == msgs.IMAGE}
     pairing = pair_images(scan, selected, node, namespace)
@@ -846,19 +878,19 @@ def check_plans(
     finally:
         bar.close()
         feeder.close()
+    return results
 
-    frames = []
-    for k, stamp, skip in pending:
-        fr = FrameResult(_row(scan, stamp, "skipped", skip)) if skip is not None else results[stamp]
-        fr.row["frame"] = k
-        frames.append(fr)
-    rows = [f.row for f in frames]
+
+def _references(scan: Scan, namespace: str, odom_topic: str) -> dict[str, Any]:
+    """The report's ``references`` (topic of each) and ``missing`` (why a reference is absent)."""
+    from bridge.transport import resolve_key
+
     truth = scan.ground_truth is not None
+    filtered_topic = normalize_topic(resolve_key(FILTERED_TOPIC, namespace))
     missing = {}
     if scan.filtered is None:
         missing["filtered"] = (
-            f"no {normalize_topic(resolve_key(FILTERED_TOPIC, namespace))} in the recording (the "
-            "controller's EKF did not run or was not recorded)"
+            f"no {filtered_topic} in the recording (the controller's EKF did not run or was not recorded)"
         )
     if not truth:
         missing["ground_truth"] = (
@@ -868,27 +900,13 @@ def check_plans(
         missing["expert"] = (
             "the expert's plan needs the true robot and dock poses, which only a simulation recording holds"
         )
-    report = {
-        "recording": str(path),
-        "policy": policy,
-        "policy_args": policy_args,
-        "namespace": namespace,
-        "every": every,
-        "simulation": scan.simulation,
-        "contact_offset_m": offset,
-        "references": {
-            "odom": odom_topic,
-            "filtered": normalize_topic(resolve_key(FILTERED_TOPIC, namespace)) if scan.filtered else None,
-            "ground_truth": GROUND_TRUTH_TOPIC if truth else None,
-            "expert": f"VPG from the true robot and dock poses of {GROUND_TRUTH_TOPIC}" if truth else None,
-        },
-        "missing": missing,
-        "summary": summarise(rows, len(colour)),
-        "frames": rows,
+    references = {
+        "odom": odom_topic,
+        "filtered": filtered_topic if scan.filtered else None,
+        "ground_truth": GROUND_TRUTH_TOPIC if truth else None,
+        "expert": f"VPG from the true robot and dock poses of {GROUND_TRUTH_TOPIC}" if truth else None,
     }
-    s = report["summary"]
-    log.info("check-plans: %d planned, %d failed, %d skipped", s["planned"], s["failed"], s["skipped"])
-    return CheckResult(report, frames)
+    return {"references": references, "missing": missing}
 
 
 def _row(scan: Scan, stamp: int, status: str, reason: str | None) -> dict[str, Any]:
