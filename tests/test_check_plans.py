@@ -25,6 +25,7 @@ from bridge.geometry import poses_from_frame, se2_relative
 from bridge.image_transport import COMPRESSED_IMAGE as COMPRESSED
 from bridge.image_transport import compress_image, transport_topic
 from bridge.record import McapRecorder
+from policies import registry
 from policies.planners import Planner
 from policies.registry import register_policy
 
@@ -85,10 +86,18 @@ class OffsetPlanner(Planner):
         node.planned_for_request = wanted
 
 
-@register_policy("offset_stand_in", planner=OffsetPlanner)
 @dataclass(frozen=True)
 class OffsetStandInConfig:
     """A stand-in policy for these tests (camera inputs, no arguments)."""
+
+
+@pytest.fixture(autouse=True)
+def offset_stand_in(monkeypatch):
+    """The stand-in is registered for each test only: a registry copy is restored afterwards, so
+    no other test (the generated scenario reference lists every policy) ever sees it."""
+    registry.list_policies()  # the built-in policies first, into the registry that is kept
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    register_policy("offset_stand_in", OffsetStandInConfig, planner=OffsetPlanner)
 
 
 def _rgb(k: int) -> np.ndarray:
