@@ -18,6 +18,7 @@ import logging
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from bridge import messages as msgs
@@ -32,6 +33,17 @@ class TickStats:
     ticks: int = 0
     barrier_wall_s: float = 0.0
     missed: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+
+
+@contextlib.contextmanager
+def timed(step_times: dict[str, float] | None, label: str) -> Iterator[None]:
+    """Add the block's wall seconds to ``step_times[label]`` when profiling (``step_times`` given)."""
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        if step_times is not None:
+            step_times[label] = step_times.get(label, 0.0) + time.perf_counter() - t0
 
 
 class Barrier:
@@ -56,11 +68,8 @@ class LocalBarrier(Barrier):
     def run_tick(self, tick: int, now: float, dt: float, expected: dict[str, int]) -> dict[str, int]:
         total: dict[str, int] = defaultdict(int)
         for rt in self.participants:
-            t0 = time.perf_counter()
-            counts = rt.handle_tick(tick, now, expected, tick + 1)
-            if self.step_times is not None:
-                name = rt.node.name
-                self.step_times[name] = self.step_times.get(name, 0.0) + time.perf_counter() - t0
+            with timed(self.step_times, rt.node.name):
+                counts = rt.handle_tick(tick, now, expected, tick + 1)
             for k, n in counts.items():
                 total[k] += n
         return dict(total)
@@ -212,11 +221,8 @@ class LockstepMaster:
             lag = (now - self._sim_start) - (time.monotonic() - self._wall_start)
             if lag > 0:
                 time.sleep(lag)
-        t0 = time.perf_counter()
-        own = self.master.handle_tick(k, now, self._expected_for_master, k)
-        if self.step_times is not None:
-            name = self.master.node.name
-            self.step_times[name] = self.step_times.get(name, 0.0) + time.perf_counter() - t0
+        with timed(self.step_times, self.master.node.name):
+            own = self.master.handle_tick(k, now, self._expected_for_master, k)
         expected = dict(self._expected_for_master)
         for key, n in own.items():
             expected[key] = expected.get(key, 0) + n

@@ -34,7 +34,6 @@ the local workers run, as remote tasks (the output folder must be shared by the 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import logging
@@ -45,7 +44,7 @@ import threading
 import time
 import traceback
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +69,7 @@ from learning.data import (
     split_of,
     write_dataset_info,
 )
+from runtime.clock import timed
 
 log = logging.getLogger(__name__)
 
@@ -548,19 +548,8 @@ def run_attempt(
         return None, str(result.get("failure") or "not_docked")
     if tap.select() is None:
         return None, "no_start_frame"
-    with _timed(step_times, "writing"):
+    with timed(step_times, "writing"):
         return build_sample(result, tap, state["build"], _camera_extrinsic(), plan, s, seed), None
-
-
-@contextlib.contextmanager
-def _timed(step_times: dict[str, float] | None, label: str) -> Iterator[None]:
-    """Add the block's wall seconds to ``step_times[label]`` (when profiling)."""
-    t0 = time.perf_counter()
-    try:
-        yield
-    finally:
-        if step_times is not None:
-            step_times[label] = step_times.get(label, 0.0) + time.perf_counter() - t0
 
 
 def sample_from_messages(
@@ -612,7 +601,7 @@ def _run_samples(
                 sample, failure = run_attempt(plan, s, seed, step_times)
                 if sample is not None:
                     sample.meta["rejected_attempts"] = rejected
-                    with _timed(step_times, "writing"):
+                    with timed(step_times, "writing"):
                         writer.add(i, sample, split_of(i, n, split))
                     report(
                         {
@@ -629,7 +618,7 @@ def _run_samples(
             else:
                 report({"event": "gave_up", "id": i, "rejected": rejected})
     finally:
-        with _timed(step_times, "writing"):
+        with timed(step_times, "writing"):
             writer.close()
 
 
