@@ -674,7 +674,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc = sub.add_parser("scenario", help="scenario file tools")
     scs = sc.add_subparsers(dest="scenario_command", required=True)
     v = scs.add_parser("validate", help="check a scenario file; exit 0, or 2 with the reason")
-    v.add_argument("file")
+    v.add_argument("file", help="scenario file (YAML)")
     v.set_defaults(func=cmd_scenario_validate)
     ref = scs.add_parser("reference", help="print the format reference (docs/scenario_format.md)")
     ref.set_defaults(func=cmd_scenario_reference)

@@ -302,14 +302,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--data", required=True, help="dataset directory")
     p.add_argument("--ckpt", required=True, nargs="+", help="checkpoint files or training output directories")
-    p.add_argument("--split", default="eval")
+    p.add_argument(
+        "--split", default="eval", help="which split of the dataset to score: eval (default) or train"
+    )
     p.add_argument("--out", default=None, help="directory for eval.json, eval.md, paths.png")
-    p.add_argument("--batch-size", type=int, default=16)
-    p.add_argument("--device", default="auto")
+    p.add_argument("--batch-size", type=int, default=16, help="samples per forward pass (default 16)")
+    p.add_argument(
+        "--device", default="auto", help="torch device: auto (CUDA when available, else CPU), cpu or cuda"
+    )
     p.add_argument("--plots", type=int, default=4, help="number of samples to draw")
     p.add_argument("--name", action="append", default=None, help="table label per checkpoint (repeat)")
     p.add_argument("--json", action="store_true", help="print the summary as the last line of stdout")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
     return p
 
 
