@@ -276,3 +276,94 @@ def test_acquire_does_not_turn_into_an_obstacle_at_a_corner() -> None:
         cmds.append(cmd)
     assert all(c == (0.0, 0.0) for c in cmds)
     assert st.phase == "failed" and st.failure == "collision_risk"
+
+
+def _dock_with_contact(sm, robot, plan, contact_x, steps=3000):
+    """Drive ``plan``; the charger reports contact once the robot is at ``x <= contact_x``."""
+    t = 0.0
+    sm.update(t, _inputs(robot, start=True))
+    cmd, st = sm.update(t, _inputs(robot, plan=plan, contact=False))
+    modes = set()
+    for _ in range(steps):
+        if st.phase in ("docked", "failed"):
+            break
+        robot.apply(cmd)
+        t += DT
+        cmd, st = sm.update(t, _inputs(robot, contact=robot.pose[0] <= contact_x))
+        modes.add(st.controller_mode)
+    return cmd, st, modes
+
+
+def test_a_plan_ending_short_of_the_dock_creeps_on_to_contact() -> None:
+    # The true docked pose is x = 0.35; the plan's dock estimate is 15 cm long, so it ends at 0.50.
+    r = _Robot((2.0, 0.3, math.pi))
+    cmd, st, modes = _dock_with_contact(
+        DockingStateMachine(), r, _plan(r.pose, dock=(0.15, 0.0, 0.0)), contact_x=0.35
+    )
+    assert st.phase == "docked" and st.failure is None and cmd == (0.0, 0.0)
+    assert "seeking_contact" in modes
+    assert 0.33 < r.pose[0] <= 0.35 and abs(r.pose[1]) < 0.01
+
+
+def test_without_the_creep_the_same_plan_stops_short_and_fails_no_contact() -> None:
+    r = _Robot((2.0, 0.3, math.pi))
+    sm = DockingStateMachine(DockingParams(contact_seek_m=0.0, max_retries=0))
+    cmd, st, modes = _dock_with_contact(sm, r, _plan(r.pose, dock=(0.15, 0.0, 0.0)), contact_x=0.35)
+    assert st.phase == "failed" and st.failure == "no_contact" and cmd == (0.0, 0.0)
+    assert "seeking_contact" not in modes and abs(r.pose[0] - 0.50) < 0.01
+
+
+def test_the_creep_is_bounded_then_no_contact_with_zero_velocity() -> None:
+    r = _Robot((2.0, 0.3, math.pi))
+    sm = DockingStateMachine(DockingParams(contact_seek_m=0.2, max_retries=0))
+    cmd, st, _ = _dock_with_contact(sm, r, _plan(r.pose, dock=(0.15, 0.0, 0.0)), contact_x=-1.0)
+    assert st.phase == "failed" and st.failure == "no_contact" and cmd == (0.0, 0.0)
+    assert "creeping 0.2" in st.detail
+    assert 0.50 - 0.2 - 0.01 < r.pose[0] < 0.50 - 0.2 + 0.005  # stopped within the budget
+
+
+def test_the_creep_stops_for_an_obstacle_beside_the_robot() -> None:
+    r = _Robot((2.0, 0.3, math.pi))
+    sm = DockingStateMachine(DockingParams(max_retries=0))
+    plan = _plan(r.pose, dock=(0.15, 0.0, 0.0))
+    t = 0.0
+    sm.update(t, _inputs(r, start=True))
+    cmd, st = sm.update(t, _inputs(r, plan=plan, contact=False))
+    while st.controller_mode != "seeking_contact" and st.phase not in ("docked", "failed"):
+        r.apply(cmd)
+        t += DT
+        cmd, st = sm.update(t, _inputs(r, contact=False))
+    assert st.controller_mode == "seeking_contact"
+    # A chair leg appears 1 cm from the robot's flank (base_link), away from the dock.
+    half_width = sm.params.dwa.footprint_width_m / 2
+    leg = np.array([[0.0, half_width + 0.01]])
+    x_stop = r.pose[0]
+    for _ in range(200):
+        r.apply(cmd)
+        t += DT
+        cmd, st = sm.update(t, _inputs(r, contact=False, obstacles_xy=leg))
+        if st.phase == "failed":
+            break
+    assert st.failure == "no_contact" and cmd == (0.0, 0.0)
+    assert abs(r.pose[0] - x_stop) < 0.01  # braked at once instead of creeping on
+
+
+def test_no_creep_without_any_charger_signal() -> None:
+    # The robot's launch requires contact; with no battery_state at all (contact None) the robot
+    # must not push on into the dock looking for a signal that cannot come.
+    r = _Robot((2.0, 0.3, math.pi))
+    sm = DockingStateMachine(DockingParams(require_contact=True, max_retries=0))
+    plan = _plan(r.pose, dock=(0.15, 0.0, 0.0))
+    t = 0.0
+    sm.update(t, _inputs(r, start=True))
+    cmd, st = sm.update(t, _inputs(r, plan=plan))
+    modes = set()
+    for _ in range(3000):
+        if st.phase in ("docked", "failed"):
+            break
+        r.apply(cmd)
+        t += DT
+        cmd, st = sm.update(t, _inputs(r))
+        modes.add(st.controller_mode)
+    assert st.failure == "no_contact" and "seeking_contact" not in modes
+    assert abs(r.pose[0] - 0.50) < 0.01

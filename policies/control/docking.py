@@ -22,6 +22,10 @@ simulated clock, and the controller node only moves messages in and out. The com
 exactly ``(0.0, 0.0)`` in every phase that does not drive and in the update that leaves a
 driving phase, whatever the reason (zero velocity on every exit path).
 
+At the plan's end without charging contact the robot creeps on along the plan's final heading for
+at most ``contact_seek_m`` (``seeking_contact``), as Nav2 aims its approach beyond the dock: a
+perceived dock pose a few centimetres long must not leave the robot short of the plates.
+
 Plans arrive in the robot frame at planning time together with the odometry pose at that
 time (``Plan.origin_odom``); they are tracked in the odometry frame by the DWA controller.
 """
@@ -108,6 +112,13 @@ class DockingParams:
     blocked_fail_s: float = 4.0
     lost_dock_s: float = 3.0
     contact_wait_s: float = 2.0
+    contact_seek_m: float = 0.25
+    """At the plan's end without charging contact, creep on along the plan's final heading this far
+    looking for it (0: stop at the end). A perceived dock pose is rarely exact along the approach
+    axis; Nav2's docking server projects its approach target 0.25 m beyond the dock for the same
+    reason. Only the dock is ignored meanwhile: any other obstacle ahead stops the creep."""
+    contact_seek_speed: float = 0.04
+    """Creep speed (m/s): below the world's dock bump limit, and the charger's springs absorb it."""
     contact_push_s: float = 0.6
     contact_push_speed: float = 0.02
     final_alignment_dist_m: float = 0.7
@@ -196,6 +207,8 @@ class DockingStateMachine:
         self._blocked_since: float | None = None
         self._lost_since: float | None = None
         self._goal_since: float | None = None
+        self._seek_from: tuple[float, float] | None = None  # where the contact seek began
+        self._seek_t0 = 0.0
         self._contact_since: float | None = None
         self._backoff_from: tuple[float, float] | None = None
         self._pending: Failure | None = None
@@ -210,6 +223,7 @@ class DockingStateMachine:
         self.phase = phase
         self._phase_t0 = now
         self._blocked_since = self._lost_since = self._goal_since = None
+        self._seek_from = None
         if detail:
             self.detail = detail
 
@@ -247,6 +261,7 @@ class DockingStateMachine:
             return f"plan {plan.plan_id}: non-finite values"
         self._plan_xy, self._plan_yaw = poses_from_frame(plan.origin_odom, xy, yaw)
         self._plan_id = plan.plan_id
+        self._seek_from = self._goal_since = None  # a new plan has a new end
         return None
 
     # ------------------------------------------------------------------ main entry
@@ -370,10 +385,9 @@ class DockingStateMachine:
         self._mode = info.get("mode")
         if info["goal_reached"]:
             if inp.contact is False or (inp.contact is None and p.require_contact):
-                self._goal_since = now if self._goal_since is None else self._goal_since
-                if now - self._goal_since > p.contact_wait_s:
-                    self._fail(now, Failure.NO_CONTACT, "at the docked pose but no charging contact", pose)
-                return 0.0, 0.0
+                # Creep only while a charger signal exists: blind (no battery_state at all), the
+                # robot would push on into the dock with nothing to stop it.
+                return self._seek_contact(now, pose, vel, inp.obstacles_xy, creep=inp.contact is False)
             self._enter(now, Phase.DOCKED, "docked")
             return 0.0, 0.0
         if info["blocked"]:
@@ -386,6 +400,49 @@ class DockingStateMachine:
         if self.phase == Phase.APPROACH and info["remaining_m"] <= p.final_alignment_dist_m:
             self._enter(now, Phase.FINAL_ALIGNMENT, "final alignment")
         return v, w
+
+    def _seek_contact(self, now: float, pose, vel, obstacles, creep: bool) -> tuple[float, float]:
+        """At the plan's end with no contact: creep on along the final heading (``contact_seek_m``),
+        then wait ``contact_wait_s`` for the charger and fail as ``no_contact``.
+
+        Contact, when it comes, is handled by the caller's contact branch (push, then docked).
+        """
+        p = self.params
+        if self._seek_from is None:
+            self._seek_from, self._seek_t0 = (pose[0], pose[1]), now
+        travelled = math.hypot(pose[0] - self._seek_from[0], pose[1] - self._seek_from[1])
+        # Time bound: pressed against the housing the robot stops advancing while its wheels slip.
+        seeking = (
+            creep
+            and travelled < p.contact_seek_m
+            and now - self._seek_t0 <= 2.0 * p.contact_seek_m / max(p.contact_seek_speed, 1e-6)
+            and not self._seek_blocked(pose, obstacles)
+        )
+        if seeking:
+            self._mode = "seeking_contact"
+            dt = p.dwa.control_period_s
+            v = min(p.contact_seek_speed, max(vel[0], 0.0) + p.dwa.acc_lin * dt)
+            # Hold the plan's final heading (a proportional turn, capped like the final straight's).
+            err = wrap_angle_exact(float(self._plan_yaw[-1]) - pose[2])
+            w = max(-0.2, min(0.2, 1.5 * err))
+            return v, w
+        self._goal_since = now if self._goal_since is None else self._goal_since
+        if now - self._goal_since > p.contact_wait_s:
+            how = f" after creeping {travelled:.2f} m" if travelled > 0.005 else ""
+            self._fail(now, Failure.NO_CONTACT, f"at the docked pose but no charging contact{how}", pose)
+        return 0.0, 0.0
+
+    def _seek_blocked(self, pose, obstacles) -> bool:
+        """An obstacle other than the dock within the clearance margin of the next few centimetres."""
+        if obstacles is None or not len(obstacles):
+            return False
+        p = self.params
+        pts = np.asarray(obstacles, dtype=np.float64)[:, :2]
+        pts = pts[~self._dock_region(pose).contains(pts)]
+        if not len(pts):
+            return False
+        probe = np.array([[d, 0.0, 0.0] for d in (0.02, 0.04, 0.06)])
+        return float(footprint_distance(pts, probe, p.dwa).min()) <= p.dwa.clearance_margin_m
 
     def _approach_failed(self, now: float, inp: DockingInputs, pose, elapsed: float) -> bool:
         """The phase's time limit and, while approaching, the dock lost from view; True on failure."""
