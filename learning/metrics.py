@@ -251,4 +251,8 @@ def aggregate(per_sample: Iterable[dict]) -> dict:
         "final_ok_pct": 100.0 * mean("final_ok"),
         "collision_free_pct": 100.0 * mean("collision_free"),
         "plausible_pct": 100.0 * mean("plausible"),
+        # SR without the plausibility rule: the final pose within the SR thresholds and the path
+        # collision-free, i.e. a path the controller can dock along (it re-times the path into
+        # turns and straights, so a sideways first step does not stop it). Checkpoint selection.
+        "dockable_pct": 100.0 * float(np.mean([r["final_ok"] and r["collision_free"] for r in rows])),
     }

@@ -4,10 +4,11 @@ Output directory layout:
 
 - ``config.json``: the model config (``config_to_dict``) and the training arguments.
 - ``last.safetensors`` / ``best.safetensors``: model weights after the latest epoch / of the
-  epoch with the best autoregressive validation metrics (:func:`selection_key`: highest SR, then
-  lowest FDPE / 5 cm + FDOE / 5 deg; ``select_by="loss"`` picks the lowest teacher-forced
-  validation loss instead); the config JSON is in the safetensors metadata, so
-  ``learning.evaluate.load_checkpoint`` rebuilds the model from the file alone.
+  epoch with the best autoregressive validation metrics (:func:`better_epoch`: the most dockable
+  paths when the difference is beyond noise, else the lowest FDPE / 5 cm + FDOE / 5 deg;
+  ``select_by="loss"`` picks the lowest teacher-forced validation loss instead); the config JSON
+  is in the safetensors metadata, so ``policies.checkpoint.load_checkpoint`` rebuilds the model
+  from the file alone.
 - ``resume.safetensors``: weights + Adam state + RNG state + progress (epoch, batch within the
   epoch), one file written atomically every ``checkpoint_every`` steps and at each epoch end.
   After ``kill -9`` the same command continues from there; the batch order is a pure function
@@ -214,7 +215,7 @@ def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch
 def _validate(model, ds, batch_size, device) -> dict:
     pred = predict_dataset(model, ds, batch_size, device)
     agg = M.aggregate(score_predictions(ds, pred))
-    return {"val_loss": pred["loss"], **{f"val_{k}": v for k, v in agg.items() if k != "n"}}
+    return {"val_loss": pred["loss"], **{f"val_{k}": v for k, v in agg.items()}}
 
 
 LR_SCHEDULES = ("cosine", "constant")
@@ -244,15 +245,49 @@ def rollout_mix_at(step: int, total_steps: int, mix: float, ramp_fraction: float
     return mix if ramp <= 0 else mix * min(1.0, step / ramp)
 
 
-def selection_key(row: dict, select_by: str = "sr") -> tuple[float, float]:
-    """Smaller is better. ``sr``: highest validation SR, ties broken by FDPE / 5 cm + FDOE / 5 deg
-    (the SR thresholds); ``loss``: the teacher-forced validation loss. Without validation: train loss."""
+def final_error(row: dict) -> float:
+    """Validation FDPE / 5 cm + FDOE / 5 deg: the final-pose errors relative to the SR thresholds."""
+    return row["val_fdpe_m"] / M.FDPE_THRESHOLD_M + row["val_fdoe_deg"] / M.FDOE_THRESHOLD_DEG
+
+
+def better_epoch(row: dict, incumbent: dict | None, select_by: str = "sr") -> bool:
+    """True when epoch ``row`` should replace ``incumbent`` as ``best.safetensors``.
+
+    ``sr``: the higher share of *dockable* validation paths (``dockable_pct``: final pose within
+    the SR thresholds and collision-free) wins when the two shares differ by more than two
+    standard errors of their difference (pooled two-proportion test over ``val_n`` samples);
+    otherwise the lower :func:`final_error` wins. Early in training these shares are a handful of
+    lucky samples out of hundreds, and ranking by them first kept an epoch whose final heading
+    was five times worse than later ones'. The paper's SR adds the plausibility rule, which a
+    sideways first step fails while the controller docks along such a path anyway; SR stays in
+    the history and in ``cosim eval``. ``loss``: the lower teacher-forced validation loss.
+    Without validation: the lower train loss.
+    """
+    if incumbent is None:
+        return True
     if "val_loss" not in row:
-        return (row["train_loss"], 0.0)
+        return row["train_loss"] < incumbent["train_loss"]
     if select_by == "loss":
-        return (row["val_loss"], 0.0)
-    final = row["val_fdpe_m"] / M.FDPE_THRESHOLD_M + row["val_fdoe_deg"] / M.FDOE_THRESHOLD_DEG
-    return (-row["val_sr_pct"], final)
+        return row["val_loss"] < incumbent["val_loss"]
+    # Histories written before the dockable share existed rank by SR.
+    both = "val_dockable_pct" in row and "val_dockable_pct" in incumbent
+    share = "val_dockable_pct" if both else "val_sr_pct"
+    new, old = row[share] / 100.0, incumbent[share] / 100.0
+    n = min(row.get("val_n", 0), incumbent.get("val_n", 0))
+    pooled = 0.5 * (new + old)
+    margin = 2.0 * math.sqrt(2.0 * pooled * (1.0 - pooled) / n) if n else 0.0
+    if abs(new - old) > margin:
+        return new > old
+    return final_error(row) < final_error(incumbent)
+
+
+def select_epoch(history: Sequence[dict], select_by: str = "sr") -> int | None:
+    """The epoch ``best.safetensors`` holds: :func:`better_epoch` applied epoch by epoch."""
+    best = None
+    for row in history:
+        if better_epoch(row, best, select_by):
+            best = row
+    return None if best is None else int(best["epoch"])
 
 
 @dataclass(frozen=True)
@@ -528,9 +563,8 @@ class _Run:
             **{k: v for k, v in row.items() if k.startswith("val_")},
         }
         save_checkpoint(self.out / "last.safetensors", self.model, self.cfg, **info)
-        key = list(selection_key(row, s.select_by))
-        if state.get("best_key") is None or key < state["best_key"]:
-            state["best_key"], state["best_epoch"] = key, ep + 1
+        if select_epoch(state["history"], s.select_by) == ep + 1:
+            state["best_epoch"] = ep + 1
             state["best_val_loss"] = row.get("val_loss", row["train_loss"])
             save_checkpoint(
                 self.out / "best.safetensors", self.model, self.cfg, **info, selected_by=s.select_by

@@ -369,34 +369,45 @@ def test_cosine_schedule_warms_up_peaks_and_decays_to_the_floor():
     assert T.learning_rate(500, total, lr, "constant", 0.1, 0.05) == lr
 
 
-def test_selection_prefers_validation_sr_over_teacher_forced_loss():
-    low_loss = {
+def _val_row(epoch, dockable, fdpe, fdoe, n=800, loss=0.05):
+    return {
+        "epoch": epoch,
         "train_loss": 0.1,
-        "val_loss": 0.05,
-        "val_sr_pct": 40.0,
-        "val_fdpe_m": 0.03,
-        "val_fdoe_deg": 2.0,
+        "val_loss": loss,
+        "val_n": n,
+        "val_dockable_pct": dockable,
+        "val_sr_pct": 0.0,
+        "val_fdpe_m": fdpe,
+        "val_fdoe_deg": fdoe,
     }
-    high_sr = {
-        "train_loss": 0.1,
-        "val_loss": 0.08,
-        "val_sr_pct": 60.0,
-        "val_fdpe_m": 0.04,
-        "val_fdoe_deg": 3.0,
-    }
-    assert T.selection_key(high_sr) < T.selection_key(low_loss)
-    assert T.selection_key(low_loss, "loss") < T.selection_key(high_sr, "loss")
-    # equal SR: the final-pose errors (relative to the SR thresholds) decide
-    closer = {**high_sr, "val_fdpe_m": 0.01}
-    assert T.selection_key(closer) < T.selection_key(high_sr)
 
 
-def test_best_checkpoint_is_the_epoch_with_the_best_selection_key(data_dir, tmp_path):
+def test_selection_prefers_clearly_more_dockable_paths_over_teacher_forced_loss():
+    low_loss = _val_row(1, 40.0, 0.03, 2.0, loss=0.05)
+    more_dockable = _val_row(2, 60.0, 0.04, 3.0, loss=0.08)
+    assert T.better_epoch(more_dockable, low_loss) and not T.better_epoch(low_loss, more_dockable)
+    assert T.better_epoch(low_loss, more_dockable, "loss")
+
+
+def test_a_dockable_share_within_noise_is_decided_by_the_final_pose_errors():
+    # 8 of 800 dockable vs 4 of 800 is within two standard errors; the final errors decide.
+    lucky = _val_row(5, 1.0, 0.237, 9.9)
+    steady = _val_row(12, 0.5, 0.155, 1.9)
+    assert T.better_epoch(steady, lucky) and not T.better_epoch(lucky, steady)
+    assert T.select_epoch([lucky, steady]) == 12
+    # The same shares over 8,000 samples are beyond noise: the share decides.
+    assert T.better_epoch(_val_row(5, 1.0, 0.237, 9.9, n=8000), _val_row(12, 0.5, 0.155, 1.9, n=8000))
+    # All zero: nothing to test, the final errors decide.
+    flat = [_val_row(1, 0.0, 0.3, 5.0), _val_row(2, 0.0, 0.2, 5.0), _val_row(3, 0.0, 0.2, 1.0)]
+    assert T.select_epoch(flat) == 3
+
+
+def test_best_checkpoint_is_the_epoch_the_selection_rule_picks(data_dir, tmp_path):
     out = tmp_path / "run"
     s = T.train(data_dir, STANDIN, out, **{**KW, "epochs": 4})
     hist = [json.loads(x) for x in (out / "history.jsonl").read_text().splitlines()]
-    best = min(hist, key=T.selection_key)["epoch"]
-    assert s["best_epoch"] == best
+    best = T.select_epoch(hist)
+    assert s["best_epoch"] == best and all(h["val_n"] > 0 and "val_dockable_pct" in h for h in hist)
     with safe_open(str(out / "best.safetensors"), framework="pt") as f:
         info = json.loads(f.metadata()["info"])
     assert info["epoch"] == best and info["selected_by"] == "sr"
