@@ -1,2 +1,2 @@
-"""Offline learning: dataset storage, training, augmentation, metrics, evaluation and shipping a
+"""Offline learning: dataset storage, training, metrics, evaluation and shipping a
 checkpoint. Imports `policies`, `bridge` and `robots`; nothing robot-side imports it."""

@@ -48,10 +48,15 @@ def predict_dataset(
     batch_size: int = 16,
     device: torch.device | str = "cpu",
     progress: bool = False,
+    mirror_average: bool = False,
 ) -> dict[str, np.ndarray]:
     """Predictions for every sample, in dataset order: ``xy`` (N,Q,2), ``yaw`` (N,Q), plus the
-    ground truth ``gt_xy``, ``gt_yaw``, ``sample_id`` and the mean ``loss`` (model.loss)."""
+    ground truth ``gt_xy``, ``gt_yaw``, ``sample_id`` and the mean ``loss`` (model.loss).
+    ``mirror_average``: each path the mean of the frame's and its mirror's (as the policy runs it,
+    :func:`policies.mirror.predict_mirror_averaged`)."""
     from tqdm import tqdm
+
+    from policies.mirror import predict_mirror_averaged
 
     device = torch.device(device)
     model.eval()
@@ -59,7 +64,7 @@ def predict_dataset(
     loader = make_loader(dataset, batch_size=batch_size, shuffle=False)
     for batch in tqdm(loader, desc="predict", disable=not progress, leave=False):
         b = _to(batch, device)
-        out = model.predict(b)
+        out = predict_mirror_averaged(model, b) if mirror_average else model.predict(b)
         loss, _ = model.loss(b)
         xs.append(out["xy"].float().cpu().numpy())
         ys.append(M.yaw_from_cs(out["cs"].float().cpu().numpy()))
@@ -195,8 +200,12 @@ def evaluate(
     margin_m: float = 0.01,
     progress: bool = True,
     print_table: bool = True,
+    mirror_average: bool = False,
 ) -> dict:
     """Score each checkpoint on ``split``; print the table, write eval.json, eval.md, paths.png.
+
+    ``mirror_average``: each checkpoint gets a second row, its paths averaged with those of the
+    mirrored frame (:func:`policies.mirror.predict_mirror_averaged`, as the ``dvdp`` policy runs).
 
     The same samples are drawn for every checkpoint. As a check of the data and the rules, the
     expert (ground-truth) paths are scored too: their collision-free and plausible rates should
@@ -220,10 +229,13 @@ def evaluate(
     result: dict[str, Any] = {"data": str(data_dir), "split": split, "methods": []}
     preds: dict[str, dict[str, np.ndarray]] = {}
     gt_rows = None
-    for c, label, (model, cfg) in zip(ckpts, labels, loaded, strict=True):
+    runs = [(c, label, m, False) for c, label, m in zip(ckpts, labels, loaded, strict=True)]
+    if mirror_average:
+        runs += [(c, f"{label} + mirror avg.", m, True) for c, label, m, _ in runs]
+    for c, label, (model, cfg), mirrored in runs:
         q = getattr(cfg, "num_points", None)
         ds = DockingDataset(data_dir, split, num_points=q)
-        pred = predict_dataset(model, ds, batch_size, dev, progress)
+        pred = predict_dataset(model, ds, batch_size, dev, progress, mirror_average=mirrored)
         rows = score_predictions(ds, pred, limits, margin_m)
         agg = M.aggregate(rows)
         cfg_dict = dvdp_api().config_to_dict(cfg)
@@ -232,6 +244,7 @@ def evaluate(
                 "name": label,
                 "ckpt": str(checkpoint_file(c)),
                 "model": cfg_dict["model"],
+                "mirror_average": mirrored,
                 "loss": pred["loss"],
                 **agg,
             }
@@ -312,6 +325,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--plots", type=int, default=4, help="number of samples to draw")
     p.add_argument("--name", action="append", default=None, help="table label per checkpoint (repeat)")
+    p.add_argument(
+        "--mirror-average",
+        action="store_true",
+        help="one more row per checkpoint: paths averaged with the mirrored frame's, as the dvdp policy runs",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as the last line of stdout")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
     return p
@@ -330,6 +348,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             n_plots=args.plots,
             names=args.name,
             progress=not args.no_progress,
+            mirror_average=args.mirror_average,
         )
     except (FileNotFoundError, CheckpointError, ValueError) as e:
         print(f"cosim eval: error: {e}", file=sys.stderr)

@@ -46,7 +46,6 @@ from safetensors.torch import save as st_save
 from tqdm import tqdm
 
 from learning import metrics as M
-from learning.augment import mirror_batch
 from learning.data import DockingDataset, atomic_write_bytes, load_index, make_loader
 from learning.evaluate import predict_dataset, score_predictions
 from policies.checkpoint import (
@@ -63,6 +62,7 @@ from policies.checkpoint import (
     resolve_device,
     tensors_sha256,
 )
+from policies.mirror import mirror_batch
 
 log = logging.getLogger(__name__)
 
@@ -304,7 +304,7 @@ class TrainSettings:
     (:func:`rollout_mix_at`, ``DockingPathModel.loss``), reached linearly over the first
     ``rollout_ramp_fraction`` of the steps; 0 is pure teacher forcing.
     ``mirror_prob``: the chance that a training sample is mirrored left-right
-    (:func:`learning.augment.mirror_batch`: image, intrinsics, extrinsic and path together, so the
+    (:func:`policies.mirror.mirror_batch`: image, intrinsics, extrinsic and path together, so the
     geometry stays exact); validation never mirrors.
     """
 

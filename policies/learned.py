@@ -13,6 +13,13 @@ Each plan is stamped with its frame's time and placed by the controller at the o
 that time, so plans compose with odometry; close to the dock the camera sees too little of it
 (and the final straight needs no correction), so the last plan is driven out.
 
+Mirror averaging (``mirror_average``, on by default): the network runs on the frame and on its
+left-right mirror (image, camera model and extrinsic mirrored exactly, ``policies.mirror``) in one
+batch of two, and the plan is the mean of the two paths. The policy is then exactly left-right
+equivariant, a lateral bias of the network cancels, and its independent errors average; it costs
+a second sample in the forward pass. ``mirror_average: false`` gives the network's own path, as
+in the paper.
+
 Kept light: torch is imported only when the node loads the checkpoint.
 """
 
@@ -41,6 +48,7 @@ class LearnedPolicyConfig:
     device: str = "cpu"
     replan_period_s: float = 0.0  # 0: single-shot (the paper); > 0: receding horizon, this often
     replan_min_remaining_m: float = 0.8  # no re-plan once the current plan ends closer than this
+    mirror_average: bool = True  # each plan the mean of the frame's and its mirror image's paths
 
     def checkpoint_path(self) -> Path:
         """``ckpt``, or the shipped checkpoint; ValueError when neither is given nor shipped."""
@@ -66,6 +74,8 @@ def check_learned_policy(policy_args: dict) -> LearnedPolicyConfig:
     cfg = get_policy_config("dvdp", **dict(policy_args))
     if not isinstance(cfg.ckpt, str):
         raise ValueError(f"policy_args.ckpt: expected a path string, got {type(cfg.ckpt).__name__}")
+    if not isinstance(cfg.mirror_average, bool):
+        raise ValueError(f"policy_args.mirror_average: expected true or false, got {cfg.mirror_average!r}")
     for name in ("replan_period_s", "replan_min_remaining_m"):
         value = getattr(cfg, name)
         if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:

@@ -234,7 +234,12 @@ class LearnedPlanner(Planner):
             "T_base_camera": torch.from_numpy(node.T_base_camera.astype(np.float32))[None],
         }
         with torch.inference_mode():
-            out = self.model.predict(batch)
+            if self.config.mirror_average:
+                from policies.mirror import predict_mirror_averaged
+
+                out = predict_mirror_averaged(self.model, batch)
+            else:
+                out = self.model.predict(batch)
         xy = out["xy"][0].numpy().astype(np.float64)
         cs = out["cs"][0].numpy().astype(np.float64)
         yaw = np.arctan2(cs[:, 1], cs[:, 0])

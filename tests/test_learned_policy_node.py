@@ -42,6 +42,7 @@ class _Feeder(Node):
 def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
     from learning.train import save_checkpoint
     from policies.dvdp import build_model, get_config
+    from policies.mirror import predict_mirror_averaged
 
     torch.manual_seed(0)
     cfg = get_config("dvdp_compact")
@@ -62,7 +63,7 @@ def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
     xy, yaw = msgs.path_to_arrays(feeder.plans[0])
     assert xy.shape == (cfg.num_points + 1, 2) and np.all(np.isfinite(xy))
     assert xy[0].tolist() == [0.0, 0.0]  # the plan starts at the robot, in base_link
-    # The node's plan is exactly the network's prediction for that frame.
+    # The node's plan is exactly the network's mirror-averaged prediction for that frame.
     batch = {
         "rgb": torch.from_numpy(rgb)[None],
         "depth": torch.from_numpy(depth.astype(np.float32))[None],
@@ -71,10 +72,25 @@ def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
         "T_base_camera": torch.from_numpy(pol.T_base_camera.astype(np.float32))[None],
     }
     with torch.no_grad():
-        out = model.predict(batch)
-    np.testing.assert_allclose(xy[1:], out["xy"][0].numpy(), atol=1e-5)
-    cs = out["cs"][0].numpy()
-    np.testing.assert_allclose(yaw[1:], np.arctan2(cs[:, 1], cs[:, 0]), atol=1e-5)
+        averaged = predict_mirror_averaged(model, batch)
+        plain = model.predict(batch)
+    for out, plan in ((averaged, (xy, yaw)), (plain, _plan_of(ckpt, feeder_args=(rgb, depth, K)))):
+        np.testing.assert_allclose(plan[0][1:], out["xy"][0].numpy(), atol=1e-5)
+        cs = out["cs"][0].numpy()
+        np.testing.assert_allclose(plan[1][1:], np.arctan2(cs[:, 1], cs[:, 0]), atol=1e-5)
+    assert not np.allclose(averaged["xy"].numpy(), plain["xy"].numpy(), atol=1e-3)  # they differ
+
+
+def _plan_of(ckpt, feeder_args, **policy_args):
+    """The first plan a dvdp node with ``mirror_average: false`` publishes for one frame."""
+    bus = LocalBus()
+    feeder = _Feeder(*feeder_args)
+    pol = PolicyNode(policy="dvdp", policy_args={"ckpt": str(ckpt), "mirror_average": False, **policy_args})
+    rts = [NodeRuntime(feeder, bus.transport()), NodeRuntime(pol, bus.transport())]
+    for k in range(8):
+        for rt in rts:
+            rt.handle_tick(k, k * 0.04, {}, k + 1)
+    return msgs.path_to_arrays(feeder.plans[0])
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path, monkeypatch):

@@ -1,4 +1,5 @@
-"""Training-time augmentation that keeps a sample's geometry exact: the left-right mirror.
+"""The left-right mirror of a policy batch, exact in geometry: training augmentation and
+test-time mirror averaging.
 
 Mirroring the world in the robot's x-z plane (base frame y -> -y) turns a valid docking sample
 into another valid one: the dock is symmetric, the expert's path is mirrored with it (y -> -y,
@@ -12,8 +13,11 @@ mirrored too:
   N = diag(-1,1,1) the mirror in the optical frame (x right): for a camera on the robot's
   centre line looking straight ahead (the SCOUT Mini's D455) M T N == T.
 
-The flip is chosen per sample by the caller (``cosim train --mirror-prob``), from the global torch
-generator, so a resumed run (which restores that generator) flips the same samples.
+Training (``cosim train --mirror-prob``) flips samples chosen from the global torch generator, so
+a resumed run (which restores that generator) flips the same samples. At inference
+:func:`predict_mirror_averaged` runs the network on the frame and on its mirror image and averages
+the two paths (the second mirrored back): a network's left-right bias changes sign under the
+mirror and cancels, its independent errors average (``docs/learning.md`` has the figures).
 """
 
 from __future__ import annotations
@@ -80,3 +84,22 @@ def mirror_batch(batch: dict[str, Tensor], flip: Tensor) -> dict[str, Tensor]:
     if "path_yaw" in batch:
         where("path_yaw", -batch["path_yaw"])
     return out
+
+
+def predict_mirror_averaged(model: torch.nn.Module, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+    """``model.predict`` on ``batch`` and on its mirror in one forward pass, averaged.
+
+    Returns ``xy`` (B,Q,2) and ``cs`` (B,Q,2) (unit cos/sin of the heading) like ``predict``.
+    The mirrored half's path is mirrored back (y -> -y, sin -> -sin) before the mean; headings
+    are averaged as unit vectors.
+    """
+    B = next(iter(batch.values())).shape[0]
+    mirrored = mirror_batch(batch, torch.ones(B, dtype=torch.bool))
+    both = {k: torch.cat([v, mirrored[k]]) if torch.is_tensor(v) and v.dim() else v for k, v in batch.items()}
+    out = model.predict(both)
+    xy, cs = out["xy"][:B], out["cs"][:B]
+    flip = torch.tensor([1.0, -1.0], dtype=xy.dtype, device=xy.device)
+    xy = 0.5 * (xy + out["xy"][B:] * flip)
+    cs = cs + out["cs"][B:] * flip
+    cs = cs / cs.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    return {"xy": xy, "cs": cs}

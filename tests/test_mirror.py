@@ -13,9 +13,9 @@ import math
 import pytest
 import torch
 
-from learning.augment import mirror_batch
 from policies.dvdp.configuration_dvdp import DVDPConfig
 from policies.dvdp.layers import BackProjector
+from policies.mirror import mirror_batch
 
 H, W = 12, 16
 
@@ -109,3 +109,33 @@ def test_bad_flip_masks_are_refused():
         mirror_batch(batch, torch.tensor([1, 0]))
     with pytest.raises(ValueError, match="rgb.*3 samples"):
         mirror_batch(_batch(b=3), torch.tensor([True, False]))
+
+
+def test_mirror_averaged_prediction_is_exactly_left_right_equivariant():
+    # Whatever the network's own bias, the averaged policy maps a mirrored frame to the mirrored path.
+    from policies.dvdp import build_model, get_config
+    from policies.mirror import predict_mirror_averaged
+
+    torch.manual_seed(0)
+    model = build_model(get_config("dvdp_compact")).eval()
+    g = torch.Generator().manual_seed(1)
+    batch = {
+        "rgb": torch.randint(0, 255, (2, 48, 64, 3), dtype=torch.uint8, generator=g),
+        "depth": torch.randint(500, 3000, (2, 48, 64), generator=g).float(),
+        "depth_scale": torch.tensor([1000.0, 1000.0]),
+        "K": torch.tensor([[40.0, 0, 31.5], [0, 40.0, 23.5], [0, 0, 1]]).expand(2, 3, 3).clone(),
+        "T_base_camera": torch.eye(4).expand(2, 4, 4).clone(),
+    }
+    batch["T_base_camera"][:, :3, :3] = torch.tensor([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])
+    batch["T_base_camera"][:, :3, 3] = torch.tensor([0.2, 0.0, 0.3])  # on the centre line
+    flip = torch.ones(2, dtype=torch.bool)
+    with torch.no_grad():
+        avg = predict_mirror_averaged(model, batch)
+        avg_of_mirror = predict_mirror_averaged(model, mirror_batch(batch, flip))
+        plain, plain_of_mirror = model.predict(batch), model.predict(mirror_batch(batch, flip))
+    sign = torch.tensor([1.0, -1.0])
+    torch.testing.assert_close(avg_of_mirror["xy"], avg["xy"] * sign, atol=1e-5, rtol=0)
+    torch.testing.assert_close(avg_of_mirror["cs"], avg["cs"] * sign, atol=1e-5, rtol=0)
+    torch.testing.assert_close(avg["cs"].norm(dim=-1), torch.ones(2, avg["cs"].shape[1]))
+    # the plain network is not equivariant, so the test above has something to prove
+    assert not torch.allclose(plain_of_mirror["xy"], plain["xy"] * sign, atol=1e-3)
