@@ -49,8 +49,11 @@ def _strip(result: dict) -> list[dict]:
 
 @pytest.mark.process
 def test_matrix_is_the_same_on_one_or_two_workers_and_dvdp_without_checkpoint_is_not_run(
-    tiny, tmp_path
+    tiny, tmp_path, monkeypatch
 ) -> None:
+    import policies.learned
+
+    monkeypatch.setattr(policies.learned, "SHIPPED_CHECKPOINT", tmp_path / "absent.safetensors")
     pols = ["expert", "marker", "dvdp"]
     one = compare([str(tiny)], pols, out=tmp_path / "w1", workers=1)
     two = compare([str(tiny)], pols, out=tmp_path / "w2", workers=2)

@@ -189,9 +189,12 @@ def test_ray_path_gives_the_records_of_local_workers(files) -> None:
     assert _strip(files / "local" / "episodes") == _strip(files / "ray" / "episodes")
 
 
-def test_a_policy_that_cannot_start_is_reported_not_run_and_adds_no_episodes(files) -> None:
+def test_a_policy_that_cannot_start_is_reported_not_run_and_adds_no_episodes(files, monkeypatch) -> None:
+    import policies.learned
     from cosim.run.sweep import sweep_tasks
 
+    # dvdp without policy_args and without a shipped checkpoint cannot start
+    monkeypatch.setattr(policies.learned, "SHIPPED_CHECKPOINT", files / "absent.safetensors")
     sw = load_sweep(files / "tiny.yaml")
     tasks, not_run = sweep_tasks(sw, ["expert", "dvdp"], None, {})
     assert {t.policy for t in tasks} == {"expert"} and len(tasks) == 2
