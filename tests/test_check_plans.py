@@ -287,12 +287,13 @@ def test_the_command_writes_json_markdown_and_plots(tmp_path):
 @pytest.mark.integration
 def test_the_learned_policy_plans_from_the_recorded_frame(tmp_path):
     """--policy dvdp --policy-arg ckpt=...: the node's own network input handling on the decoded
-    frame; the reported plan is the network's prediction on that frame."""
+    frame; the reported plan is the policy's (mirror-averaged) prediction on that frame."""
     import torch
 
     from cosim.check_plans import check_plans, resampled
     from learning.train import save_checkpoint
     from policies.dvdp import build_model, get_config
+    from policies.mirror import predict_mirror_averaged
     from policies.nodes import default_T_base_camera
 
     torch.manual_seed(0)
@@ -314,7 +315,7 @@ def test_the_learned_policy_plans_from_the_recorded_frame(tmp_path):
             "T_base_camera": torch.from_numpy(np.asarray(default_T_base_camera(), np.float32))[None],
         }
         with torch.no_grad():
-            out = model.predict(batch)
+            out = predict_mirror_averaged(model, batch)
     finally:
         torch.set_num_threads(prev)
     assert result.report["summary"]["failed"] == 0
