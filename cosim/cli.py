@@ -358,10 +358,15 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
-    from cosim.dataset.generate import generate
+    from cosim.dataset.generate import generate, parse_id_range
 
     try:
+        ids = None
+        if args.ids is not None:
+            wanted = parse_id_range(args.ids)  # an open STOP ('8000:') runs to --samples
+            ids = range(wanted.start, args.samples) if wanted.stop == sys.maxsize else wanted
         summary = generate(
+            ids=ids,
             out=Path(args.out),
             samples=args.samples,
             workers=args.workers,
@@ -774,6 +779,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenes", nargs="*", help="scene types to draw from, round-robin by id (default: all six)"
     )
     g.add_argument("--split", type=float, default=0.8, help="fraction of ids in the train split (rest: eval)")
+    g.add_argument(
+        "--ids",
+        metavar="START:STOP",
+        default=None,
+        help="make only the ids START..STOP-1 of the N-sample set (e.g. 8000:10000, the eval split of "
+        "10,000; either side may be empty); another run with other ids, or none, completes the same set",
+    )
     g.add_argument(
         "--expert",
         choices=("privileged", "sensors"),

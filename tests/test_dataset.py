@@ -26,6 +26,7 @@ from cosim.dataset.generate import (
     GenSettings,
     StallWatch,
     generate,
+    parse_id_range,
     plan_attempt,
     sample_from_messages,
     start_frame_map,
@@ -437,3 +438,38 @@ def test_manifest_hash_is_independent_of_shard_layout_and_counts_failures(refere
         for i, smp in {**_samples(root), 0: changed}.items():
             w.add(i, smp, split_of(i, N, SPLIT))
     assert dataset_manifest(again)["content_sha256"] != m["content_sha256"]
+
+
+def test_an_id_range_makes_those_samples_and_another_run_completes_the_set(reference, tmp_path):
+    """--ids: a shard of the ids first (the eval split, say), the rest later: the same dataset."""
+    root, _ = reference
+    last = generate(
+        tmp_path, N, seed=SEED, scenes=SCENES, split=SPLIT, progress=False, ids=range(N - 1, N), **SMALL
+    )
+    assert last["missing"] == list(range(N - 1)) and last["run"]["generated"] == 1
+    assert sorted(_samples(tmp_path)) == [N - 1]
+    rest = _gen(tmp_path)  # no ids: the missing ones
+    assert rest["missing"] == [] and rest["run"]["generated"] == N - 1
+    ref, got = _samples(root), _samples(tmp_path)
+    assert sorted(got) == sorted(ref)
+    for i in ref:
+        _assert_same(ref[i], got[i], f"sample {i}, made in two id ranges vs one run")
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [("8000", "START:STOP"), ("a:b", "START:STOP"), ("5:5", "greater than START")],
+)
+def test_id_range_text_errors_name_the_text(text, match):
+    with pytest.raises(ValueError, match=match):
+        parse_id_range(text)
+
+
+def test_id_ranges_parse_with_open_ends_and_are_checked_against_the_set(tmp_path):
+    assert parse_id_range("8000:10000") == range(8000, 10000)
+    assert parse_id_range(":2000") == range(0, 2000)
+    assert parse_id_range("8000:").start == 8000
+    with pytest.raises(ValueError, match="outside the dataset's ids 0:2"):
+        generate(tmp_path, 2, progress=False, ids=range(1, 3), **SMALL)
+    with pytest.raises(ValueError, match="non-empty"):
+        generate(tmp_path, 2, progress=False, ids=range(1, 1), **SMALL)

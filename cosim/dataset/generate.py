@@ -679,6 +679,7 @@ def generate(
     progress: bool = True,
     ray_address: str | None = None,
     step_times: dict[str, float] | None = None,
+    ids: range | None = None,
     **settings: Any,
 ) -> dict:
     """Generate (or resume) the dataset in ``out``; returns the summary (also in summary.json).
@@ -688,6 +689,9 @@ def generate(
     the missing samples; the result equals an uninterrupted run whatever ``workers``.
     ``step_times`` (profiling, one worker in this process only): where the wall time goes, per
     node and part (:func:`run_attempt`); ``cosim bench dataset`` reads it.
+    ``ids`` (a step-1 range inside ``range(samples)``): make only these ids of the N-sample set,
+    e.g. the eval split first or one shard per machine; sample i does not depend on which other
+    ids are made, so a later run with another range (or none) completes the same dataset.
     """
     out = Path(out)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
@@ -702,6 +706,7 @@ def generate(
     bad = [sc for sc in scenes if sc not in SCENES]
     if bad:
         raise ValueError(f"generate: --scenes: unknown scene(s) {bad}; expected some of {list(SCENES)}")
+    ids = _check_ids(ids, samples)
     s = GenSettings.from_kwargs(settings)
     cfg = {
         "seed": int(seed),
@@ -724,26 +729,36 @@ def generate(
     _check_info(out, info)
     cleanup_partial(out)
     write_dataset_info(out, info)
-    todo = missing_sample_ids(out, samples)
-    have = samples - len(todo)
+    todo = [i for i in missing_sample_ids(out, samples) if i in ids]
+    have = len(ids) - len(todo)
     log.info(
-        "dataset %s: %d of %d samples present, generating %d with %d worker(s)",
+        "dataset %s: %d of %d samples (ids %d-%d) present, generating %d with %d worker(s)",
         out,
         have,
-        samples,
+        len(ids),
+        ids.start,
+        ids.stop - 1,
         len(todo),
         workers,
     )
     stats = _Stats()
     t0 = time.perf_counter()
     _log_run(
-        out, {"event": "start", "present": have, "todo": len(todo), "workers": workers, "ray": ray_address}
+        out,
+        {
+            "event": "start",
+            "present": have,
+            "todo": len(todo),
+            "ids": [ids.start, ids.stop],
+            "workers": workers,
+            "ray": ray_address,
+        },
     )
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=samples, initial=have, unit="sample", desc="dataset", dynamic_ncols=True)
+        bar = tqdm(total=len(ids), initial=have, unit="sample", desc="dataset", dynamic_ncols=True)
 
     def on_event(ev: dict[str, Any]) -> None:
         stats.add(ev)
@@ -779,6 +794,41 @@ def generate(
         },
     )
     return summary
+
+
+def _check_ids(ids: range | None, samples: int) -> range:
+    """``ids`` as a range inside ``range(samples)`` (all of it when None); ValueError otherwise."""
+    if ids is None:
+        return range(samples)
+    if not isinstance(ids, range) or ids.step != 1 or len(ids) == 0:
+        raise ValueError(f"generate: --ids must be a non-empty START:STOP range, got {ids!r}")
+    if ids.start < 0 or ids.stop > samples:
+        raise ValueError(
+            f"generate: --ids {ids.start}:{ids.stop} lies outside the dataset's ids 0:{samples} "
+            f"(--samples {samples})"
+        )
+    return ids
+
+
+def parse_id_range(text: str) -> range:
+    """``'START:STOP'`` (STOP exclusive, either side may be empty: ``':2000'``, ``'8000:'``) -> range.
+
+    An empty STOP means "to the end" and is returned as ``sys.maxsize``, clipped by the caller
+    to ``--samples``; ValueError naming the text when it is not two integers around a colon.
+    """
+    import sys
+
+    start, sep, stop = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        lo = int(start) if start.strip() else 0
+        hi = int(stop) if stop.strip() else sys.maxsize
+    except ValueError:
+        raise ValueError(f"--ids: expected START:STOP (e.g. 8000:10000), got {text!r}") from None
+    if hi <= lo:
+        raise ValueError(f"--ids: STOP must be greater than START, got {text!r}")
+    return range(lo, hi)
 
 
 def code_commit() -> str | None:
