@@ -8,10 +8,13 @@ project (:data:`SHIPPED_CHECKPOINT`, ``models/README.md`` is its model card).
 Planning, the paper's way (``replan_period_s = 0``): one RGB-D frame at the docking request, one
 path, executed to the end. Receding horizon (``replan_period_s > 0``): while the robot approaches
 and is still farther than ``replan_min_remaining_m`` from the end of its current plan, the network
-runs again on the newest frame every ``replan_period_s`` and the new path replaces the old one.
-Each plan is stamped with its frame's time and placed by the controller at the odometry pose of
-that time, so plans compose with odometry; close to the dock the camera sees too little of it
-(and the final straight needs no correction), so the last plan is driven out.
+runs again every ``replan_period_s`` on the newest frame that shows the dock, and the new path
+replaces the old one. Both limits keep every re-plan inside the training distribution: each
+training frame shows the dock (``replan_needs_dock_in_view``: the plates detector of the acquire
+phase must see it; a frame taken while the robot turns away is skipped), and the nearest training
+start ends 1.2 m from the docked pose (hence 1.3 m). Each plan is stamped with its frame's time and
+placed by the controller at the odometry pose of that time, so plans compose with odometry; the
+last plan, from about 1.3 m, is driven out.
 
 Mirror averaging (``mirror_average``, on by default): the network runs on the frame and on its
 left-right mirror (image, camera model and extrinsic mirrored exactly, ``policies.mirror``) in one
@@ -47,7 +50,8 @@ class LearnedPolicyConfig:
     ckpt: str = ""
     device: str = "cpu"
     replan_period_s: float = 0.0  # 0: single-shot (the paper); > 0: receding horizon, this often
-    replan_min_remaining_m: float = 0.8  # no re-plan once the current plan ends closer than this
+    replan_min_remaining_m: float = 1.3  # no re-plan once the current plan ends closer than this
+    replan_needs_dock_in_view: bool = True  # re-plan only on frames where the dock's plates are seen
     mirror_average: bool = True  # each plan the mean of the frame's and its mirror image's paths
 
     def checkpoint_path(self) -> Path:
@@ -74,8 +78,9 @@ def check_learned_policy(policy_args: dict) -> LearnedPolicyConfig:
     cfg = get_policy_config("dvdp", **dict(policy_args))
     if not isinstance(cfg.ckpt, str):
         raise ValueError(f"policy_args.ckpt: expected a path string, got {type(cfg.ckpt).__name__}")
-    if not isinstance(cfg.mirror_average, bool):
-        raise ValueError(f"policy_args.mirror_average: expected true or false, got {cfg.mirror_average!r}")
+    for flag in ("mirror_average", "replan_needs_dock_in_view"):
+        if not isinstance(getattr(cfg, flag), bool):
+            raise ValueError(f"policy_args.{flag}: expected true or false, got {getattr(cfg, flag)!r}")
     for name in ("replan_period_s", "replan_min_remaining_m"):
         value = getattr(cfg, name)
         if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:

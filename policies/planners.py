@@ -160,7 +160,7 @@ class LearnedPlanner(Planner):
         # No tag, no privileged pose: the dock's plates say when it is in view (acquire phase).
         self.sighting = DockSightingDetector(default_sighting_config())
         self._sighting_stamp: float | None = None
-        self._sighting_event: dict[str, Any] | None = None
+        self._sighting: Any = None  # DockSighting of the frame at _sighting_stamp
         self._plan_end_odom: tuple[float, float] | None = None  # where the newest plan ends (odom)
 
     def reset(self) -> None:
@@ -176,8 +176,9 @@ class LearnedPlanner(Planner):
             if self._plan(io):
                 node.planned_for_request = wanted
                 node._last_replan = io.now
-        elif self._receding_due(io, status):
-            # Receding horizon: the network again on the newest frame (see policies.learned).
+        elif self._receding_due(io, status) and self._frame_shows_dock(io):
+            # Receding horizon: the network again on the newest frame (see policies.learned);
+            # a frame without the dock is skipped, the next one is tried.
             node._last_replan = io.now
             self._plan(io)
 
@@ -193,25 +194,36 @@ class LearnedPlanner(Planner):
         ex, ey = self._plan_end_odom
         return math.hypot(ex - x, ey - y) > cfg.replan_min_remaining_m
 
-    def _report_sighting(self, io: NodeIO) -> None:
-        """``visible`` of the newest colour frame from the plates detector (once per frame)."""
+    def _frame_shows_dock(self, io: NodeIO) -> bool:
+        """May the newest frame be re-planned on? Only when the plates detector sees the dock in it
+        (``replan_needs_dock_in_view``): every training frame shows the dock, a frame taken while
+        the robot turns away does not, and a path predicted from it is no plan at all."""
+        if not self.config.replan_needs_dock_in_view:
+            return True
+        seen = self._newest_sighting(io)
+        return seen is not None and seen.visible
+
+    def _newest_sighting(self, io: NodeIO) -> Any:
+        """The plates detector on the newest colour frame (run once per frame), None without one."""
         node = self.node
         frames = node.camera_frames(io)
         if frames is None:
-            return
+            return None
         color, info, depth = frames
         stamp = msgs.stamp_s(color.header)
         if stamp != self._sighting_stamp:
-            self._sighting_stamp = stamp
             depth_m = None if depth is None else msgs.image_to_array(depth).astype(np.float32) / 1000.0
             K = np.asarray(info.k, dtype=np.float64).reshape(3, 3)
-            seen = self.sighting.detect(msgs.image_to_array(color), depth_m, K, node.T_base_camera)
-            self._sighting_event = {
-                "visible": seen.visible,
-                "failure": None if seen.visible else "dock_plates_not_seen",
-            }
-        if self._sighting_event is not None:
-            node.event(io, **self._sighting_event)
+            self._sighting_stamp = stamp
+            self._sighting = self.sighting.detect(msgs.image_to_array(color), depth_m, K, node.T_base_camera)
+        return self._sighting
+
+    def _report_sighting(self, io: NodeIO) -> None:
+        """``visible`` of the newest colour frame from the plates detector, as a policy event."""
+        seen = self._newest_sighting(io)
+        if seen is not None:
+            failure = None if seen.visible else "dock_plates_not_seen"
+            self.node.event(io, visible=seen.visible, failure=failure)
 
     def _plan(self, io: NodeIO) -> bool:
         import torch

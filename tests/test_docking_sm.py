@@ -367,3 +367,84 @@ def test_no_creep_without_any_charger_signal() -> None:
         modes.add(st.controller_mode)
     assert st.failure == "no_contact" and "seeking_contact" not in modes
     assert abs(r.pose[0] - 0.50) < 0.01
+
+
+BAND_RAD = math.atan(0.005 / 0.12)  # the plates' spring travel over their spacing: +-2.4 deg
+
+
+class _PlatesRobot(_Robot):
+    """The unicycle against the dock's plates (at x = 0.35, robot facing -x): it cannot advance
+    past them, and the charger conducts only while it is pressed there within the band."""
+
+    def apply(self, cmd):
+        super().apply(cmd)
+        x, y, th = self.pose
+        self.pose = (max(x, 0.35), y, th)
+
+    def contact(self) -> bool:
+        return self.pose[0] <= 0.3501 and abs(math.remainder(self.pose[2] - math.pi, math.tau)) <= BAND_RAD
+
+
+def _dock_on_plates(sm, robot, plan, steps=3000):
+    t = 0.0
+    sm.update(t, _inputs(robot, start=True))
+    cmd, st = sm.update(t, _inputs(robot, plan=plan, contact=False))
+    modes, yaws = [], []
+    for _ in range(steps):
+        if st.phase in ("docked", "failed"):
+            break
+        robot.apply(cmd)
+        t += DT
+        cmd, st = sm.update(t, _inputs(robot, contact=robot.contact()))
+        modes.append(st.controller_mode)
+        yaws.append(math.remainder(robot.pose[2] - math.pi, math.tau))
+    return cmd, st, modes, yaws
+
+
+def _heading_off_plan(err_deg: float):
+    """A plan to the dock whose final heading is ``err_deg`` off the true dock axis."""
+    r = _PlatesRobot((2.0, 0.0, math.pi))
+    xy, yaw = plan_vpg(r.pose, (0.0, 0.0, math.radians(err_deg)), 0.35)
+    return r, Plan(xy, yaw, tuple(r.pose), 1)
+
+
+@pytest.mark.parametrize("err_deg", [2.2, -2.2, 1.0])
+def test_seating_settles_in_the_middle_of_the_charging_band(err_deg: float) -> None:
+    r, plan = _heading_off_plan(err_deg)
+    cmd, st, modes, yaws = _dock_on_plates(
+        DockingStateMachine(DockingParams(seat=True, max_retries=0)), r, plan
+    )
+    assert st.phase == "docked" and cmd == (0.0, 0.0) and "seated" in st.detail
+    assert "seating" in modes
+    assert abs(yaws[-1]) < math.radians(0.6)  # square to the dock, far from either edge
+    assert max(abs(y) for y in yaws) < BAND_RAD + math.radians(8.0)  # bounded sweep
+
+
+def test_without_seating_contact_is_made_and_kept_at_the_band_edge() -> None:
+    r, plan = _heading_off_plan(2.2)
+    cmd, st, modes, yaws = _dock_on_plates(DockingStateMachine(DockingParams(max_retries=0)), r, plan)
+    assert st.phase == "docked" and "seating" not in modes
+    assert abs(yaws[-1]) > math.radians(1.8)  # what the springs push back out of
+
+
+def test_seating_that_loses_the_charger_fails_no_contact_with_zero_velocity() -> None:
+    r, plan = _heading_off_plan(1.0)
+    sm = DockingStateMachine(DockingParams(seat=True, max_retries=0))
+    t = 0.0
+    sm.update(t, _inputs(r, start=True))
+    cmd, st = sm.update(t, _inputs(r, plan=plan, contact=False))
+    seating_since = None
+    for _ in range(3000):
+        if st.phase in ("docked", "failed"):
+            break
+        r.apply(cmd)
+        t += DT
+        # the charger conducts once, then never again (a broken contact, a dead dock)
+        contact = r.contact() and seating_since is None
+        cmd, st = sm.update(t, _inputs(r, contact=contact))
+        if st.controller_mode == "seating" and seating_since is None:
+            seating_since = t
+    assert seating_since is not None
+    assert st.phase == "failed" and st.failure == "no_contact" and cmd == (0.0, 0.0)
+    assert "while seating" in st.detail
+    assert t - seating_since < sm.params.seat_timeout_s  # the sweeps' bounds end it, not the timeout

@@ -157,12 +157,17 @@ def test_preflight_refuses_bad_checkpoints_before_any_process(tmp_path, monkeypa
 
 
 @pytest.mark.integration
-def test_receding_horizon_replans_on_the_newest_frame_while_far_from_the_plan_end(tmp_path):
+def test_receding_horizon_replans_on_the_newest_frame_that_shows_the_dock(tmp_path):
+    """Re-plans come every replan_period_s from the frame current then, only from frames in which
+    the plates detector sees the dock, and stop once the plan ends within replan_min_remaining_m."""
+    from test_dock_sighting import K as K_FULL  # tests/ is on sys.path (as for dvdp_tiny)
+    from test_dock_sighting import _frame
+
     ckpt, cfg = _tiny_checkpoint(tmp_path / "model.safetensors")
-    rng = np.random.default_rng(0)
-    rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
-    depth = rng.integers(500, 3000, (48, 64), dtype=np.uint16)
-    K = np.array([[40.0, 0, 31.5], [0, 40.0, 23.5], [0, 0, 1]])
+    to_mm = lambda d: (d * 1000).astype(np.uint16)  # noqa: E731
+    dock, dock_depth = _frame([(0.06, 0.16, 1.0), (-0.06, 0.16, 1.0)])
+    wall, wall_depth = _frame([])
+    dock_view = lambda tick: (tick // 3) % 2 == 0  # noqa: E731  # 0.12 s of dock, 0.12 s turned away
 
     class Approach(_Feeder):  # the docking server is approaching; odometry stands still at 0
         outputs = [
@@ -172,6 +177,9 @@ def test_receding_horizon_replans_on_the_newest_frame_while_far_from_the_plan_en
         ]
 
         def step(self, io):
+            self.rgb, self.depth = (
+                (dock, to_mm(dock_depth)) if dock_view(io.tick) else (wall, to_mm(wall_depth))
+            )
             super().step(io)
             phase = "approach" if io.tick >= 2 else "waiting_for_plan"
             io.publish(
@@ -189,23 +197,27 @@ def test_receding_horizon_replans_on_the_newest_frame_while_far_from_the_plan_en
             )
             io.publish("odometry/filtered", msgs.odometry(io.now, 0.0, 0.0, 0.0, 0.0, 0.0))
 
-    def run(policy_args, ticks=40):
+    def run(policy_args, ticks=60):
         bus = LocalBus()
-        feeder = Approach(rgb, depth, K)
+        feeder = Approach(dock, to_mm(dock_depth), K_FULL)
         pol = PolicyNode(policy="dvdp", policy_args={"ckpt": str(ckpt), **policy_args})
         rts = [NodeRuntime(feeder, bus.transport()), NodeRuntime(pol, bus.transport())]
         for k in range(ticks):
             for rt in rts:
                 rt.handle_tick(k, round(k * 0.04, 6), {}, k + 1)
-        return feeder.plans, pol
+        return [msgs.stamp_s(p.header) for p in feeder.plans], feeder.plans
 
     single, _ = run({})
     assert len(single) == 1  # the paper: one frame, one path
-    plans, pol = run({"replan_period_s": 0.4, "replan_min_remaining_m": 0.0})
-    stamps = [msgs.stamp_s(p.header) for p in plans]
-    assert len(plans) >= 3 and all(b - a >= 0.4 - 1e-6 for a, b in zip(stamps, stamps[1:], strict=False))
-    # each plan came from the frame current when it was made
-    assert stamps == sorted(set(stamps))
+    stamps, plans = run({"replan_period_s": 0.4, "replan_min_remaining_m": 0.0})
+    assert len(stamps) >= 4 and all(b - a >= 0.4 - 1e-6 for a, b in zip(stamps, stamps[1:], strict=False))
+    assert stamps == sorted(set(stamps))  # each plan from the frame current when it was made
+    ticks = [round(s / 0.04) for s in stamps]
+    assert all(dock_view(k) for k in ticks), f"a re-plan from a frame without the dock: ticks {ticks}"
+    blind, _ = run(
+        {"replan_period_s": 0.4, "replan_min_remaining_m": 0.0, "replan_needs_dock_in_view": False}
+    )
+    assert any(not dock_view(round(s / 0.04)) for s in blind)  # the gate is what kept those out
     # no re-plan once the plan's end is closer than replan_min_remaining_m (the robot "stands" at 0)
     end = float(np.hypot(*msgs.path_to_arrays(plans[0])[0][-1]))
     few, _ = run({"replan_period_s": 0.4, "replan_min_remaining_m": end + 1.0})

@@ -131,10 +131,11 @@ class GraphSpec:
                 "policy_args": dict(self.scenario.policy_args),
             },
             # A perception policy starts blind when the dock is out of view: the controller first
-            # turns the robot until the policy reports it in view (docking acquire phase).
+            # turns the robot until the policy reports it in view (docking acquire phase), and seats
+            # the charging contacts on a perceived, not a true, dock heading (seating).
             "controller": {"contact_offset_m": off}
             if reads_oracle(self.policy)
-            else {"contact_offset_m": off, "docking": {"acquire": True}},
+            else {"contact_offset_m": off, "docking": {"acquire": True, "seat": True}},
         }
         if self.base == "can":
             params["base"] = sim_base_params()

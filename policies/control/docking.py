@@ -26,6 +26,11 @@ At the plan's end without charging contact the robot creeps on along the plan's 
 at most ``contact_seek_m`` (``seeking_contact``), as Nav2 aims its approach beyond the dock: a
 perceived dock pose a few centimetres long must not leave the robot short of the plates.
 
+With ``DockingParams.seat`` (perception policies) the first charging contact starts ``seating``:
+the robot pivots, pushing gently, one way and back until the charger drops out at each edge of its
+band, and settles in the middle before it reports docked. A dock heading perceived 2 deg off
+otherwise makes contact at the band's edge, where the springs push the robot back out of it.
+
 Plans arrive in the robot frame at planning time together with the odometry pose at that
 time (``Plan.origin_odom``); they are tracked in the odometry frame by the DWA controller.
 """
@@ -121,6 +126,21 @@ class DockingParams:
     """Creep speed (m/s): below the world's dock bump limit, and the charger's springs absorb it."""
     contact_push_s: float = 0.6
     contact_push_speed: float = 0.02
+    seat: bool = False
+    """Seat the contacts before reporting docked (perception policies): at the first charging
+    contact, pivot one way and back while pushing (``seating``) to find the headings at which the
+    charger drops out, then settle on the middle of that band. Why: the charger conducts across a
+    band only a few degrees wide (the plates' spring travel over their spacing: 5 mm over 12 cm is
+    +-2.4 deg), so a perceived dock heading 2 deg off makes contact at the band's edge, and the
+    springs push the robot back out of it once it stops. The expert, on the true dock pose, arrives
+    square and does without."""
+    seat_rate_rad_s: float = 0.08
+    """Pivot rate while seating (4.6 deg/s: the band is crossed in about a second)."""
+    seat_sweep_rad: float = math.radians(8.0)
+    """Largest pivot from where contact was first made, each way, before the sweep turns back."""
+    seat_tolerance_rad: float = math.radians(0.3)
+    """How close to the band's middle the robot settles."""
+    seat_timeout_s: float = 15.0
     final_alignment_dist_m: float = 0.7
     dock_ignore_dist_m: float = 1.2
     contact_offset_m: float = 0.35
@@ -152,6 +172,19 @@ class Plan:
     yaw: np.ndarray
     origin_odom: tuple[float, float, float]
     plan_id: int = 0
+
+
+@dataclass
+class _Seating:
+    """Progress of the ``seating`` mode (:meth:`DockingStateMachine._seat_contacts`)."""
+
+    t0: float
+    start_yaw: float
+    direction: float  # +1 / -1: the first sweep's turn direction
+    stage: str = "sweep"  # sweep -> sweep_back -> center -> push
+    edges: list[float] = field(default_factory=list)  # headings (relative to start_yaw) where contact dropped
+    contact_again: bool = False
+    push_t0: float = 0.0
 
 
 @dataclass
@@ -215,6 +248,8 @@ class DockingStateMachine:
         self._mode: str | None = None
         self._turned_rad = 0.0
         self._last_yaw: float | None = None
+        self._seating: _Seating | None = None
+        self._last_w = 0.0  # the last angular command: the first seating sweep turns on that way
 
     # ------------------------------------------------------------------ transitions
     def _enter(self, now: float, phase: Phase, detail: str = "") -> None:
@@ -224,6 +259,7 @@ class DockingStateMachine:
         self._phase_t0 = now
         self._blocked_since = self._lost_since = self._goal_since = None
         self._seek_from = None
+        self._seating = None
         if detail:
             self.detail = detail
 
@@ -279,6 +315,7 @@ class DockingStateMachine:
         cmd = self._update(now, inputs)
         if self.phase not in DRIVING:
             cmd = (0.0, 0.0)
+        self._last_w = cmd[1]
         return cmd, self.status(now)
 
     def _update(self, now: float, inp: DockingInputs) -> tuple[float, float]:
@@ -367,6 +404,8 @@ class DockingStateMachine:
                 log.warning("docking: ignoring re-plan: %s", err)
         if self._approach_failed(now, inp, pose, elapsed):
             return 0.0, 0.0
+        if self.phase == Phase.FINAL_ALIGNMENT and (self._seating is not None or (inp.contact and p.seat)):
+            return self._seat_contacts(now, inp, pose)
         if inp.contact and self.phase == Phase.FINAL_ALIGNMENT:
             # The charger reports contact (both plates): push gently for a moment so the spring
             # contacts seat and square the robot up, then stop: docked.
@@ -430,6 +469,58 @@ class DockingStateMachine:
         if now - self._goal_since > p.contact_wait_s:
             how = f" after creeping {travelled:.2f} m" if travelled > 0.005 else ""
             self._fail(now, Failure.NO_CONTACT, f"at the docked pose but no charging contact{how}", pose)
+        return 0.0, 0.0
+
+    def _seat_contacts(self, now: float, inp: DockingInputs, pose) -> tuple[float, float]:
+        """``seating`` (``DockingParams.seat``): find the charging band's edges, settle in its middle.
+
+        Stages, all pushing gently forward so the plates stay pressed: ``sweep`` pivots on (the way
+        the robot was last turning) until the charger drops out, the first edge; ``sweep_back``
+        pivots the other way through the band until it drops out again, the second edge;
+        ``center`` turns back to the middle of the two; ``push`` holds ``contact_push_s``, then
+        docked if the charger conducts, else ``no_contact`` (retried from a back-off). Each sweep
+        is bounded by ``seat_sweep_rad`` (an edge not found there counts as found at the bound),
+        the whole by ``seat_timeout_s``.
+        """
+        p = self.params
+        s = self._seating
+        if s is None:
+            s = self._seating = _Seating(
+                t0=now, start_yaw=pose[2], direction=-1.0 if self._last_w < 0 else 1.0
+            )
+            log.info("docking: charging contact; seating (first sweep %+.0f)", s.direction)
+        self._mode = "seating"
+        rel = wrap_angle_exact(pose[2] - s.start_yaw)  # heading relative to the first contact
+        if now - s.t0 > p.seat_timeout_s:
+            return self._seated(now, inp, pose, f"seating exceeded {p.seat_timeout_s:.0f} s")
+        if s.stage == "sweep":
+            if inp.contact and abs(rel) < p.seat_sweep_rad:
+                return p.contact_push_speed, s.direction * p.seat_rate_rad_s
+            s.edges.append(rel)
+            s.stage, s.contact_again = "sweep_back", False
+        if s.stage == "sweep_back":
+            s.contact_again = s.contact_again or bool(inp.contact)
+            lost = s.contact_again and not inp.contact
+            if not lost and abs(rel - s.edges[0]) < 2.0 * p.seat_sweep_rad:
+                return p.contact_push_speed, -s.direction * p.seat_rate_rad_s
+            s.edges.append(rel)
+            s.stage = "center"
+        if s.stage == "center":
+            err = 0.5 * (s.edges[0] + s.edges[1]) - rel
+            if abs(err) > p.seat_tolerance_rad:
+                w = max(-p.seat_rate_rad_s, min(p.seat_rate_rad_s, 2.0 * err))
+                return p.contact_push_speed, w
+            s.stage, s.push_t0 = "push", now
+        if now - s.push_t0 < p.contact_push_s:
+            return p.contact_push_speed, 0.0
+        width = math.degrees(abs(s.edges[1] - s.edges[0]))
+        return self._seated(now, inp, pose, f"band {width:.1f} deg wide")
+
+    def _seated(self, now: float, inp: DockingInputs, pose, how: str) -> tuple[float, float]:
+        if inp.contact:
+            self._enter(now, Phase.DOCKED, f"docked (charging contact, seated: {how})")
+        else:
+            self._fail(now, Failure.NO_CONTACT, f"charging contact lost while seating ({how})", pose)
         return 0.0, 0.0
 
     def _seek_blocked(self, pose, obstacles) -> bool:
