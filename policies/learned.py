@@ -10,9 +10,10 @@ path, executed to the end. Receding horizon (``replan_period_s > 0``): while the
 and is still farther than ``replan_min_remaining_m`` from the end of its current plan, the network
 runs again every ``replan_period_s`` on the newest frame that shows the dock, and the new path
 replaces the old one. Both limits keep every re-plan inside the training distribution: each
-training frame shows the dock (``replan_needs_dock_in_view``: the plates detector of the acquire
-phase must see it; a frame taken while the robot turns away is skipped), and the nearest training
-start ends 1.2 m from the docked pose (hence 1.3 m). Each plan is stamped with its frame's time and
+training frame shows the dock within 30 deg of the camera's axis (``replan_needs_dock_in_view``:
+the plates detector of the acquire phase must see it there, ``replan_max_bearing_deg``; a frame
+taken while the robot turns across the approach is skipped), and the nearest training start ends
+1.2 m from the docked pose (hence 1.3 m). Each plan is stamped with its frame's time and
 placed by the controller at the odometry pose of that time, so plans compose with odometry; the
 last plan, from about 1.3 m, is driven out.
 
@@ -52,6 +53,7 @@ class LearnedPolicyConfig:
     replan_period_s: float = 0.0  # 0: single-shot (the paper); > 0: receding horizon, this often
     replan_min_remaining_m: float = 1.3  # no re-plan once the current plan ends closer than this
     replan_needs_dock_in_view: bool = True  # re-plan only on frames where the dock's plates are seen
+    replan_max_bearing_deg: float = 30.0  # ... and no farther off the camera's axis than the training starts
     mirror_average: bool = True  # each plan the mean of the frame's and its mirror image's paths
 
     def checkpoint_path(self) -> Path:
@@ -81,7 +83,7 @@ def check_learned_policy(policy_args: dict) -> LearnedPolicyConfig:
     for flag in ("mirror_average", "replan_needs_dock_in_view"):
         if not isinstance(getattr(cfg, flag), bool):
             raise ValueError(f"policy_args.{flag}: expected true or false, got {getattr(cfg, flag)!r}")
-    for name in ("replan_period_s", "replan_min_remaining_m"):
+    for name in ("replan_period_s", "replan_min_remaining_m", "replan_max_bearing_deg"):
         value = getattr(cfg, name)
         if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
             raise ValueError(f"policy_args.{name}: expected a number >= 0, got {value!r}")

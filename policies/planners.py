@@ -196,12 +196,17 @@ class LearnedPlanner(Planner):
 
     def _frame_shows_dock(self, io: NodeIO) -> bool:
         """May the newest frame be re-planned on? Only when the plates detector sees the dock in it
-        (``replan_needs_dock_in_view``): every training frame shows the dock, a frame taken while
-        the robot turns away does not, and a path predicted from it is no plan at all."""
-        if not self.config.replan_needs_dock_in_view:
+        (``replan_needs_dock_in_view``) within ``replan_max_bearing_deg`` of the robot's heading:
+        every training frame shows the dock there (starts face it within 30 deg); a frame taken
+        while the robot turns across the approach does not, and a path predicted from it is no
+        plan at all."""
+        cfg = self.config
+        if not cfg.replan_needs_dock_in_view:
             return True
         seen = self._newest_sighting(io)
-        return seen is not None and seen.visible
+        if seen is None or not seen.visible or seen.bearing_rad is None:
+            return False
+        return abs(math.degrees(seen.bearing_rad)) <= cfg.replan_max_bearing_deg
 
     def _newest_sighting(self, io: NodeIO) -> Any:
         """The plates detector on the newest colour frame (run once per frame), None without one."""

@@ -1,8 +1,8 @@
 # dvdp_nominal with receding-horizon planning: the same starts (the dock in the camera's view,
 # 1.5-4 m from the dock mouth), living room with clutter, no faults, the shipped checkpoint. While
-# approaching and farther than 0.8 m from the end of its current plan, the policy runs the network
-# again on the newest frame every second; each plan is placed at the odometry pose of its frame's
-# time, so plans compose with odometry (policies/learned.py).
+# approaching, and while its current plan ends farther than 1.3 m away, the policy runs the network
+# again every second on the newest frame in which it sees the dock's plates; each plan is placed at
+# the odometry pose of its frame's time, so plans compose with odometry (policies/learned.py).
 name: dvdp_nominal_receding
 description: DVDP docking from starts with the dock in view, re-planning every second on the newest frame
 seed: 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -159,15 +161,24 @@ def test_preflight_refuses_bad_checkpoints_before_any_process(tmp_path, monkeypa
 @pytest.mark.integration
 def test_receding_horizon_replans_on_the_newest_frame_that_shows_the_dock(tmp_path):
     """Re-plans come every replan_period_s from the frame current then, only from frames in which
-    the plates detector sees the dock, and stop once the plan ends within replan_min_remaining_m."""
+    the plates detector sees the dock within 30 deg of the heading, and stop once the plan ends
+    within replan_min_remaining_m."""
+    from test_dock_sighting import T_BC, _frame
     from test_dock_sighting import K as K_FULL  # tests/ is on sys.path (as for dvdp_tiny)
-    from test_dock_sighting import _frame
+
+    from policies.dock_sighting import DockSightingDetector
 
     ckpt, cfg = _tiny_checkpoint(tmp_path / "model.safetensors")
     to_mm = lambda d: (d * 1000).astype(np.uint16)  # noqa: E731
     dock, dock_depth = _frame([(0.06, 0.16, 1.0), (-0.06, 0.16, 1.0)])
+    side_y = 2.0 * math.tan(math.radians(33.0))  # the dock 33 deg off the heading, still in view
+    side, side_depth = _frame([(side_y + 0.06, 0.16, 1.0), (side_y - 0.06, 0.16, 1.0)])
+    seen_side = DockSightingDetector().detect(side, side_depth, K_FULL, T_BC)
+    assert seen_side.visible and math.degrees(seen_side.bearing_rad) > 30.0
     wall, wall_depth = _frame([])
-    dock_view = lambda tick: (tick // 3) % 2 == 0  # noqa: E731  # 0.12 s of dock, 0.12 s turned away
+    views = [(dock, to_mm(dock_depth)), (wall, to_mm(wall_depth)), (side, to_mm(side_depth))]
+    view_of = lambda tick: (tick // 3) % 3  # noqa: E731  # 0.12 s each: dock ahead, turned away, dock aside
+    dock_view = lambda tick: view_of(tick) == 0  # noqa: E731
 
     class Approach(_Feeder):  # the docking server is approaching; odometry stands still at 0
         outputs = [
@@ -177,9 +188,7 @@ def test_receding_horizon_replans_on_the_newest_frame_that_shows_the_dock(tmp_pa
         ]
 
         def step(self, io):
-            self.rgb, self.depth = (
-                (dock, to_mm(dock_depth)) if dock_view(io.tick) else (wall, to_mm(wall_depth))
-            )
+            self.rgb, self.depth = views[view_of(io.tick)]
             super().step(io)
             phase = "approach" if io.tick >= 2 else "waiting_for_plan"
             io.publish(
@@ -197,7 +206,7 @@ def test_receding_horizon_replans_on_the_newest_frame_that_shows_the_dock(tmp_pa
             )
             io.publish("odometry/filtered", msgs.odometry(io.now, 0.0, 0.0, 0.0, 0.0, 0.0))
 
-    def run(policy_args, ticks=60):
+    def run(policy_args, ticks=90):
         bus = LocalBus()
         feeder = Approach(dock, to_mm(dock_depth), K_FULL)
         pol = PolicyNode(policy="dvdp", policy_args={"ckpt": str(ckpt), **policy_args})
@@ -217,7 +226,7 @@ def test_receding_horizon_replans_on_the_newest_frame_that_shows_the_dock(tmp_pa
     blind, _ = run(
         {"replan_period_s": 0.4, "replan_min_remaining_m": 0.0, "replan_needs_dock_in_view": False}
     )
-    assert any(not dock_view(round(s / 0.04)) for s in blind)  # the gate is what kept those out
+    assert {view_of(round(s / 0.04)) for s in blind} == {0, 1, 2}  # the gate is what kept those out
     # no re-plan once the plan's end is closer than replan_min_remaining_m (the robot "stands" at 0)
     end = float(np.hypot(*msgs.path_to_arrays(plans[0])[0][-1]))
     few, _ = run({"replan_period_s": 0.4, "replan_min_remaining_m": end + 1.0})
