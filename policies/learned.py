@@ -24,6 +24,12 @@ equivariant, a lateral bias of the network cancels, and its independent errors a
 a second sample in the forward pass. ``mirror_average: false`` gives the network's own path, as
 in the paper.
 
+Final approach (``final_straight_m``, 0.35 m by default, blended in over the 0.25 m before): the
+plan's last metres are moved onto the line of its predicted end pose (``policies.final_approach``):
+the network's end heading is accurate to about a degree, the direction of its last predicted
+positions only to about five, and the controller drives the positions. ``final_straight_m: 0``
+publishes the network's path as is.
+
 Kept light: torch is imported only when the node loads the checkpoint.
 """
 
@@ -55,6 +61,7 @@ class LearnedPolicyConfig:
     replan_needs_dock_in_view: bool = True  # re-plan only on frames where the dock's plates are seen
     replan_max_bearing_deg: float = 30.0  # ... and no farther off the camera's axis than the training starts
     mirror_average: bool = True  # each plan the mean of the frame's and its mirror image's paths
+    final_straight_m: float = 0.35  # the plan's last metres straight along its predicted end heading (0: off)
 
     def checkpoint_path(self) -> Path:
         """``ckpt``, or the shipped checkpoint; ValueError when neither is given nor shipped."""
@@ -83,7 +90,7 @@ def check_learned_policy(policy_args: dict) -> LearnedPolicyConfig:
     for flag in ("mirror_average", "replan_needs_dock_in_view"):
         if not isinstance(getattr(cfg, flag), bool):
             raise ValueError(f"policy_args.{flag}: expected true or false, got {getattr(cfg, flag)!r}")
-    for name in ("replan_period_s", "replan_min_remaining_m", "replan_max_bearing_deg"):
+    for name in ("replan_period_s", "replan_min_remaining_m", "replan_max_bearing_deg", "final_straight_m"):
         value = getattr(cfg, name)
         if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
             raise ValueError(f"policy_args.{name}: expected a number >= 0, got {value!r}")

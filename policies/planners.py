@@ -263,6 +263,10 @@ class LearnedPlanner(Planner):
         # The network predicts the path from the start pose on; the plan starts at the robot.
         xy = np.concatenate([[[0.0, 0.0]], xy])
         yaw = np.concatenate([[0.0], yaw])
+        if self.config.final_straight_m > 0:
+            from policies.final_approach import straighten_final_approach
+
+            xy, yaw = straighten_final_approach(xy, yaw, self.config.final_straight_m)
         node.publish_plan(io, stamp, xy, yaw)
         origin = _pose_at(node.odom_history, stamp)
         if origin is not None:  # the plan's end in the odometry frame, for the re-plan rule

@@ -378,3 +378,18 @@ def _bench_run(sim_recording: Path, router, procs: Procs, tmp_path: Path) -> Non
         if f.arbitration_id in (P.ctrl_mode_id, P.motion_command_id)
     ]
     assert host[0] == P.ctrl_mode_id and host.count(P.ctrl_mode_id) == 1  # CAN mode requested once, first
+
+
+def test_the_robot_controller_docks_like_the_simulated_one_for_a_perception_policy():
+    """The robot's launch file runs a camera policy; its controller's docking parameters are the
+    ones simulation gives every perception policy (plus docking only on the charger's signal)."""
+    import yaml
+
+    from cosim.run.graph import PERCEPTION_DOCKING
+
+    launch = yaml.safe_load(LAUNCH_PATH.read_text())
+    nodes = {n["name"]: n for n in launch["nodes"]}
+    assert nodes["policy"]["params"]["policy"] != "expert"
+    docking = nodes["controller"]["params"]["docking"]
+    assert {k: docking[k] for k in PERCEPTION_DOCKING} == PERCEPTION_DOCKING
+    assert docking["require_contact"] is True

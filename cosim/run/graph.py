@@ -132,14 +132,20 @@ class GraphSpec:
             },
             # A perception policy starts blind when the dock is out of view: the controller first
             # turns the robot until the policy reports it in view (docking acquire phase), and seats
-            # the charging contacts on a perceived, not a true, dock heading (seating).
+            # the charging contacts on a perceived, not a true, dock heading (seating). A retry
+            # backs off 1 m, not 0.4: the re-plan is made from where perception works (a tag is
+            # too close to see, DVDP's training starts end 1.2 m or more from the docked pose).
             "controller": {"contact_offset_m": off}
             if reads_oracle(self.policy)
-            else {"contact_offset_m": off, "docking": {"acquire": True, "seat": True}},
+            else {"contact_offset_m": off, "docking": PERCEPTION_DOCKING},
         }
         if self.base == "can":
             params["base"] = sim_base_params()
         return params
+
+
+#: Docking parameters of every policy but the expert (see ``GraphSpec.node_params``).
+PERCEPTION_DOCKING = {"acquire": True, "seat": True, "backoff_distance_m": 1.0}
 
 
 def link_faults(scenario: Scenario) -> list:
