@@ -287,7 +287,8 @@ def test_the_command_writes_json_markdown_and_plots(tmp_path):
 @pytest.mark.integration
 def test_the_learned_policy_plans_from_the_recorded_frame(tmp_path):
     """--policy dvdp --policy-arg ckpt=...: the node's own network input handling on the decoded
-    frame; the reported plan is the policy's (mirror-averaged) prediction on that frame."""
+    frame; the reported plan is the policy's (mirror-averaged, final approach straightened)
+    prediction on that frame."""
     import torch
 
     from cosim.check_plans import check_plans, resampled
@@ -323,6 +324,9 @@ def test_the_learned_policy_plans_from_the_recorded_frame(tmp_path):
     cs = out["cs"][0].numpy().astype(np.float64)
     xy = np.concatenate([[[0.0, 0.0]], out["xy"][0].numpy().astype(np.float64)])
     yaw = np.concatenate([[0.0], np.arctan2(cs[:, 1], cs[:, 0])])
+    from policies.final_approach import straighten_final_approach
+
+    xy, yaw = straighten_final_approach(xy, yaw, 0.35)  # as the policy publishes it
     want_xy, want_yaw = resampled(xy, yaw, cfg.num_points)
     np.testing.assert_allclose(fr.paths["plan"][0], want_xy, atol=1e-4)
     np.testing.assert_allclose(fr.paths["plan"][1], want_yaw, atol=1e-4)

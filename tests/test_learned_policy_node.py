@@ -65,7 +65,10 @@ def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
     xy, yaw = msgs.path_to_arrays(feeder.plans[0])
     assert xy.shape == (cfg.num_points + 1, 2) and np.all(np.isfinite(xy))
     assert xy[0].tolist() == [0.0, 0.0]  # the plan starts at the robot, in base_link
-    # The node's plan is exactly the network's mirror-averaged prediction for that frame.
+    # The node's plan is exactly the network's mirror-averaged prediction for that frame, its final
+    # approach straightened onto the predicted end heading (policies.final_approach).
+    from policies.final_approach import straighten_final_approach
+
     batch = {
         "rgb": torch.from_numpy(rgb)[None],
         "depth": torch.from_numpy(depth.astype(np.float32))[None],
@@ -77,9 +80,17 @@ def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
         averaged = predict_mirror_averaged(model, batch)
         plain = model.predict(batch)
     for out, plan in ((averaged, (xy, yaw)), (plain, _plan_of(ckpt, feeder_args=(rgb, depth, K)))):
-        np.testing.assert_allclose(plan[0][1:], out["xy"][0].numpy(), atol=1e-5)
         cs = out["cs"][0].numpy()
-        np.testing.assert_allclose(plan[1][1:], np.arctan2(cs[:, 1], cs[:, 0]), atol=1e-5)
+        net_xy = np.concatenate([[[0.0, 0.0]], out["xy"][0].numpy().astype(np.float64)])
+        net_yaw = np.concatenate([[0.0], np.arctan2(cs[:, 1], cs[:, 0])])
+        want_xy, want_yaw = straighten_final_approach(net_xy, net_yaw, 0.35)
+        np.testing.assert_allclose(plan[0], want_xy, atol=1e-5)
+        np.testing.assert_allclose(np.angle(np.exp(1j * (plan[1] - want_yaw))), 0.0, atol=1e-5)
+    # final_straight_m: 0 publishes the network's own path
+    raw_xy, raw_yaw = _plan_of(ckpt, feeder_args=(rgb, depth, K), final_straight_m=0.0)
+    np.testing.assert_allclose(raw_xy[1:], plain["xy"][0].numpy(), atol=1e-5)
+    cs = plain["cs"][0].numpy()
+    np.testing.assert_allclose(raw_yaw[1:], np.arctan2(cs[:, 1], cs[:, 0]), atol=1e-5)
     assert not np.allclose(averaged["xy"].numpy(), plain["xy"].numpy(), atol=1e-3)  # they differ
 
 
