@@ -448,3 +448,29 @@ def test_seating_that_loses_the_charger_fails_no_contact_with_zero_velocity() ->
     assert st.phase == "failed" and st.failure == "no_contact" and cmd == (0.0, 0.0)
     assert "while seating" in st.detail
     assert t - seating_since < sm.params.seat_timeout_s  # the sweeps' bounds end it, not the timeout
+
+
+class _ChatteringPlates(_PlatesRobot):
+    """Near the band's edges the springs chatter: the charger drops out on random samples."""
+
+    def __init__(self, pose, seed: int = 0):
+        super().__init__(pose)
+        self.rng = np.random.default_rng(seed)
+
+    def contact(self) -> bool:
+        err = abs(math.remainder(self.pose[2] - math.pi, math.tau))
+        if super().contact() and err > BAND_RAD - math.radians(0.5):
+            return bool(self.rng.random() < 0.6)
+        return super().contact()
+
+
+@pytest.mark.parametrize("debounce_s, settles", [(0.15, True), (0.0, False)])
+def test_seating_sees_through_a_chattering_charger_at_the_band_edge(debounce_s: float, settles: bool) -> None:
+    results = []
+    for seed in range(4):
+        r = _ChatteringPlates((2.0, 0.0, math.pi), seed)
+        xy, yaw = plan_vpg(r.pose, (0.0, 0.0, math.radians(2.2)), 0.35)
+        sm = DockingStateMachine(DockingParams(seat=True, max_retries=0, seat_debounce_s=debounce_s))
+        _, st, _, yaws = _dock_on_plates(sm, r, Plan(xy, yaw, tuple(r.pose), 1))
+        results.append(st.phase == "docked" and abs(yaws[-1]) < math.radians(0.6))
+    assert all(results) if settles else not all(results)

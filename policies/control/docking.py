@@ -141,6 +141,9 @@ class DockingParams:
     seat_tolerance_rad: float = math.radians(0.3)
     """How close to the band's middle the robot settles."""
     seat_timeout_s: float = 15.0
+    seat_debounce_s: float = 0.15
+    """The charger counts as dropped out only after this long without contact: at the band's edge
+    the springs chatter, and an edge found on one dropped sample is no edge."""
     final_alignment_dist_m: float = 0.7
     dock_ignore_dist_m: float = 1.2
     contact_offset_m: float = 0.35
@@ -185,6 +188,17 @@ class _Seating:
     edges: list[float] = field(default_factory=list)  # headings (relative to start_yaw) where contact dropped
     contact_again: bool = False
     push_t0: float = 0.0
+    off_since: float | None = None  # when the charger last stopped conducting (None: conducting)
+    off_rel: float = 0.0  # the heading then
+
+    def dropped(self, now: float, contact: bool | None, rel: float, debounce_s: float) -> float | None:
+        """The heading at which the charger dropped out, once it has been out ``debounce_s``."""
+        if contact:
+            self.off_since = None
+            return None
+        if self.off_since is None:
+            self.off_since, self.off_rel = now, rel
+        return self.off_rel if now - self.off_since >= debounce_s else None
 
 
 @dataclass
@@ -480,7 +494,8 @@ class DockingStateMachine:
         ``center`` turns back to the middle of the two; ``push`` holds ``contact_push_s``, then
         docked if the charger conducts, else ``no_contact`` (retried from a back-off). Each sweep
         is bounded by ``seat_sweep_rad`` (an edge not found there counts as found at the bound),
-        the whole by ``seat_timeout_s``.
+        the whole by ``seat_timeout_s``. The charger counts as dropped out after ``seat_debounce_s``
+        without contact, at the heading where it first went quiet (the springs chatter at an edge).
         """
         p = self.params
         s = self._seating
@@ -494,16 +509,17 @@ class DockingStateMachine:
         if now - s.t0 > p.seat_timeout_s:
             return self._seated(now, inp, pose, f"seating exceeded {p.seat_timeout_s:.0f} s")
         if s.stage == "sweep":
-            if inp.contact and abs(rel) < p.seat_sweep_rad:
+            edge = s.dropped(now, inp.contact, rel, p.seat_debounce_s)
+            if edge is None and abs(rel) < p.seat_sweep_rad:
                 return p.contact_push_speed, s.direction * p.seat_rate_rad_s
-            s.edges.append(rel)
-            s.stage, s.contact_again = "sweep_back", False
+            s.edges.append(rel if edge is None else edge)
+            s.stage, s.contact_again, s.off_since = "sweep_back", False, None
         if s.stage == "sweep_back":
             s.contact_again = s.contact_again or bool(inp.contact)
-            lost = s.contact_again and not inp.contact
-            if not lost and abs(rel - s.edges[0]) < 2.0 * p.seat_sweep_rad:
+            edge = s.dropped(now, inp.contact, rel, p.seat_debounce_s) if s.contact_again else None
+            if edge is None and abs(rel - s.edges[0]) < 2.0 * p.seat_sweep_rad:
                 return p.contact_push_speed, -s.direction * p.seat_rate_rad_s
-            s.edges.append(rel)
+            s.edges.append(rel if edge is None else edge)
             s.stage = "center"
         if s.stage == "center":
             err = 0.5 * (s.edges[0] + s.edges[1]) - rel
