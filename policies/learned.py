@@ -5,17 +5,20 @@ Registered as ``dvdp``; the checkpoint's own config names the network (``dvdp``,
 through the same policy node. Without ``ckpt`` the policy uses the checkpoint shipped with the
 project (:data:`SHIPPED_CHECKPOINT`, ``models/README.md`` is its model card).
 
-Planning, the paper's way (``replan_period_s = 0``): one RGB-D frame at the docking request, one
-path, executed to the end. Receding horizon (``replan_period_s > 0``): while the robot approaches
+Planning, the paper's way (``replan_period_s: 0``): one RGB-D frame at the docking request, one
+path, executed to the end. Receding horizon (the default, ``replan_period_s: 1.0``; in closed loop
+it docks where single-shot planning does not, figures in ``models/README.md``): while the robot approaches
 and is still farther than ``replan_min_remaining_m`` from the end of its current plan, the network
 runs again every ``replan_period_s`` on the newest frame that shows the dock, and the new path
 replaces the old one. Both limits keep every re-plan inside the training distribution: each
 training frame shows the dock within 30 deg of the camera's axis (``replan_needs_dock_in_view``:
-the plates detector of the acquire phase must see it there, ``replan_max_bearing_deg``; a frame
+the plates detector of the acquire phase must see it there, ``plan_max_bearing_deg``; a frame
 taken while the robot turns across the approach is skipped), and the nearest training start ends
-1.2 m from the docked pose (hence 1.3 m). Each plan is stamped with its frame's time and
-placed by the controller at the odometry pose of that time, so plans compose with odometry; the
-last plan, from about 1.3 m, is driven out.
+1.2 m from the docked pose (hence 1.3 m). The first plan obeys the same bearing: while the
+controller searches (acquire phase) the policy reports the dock in view only once it is within
+``plan_max_bearing_deg``, so the turn does not stop with the dock at the image's edge. Each plan
+is stamped with its frame's time and placed by the controller at the odometry pose of that time,
+so plans compose with odometry; the last plan, from about 1.3 m, is driven out.
 
 Mirror averaging (``mirror_average``, on by default): the network runs on the frame and on its
 left-right mirror (image, camera model and extrinsic mirrored exactly, ``policies.mirror``) in one
@@ -56,10 +59,12 @@ class LearnedPolicyConfig:
 
     ckpt: str = ""
     device: str = "cpu"
-    replan_period_s: float = 0.0  # 0: single-shot (the paper); > 0: receding horizon, this often
+    replan_period_s: float = 1.0  # > 0: receding horizon, re-planned this often; 0: single-shot (the paper)
     replan_min_remaining_m: float = 1.3  # no re-plan once the current plan ends closer than this
     replan_needs_dock_in_view: bool = True  # re-plan only on frames where the dock's plates are seen
-    replan_max_bearing_deg: float = 30.0  # ... and no farther off the camera's axis than the training starts
+    plan_max_bearing_deg: float = (
+        30.0  # plan only with the dock this near the camera's axis (training starts)
+    )
     mirror_average: bool = True  # each plan the mean of the frame's and its mirror image's paths
     final_straight_m: float = 0.35  # the plan's last metres straight along its predicted end heading (0: off)
 
@@ -90,7 +95,7 @@ def check_learned_policy(policy_args: dict) -> LearnedPolicyConfig:
     for flag in ("mirror_average", "replan_needs_dock_in_view"):
         if not isinstance(getattr(cfg, flag), bool):
             raise ValueError(f"policy_args.{flag}: expected true or false, got {getattr(cfg, flag)!r}")
-    for name in ("replan_period_s", "replan_min_remaining_m", "replan_max_bearing_deg", "final_straight_m"):
+    for name in ("replan_period_s", "replan_min_remaining_m", "plan_max_bearing_deg", "final_straight_m"):
         value = getattr(cfg, name)
         if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
             raise ValueError(f"policy_args.{name}: expected a number >= 0, got {value!r}")

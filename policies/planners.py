@@ -196,17 +196,19 @@ class LearnedPlanner(Planner):
 
     def _frame_shows_dock(self, io: NodeIO) -> bool:
         """May the newest frame be re-planned on? Only when the plates detector sees the dock in it
-        (``replan_needs_dock_in_view``) within ``replan_max_bearing_deg`` of the robot's heading:
-        every training frame shows the dock there (starts face it within 30 deg); a frame taken
-        while the robot turns across the approach does not, and a path predicted from it is no
-        plan at all."""
-        cfg = self.config
-        if not cfg.replan_needs_dock_in_view:
+        (``replan_needs_dock_in_view``) within ``plan_max_bearing_deg`` of the robot's heading."""
+        if not self.config.replan_needs_dock_in_view:
             return True
         seen = self._newest_sighting(io)
-        if seen is None or not seen.visible or seen.bearing_rad is None:
+        return seen is not None and self._on_axis(seen)
+
+    def _on_axis(self, seen: Any) -> bool:
+        """The dock seen where the training frames show it: every start faces it within 30 deg;
+        a frame taken while the robot turns across the approach, or with the dock at the image's
+        edge, is outside what the network learned, and a path predicted from it is no plan."""
+        if not seen.visible or seen.bearing_rad is None:
             return False
-        return abs(math.degrees(seen.bearing_rad)) <= cfg.replan_max_bearing_deg
+        return abs(math.degrees(seen.bearing_rad)) <= self.config.plan_max_bearing_deg
 
     def _newest_sighting(self, io: NodeIO) -> Any:
         """The plates detector on the newest colour frame (run once per frame), None without one."""
@@ -224,11 +226,15 @@ class LearnedPlanner(Planner):
         return self._sighting
 
     def _report_sighting(self, io: NodeIO) -> None:
-        """``visible`` of the newest colour frame from the plates detector, as a policy event."""
+        """``visible`` of the newest colour frame as a policy event: the dock's plates seen within
+        ``plan_max_bearing_deg``, so the acquire turn goes on until the first plan's frame is one
+        like the training frames (a dock first seen at the image's edge is not yet "in view")."""
         seen = self._newest_sighting(io)
-        if seen is not None:
-            failure = None if seen.visible else "dock_plates_not_seen"
-            self.node.event(io, visible=seen.visible, failure=failure)
+        if seen is None:
+            return
+        on_axis = self._on_axis(seen)
+        failure = None if on_axis else ("dock_off_axis" if seen.visible else "dock_plates_not_seen")
+        self.node.event(io, visible=on_axis, failure=failure)
 
     def _plan(self, io: NodeIO) -> bool:
         import torch

@@ -1,10 +1,12 @@
 # The learned policy docking from the dataset's start distribution: the dock in the camera's view
 # (1.5-4 m from the dock mouth, within 60 deg of its axis, heading within 30 deg of facing it),
 # living room with clutter, no faults. `policy: dvdp` without policy_args runs the shipped
-# checkpoint (models/dvdp_compact.safetensors, model card in models/README.md), single-shot as in
-# the paper; `policy_args: {replan_period_s: 1.0}` re-plans on the current frame while approaching.
+# checkpoint (models/dvdp_compact.safetensors, model card in models/README.md) as the policy does
+# by default: re-planning every second on the newest frame that shows the dock while the plan ends
+# farther than 1.3 m away (policies/learned.py); scenarios/dvdp_single_shot.yaml plans once, as
+# in the paper.
 name: dvdp_nominal
-description: DVDP docking in the living room from starts with the dock in view, no faults
+description: DVDP docking in the living room from starts with the dock in view, re-planning while approaching, no faults
 seed: 0
 episodes: 20
 mode: lockstep

@@ -227,7 +227,7 @@ def test_receding_horizon_replans_on_the_newest_frame_that_shows_the_dock(tmp_pa
                 rt.handle_tick(k, round(k * 0.04, 6), {}, k + 1)
         return [msgs.stamp_s(p.header) for p in feeder.plans], feeder.plans
 
-    single, _ = run({})
+    single, _ = run({"replan_period_s": 0})
     assert len(single) == 1  # the paper: one frame, one path
     stamps, plans = run({"replan_period_s": 0.4, "replan_min_remaining_m": 0.0})
     assert len(stamps) >= 4 and all(b - a >= 0.4 - 1e-6 for a, b in zip(stamps, stamps[1:], strict=False))
@@ -246,7 +246,8 @@ def test_receding_horizon_replans_on_the_newest_frame_that_shows_the_dock(tmp_pa
 
 def test_while_the_controller_searches_the_policy_reports_the_dock_and_does_not_plan(tmp_path):
     """Acquire phase: the learned policy reports what its plates detector sees on each new frame
-    and plans only once the controller waits for a plan (from the frame that shows the dock)."""
+    and plans only once the controller waits for a plan (from the frame that shows the dock). The
+    dock at the image's edge (33 deg off the heading) is not yet in view: the turn goes on."""
     import json
 
     from test_dock_sighting import K as K_FULL  # tests/ is on sys.path (as for dvdp_tiny)
@@ -254,6 +255,8 @@ def test_while_the_controller_searches_the_policy_reports_the_dock_and_does_not_
 
     ckpt, _ = _tiny_checkpoint(tmp_path / "model.safetensors")
     wall, wall_depth = _frame([])
+    side_y = 2.0 * math.tan(math.radians(33.0))
+    edge, edge_depth = _frame([(side_y + 0.06, 0.16, 1.0), (side_y - 0.06, 0.16, 1.0)])
     dock, dock_depth = _frame([(0.06, 0.16, 1.0), (-0.06, 0.16, 1.0)])
     to_mm = lambda d: (d * 1000).astype(np.uint16)  # noqa: E731
 
@@ -268,7 +271,9 @@ def test_while_the_controller_searches_the_policy_reports_the_dock_and_does_not_
 
         def step(self, io):
             self.events += [json.loads(e.data) for e in io.take("dock/policy_event")]
-            if io.tick == 4:  # the turn brings the dock into view
+            if io.tick == 3:  # the turn brings the dock in at the image's edge ...
+                self.rgb, self.depth = edge, to_mm(edge_depth)
+            if io.tick == 6:  # ... then nearer the middle
                 self.rgb, self.depth = dock, to_mm(dock_depth)
             super().step(io)
             phase = "waiting_for_plan" if io.tick >= self.plan_from_tick else "acquiring"
@@ -286,7 +291,7 @@ def test_while_the_controller_searches_the_policy_reports_the_dock_and_does_not_
                 ),
             )
 
-    def run(plan_from_tick, ticks=10):
+    def run(plan_from_tick, ticks=12):
         bus = LocalBus()
         feeder = Searching(plan_from_tick)
         pol = PolicyNode(policy="dvdp", policy_args={"ckpt": str(ckpt)})
@@ -300,5 +305,9 @@ def test_while_the_controller_searches_the_policy_reports_the_dock_and_does_not_
     seen = [e["visible"] for e in searching.events]
     assert not searching.plans
     assert seen[0] is False and seen[-1] is True and seen == sorted(seen)  # wall first, then the dock
-    planned = run(plan_from_tick=7)
+    failures = [e["failure"] for e in searching.events if not e["visible"]]
+    assert "dock_plates_not_seen" in failures and "dock_off_axis" in failures
+    first_seen = searching.events[seen.index(True)]
+    assert first_seen["failure"] is None
+    planned = run(plan_from_tick=9)
     assert len(planned.plans) == 1 and msgs.stamp_s(planned.plans[0].header) >= 0.24
