@@ -107,6 +107,7 @@ class PolicyNode(Node):
         self.request_id: int | None = None
         self.planned_for_request: tuple[int, int] | None = None
         self.odom_history: deque = deque(maxlen=200)
+        self.request_t = -math.inf  # when the current docking request arrived
         self.plan_count = 0
 
     def event(self, io: NodeIO, **info: Any) -> None:
@@ -129,6 +130,10 @@ class PolicyNode(Node):
             if cmd.command == "start" and cmd.request_id != self.request_id:
                 self.request_id = int(cmd.request_id)
                 self.planned_for_request = None
+                # A new request plans from what is sensed from now on: the newest frame or pose
+                # may still be from before it (in simulation: the previous episode's scene).
+                self.request_t = io.now
+                self.odom_history.clear()
                 self.planner.reset()
             elif cmd.command == "cancel":
                 self.request_id = None
@@ -147,12 +152,15 @@ class PolicyNode(Node):
         io.publish("dock/plan", msgs.path_from_arrays(stamp, xy, yaw, "base_link"))
 
     def camera_frames(self, io: NodeIO):
-        """``(color, camera_info, depth | None)`` of the newest frames, or None before colour and info."""
+        """``(color, camera_info, depth | None)`` of the newest frames taken since the current
+        docking request, or None before colour and info (an older frame may show another scene)."""
         color = io.latest(CAMERA_TOPICS["color"])
         info = io.latest(CAMERA_TOPICS["info"])
         depth = io.latest(CAMERA_TOPICS["depth"])
-        if color is None or info is None:
+        if color is None or info is None or msgs.stamp_s(color.header) < self.request_t:
             return None
+        if depth is not None and msgs.stamp_s(depth.header) < self.request_t:
+            depth = None
         return color, info, depth
 
 

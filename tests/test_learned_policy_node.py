@@ -311,3 +311,38 @@ def test_while_the_controller_searches_the_policy_reports_the_dock_and_does_not_
     assert first_seen["failure"] is None
     planned = run(plan_from_tick=9)
     assert len(planned.plans) == 1 and msgs.stamp_s(planned.plans[0].header) >= 0.24
+
+
+def test_a_new_request_plans_from_a_frame_taken_after_it(tmp_path):
+    """The newest frame when a request arrives may be from before it (in a multi-episode run: the
+    previous episode's scene, still within the input's staleness): the plan waits for a new one."""
+    ckpt, _ = _tiny_checkpoint(tmp_path / "model.safetensors")
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    depth = rng.integers(500, 3000, (48, 64), dtype=np.uint16)
+    K = np.array([[40.0, 0, 31.5], [0, 40.0, 23.5], [0, 0, 1]])
+
+    class LateCamera(_Feeder):  # a frame at tick 0, the request at tick 1, the next frame at tick 5
+        def step(self, io):
+            self.plans += io.take("dock/plan")
+            if io.tick in (0, 5):
+                io.publish("camera/color/image_raw", msgs.image_from_array(self.rgb, io.now, "cam"))
+                io.publish("camera/color/camera_info", msgs.camera_info(io.now, "cam", 64, 48, self.K))
+                io.publish(
+                    "camera/aligned_depth_to_color/image_raw",
+                    msgs.image_from_array(self.depth, io.now, "cam"),
+                )
+            if io.tick == 1:
+                io.publish(
+                    "dock/start", msgs.make(msgs.DOCK_COMMAND, header=io.now, command="start", request_id=1)
+                )
+
+    bus = LocalBus()
+    feeder = LateCamera(rgb, depth, K)
+    pol = PolicyNode(policy="dvdp", policy_args={"ckpt": str(ckpt), "replan_period_s": 0})
+    rts = [NodeRuntime(feeder, bus.transport()), NodeRuntime(pol, bus.transport())]
+    for k in range(10):
+        for rt in rts:
+            rt.handle_tick(k, round(k * 0.04, 6), {}, k + 1)
+    assert len(feeder.plans) == 1
+    assert msgs.stamp_s(feeder.plans[0].header) == pytest.approx(0.2)  # the tick-5 frame, not tick 0's
