@@ -382,7 +382,8 @@ def _bench_run(sim_recording: Path, router, procs: Procs, tmp_path: Path) -> Non
 
 def test_the_robot_controller_docks_like_the_simulated_one_for_a_perception_policy():
     """The robot's launch file runs a camera policy; its controller's docking parameters are the
-    ones simulation gives every perception policy (plus docking only on the charger's signal)."""
+    ones simulation gives every perception policy (plus docking only on the charger's signal),
+    but for the acquire turn: on the robot the operator starts with the dock in view."""
     import yaml
 
     from cosim.run.graph import PERCEPTION_DOCKING
@@ -391,5 +392,6 @@ def test_the_robot_controller_docks_like_the_simulated_one_for_a_perception_poli
     nodes = {n["name"]: n for n in launch["nodes"]}
     assert nodes["policy"]["params"]["policy"] != "expert"
     docking = nodes["controller"]["params"]["docking"]
-    assert {k: docking[k] for k in PERCEPTION_DOCKING} == PERCEPTION_DOCKING
-    assert docking["require_contact"] is True
+    same = {k: v for k, v in PERCEPTION_DOCKING.items() if k != "acquire"}
+    assert {k: docking.get(k) for k in same} == same
+    assert docking["require_contact"] is True and not docking.get("acquire", False)

@@ -56,10 +56,10 @@ nodes:
         # Docked only on the charger's contact signal (battery_state CHARGING): reaching the
         # docked pose without it fails as no_contact.
         require_contact: true
-        # As in simulation for every perception policy (cosim.run.graph.PERCEPTION_DOCKING): turn
-        # until the dock is in view, seat the contacts across the charging band, back off 1 m
-        # (into the range where the camera policy works) before a re-plan.
-        acquire: true
+        # As in simulation for every perception policy (cosim.run.graph.PERCEPTION_DOCKING): seat
+        # the contacts across the charging band, back off 1 m (into the range where the camera
+        # policy works) before a re-plan. Not the acquire turn: on the robot the operator starts
+        # docking with the dock in view, and the robot does not turn on its own to search for it.
         seat: true
         backoff_distance_m: 1.0
     restart: never               # the docking state would be lost; a dead controller = cmd_vel stale = stop
