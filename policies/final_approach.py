@@ -1,9 +1,9 @@
 """The final approach of a predicted path, straightened onto the path's own predicted end heading.
 
-DVDP predicts positions and orientations with two decoders. On the eval split (mirror averaged)
-the orientation decoder's final heading is off the true docked heading by 0.9 deg on average,
-while the direction of the last 30 cm of the predicted *positions* is off by 5 deg (p90 11 deg,
-worst 33 deg): a few millimetres of scatter between neighbouring points of a 32-point path turn
+DVDP predicts positions and orientations with two decoders. On the 2,000 eval samples (mirror
+averaged) the orientation decoder's final heading is off the true docked heading by 1.0 deg on
+average, while the direction of the last 30 cm of the predicted *positions* is off by 5.8 deg (p90
+12 deg, worst 65 deg): a few millimetres of scatter between neighbouring points of a 32-point path turn
 into degrees of direction. The controller drives the positions and arrives with their direction,
 so a plan whose end heading is right still meets the dock at an angle, slides along the housing
 and misses a plate.
