@@ -361,10 +361,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     from cosim.dataset.generate import generate, parse_id_range
 
     try:
-        ids = None
-        if args.ids is not None:
-            wanted = parse_id_range(args.ids)  # an open STOP ('8000:') runs to --samples
-            ids = range(wanted.start, args.samples) if wanted.stop == sys.maxsize else wanted
+        ids = None if args.ids is None else parse_id_range(args.ids, args.samples)
         summary = generate(
             ids=ids,
             out=Path(args.out),

@@ -462,13 +462,13 @@ def test_an_id_range_makes_those_samples_and_another_run_completes_the_set(refer
 )
 def test_id_range_text_errors_name_the_text(text, match):
     with pytest.raises(ValueError, match=match):
-        parse_id_range(text)
+        parse_id_range(text, 10000)
 
 
 def test_id_ranges_parse_with_open_ends_and_are_checked_against_the_set(tmp_path):
-    assert parse_id_range("8000:10000") == range(8000, 10000)
-    assert parse_id_range(":2000") == range(0, 2000)
-    assert parse_id_range("8000:").start == 8000
+    assert parse_id_range("8000:10000", 10000) == range(8000, 10000)
+    assert parse_id_range(":2000", 10000) == range(0, 2000)
+    assert parse_id_range("8000:", 10000).start == 8000
     with pytest.raises(ValueError, match="outside the dataset's ids 0:2"):
         generate(tmp_path, 2, progress=False, ids=range(1, 3), **SMALL)
     with pytest.raises(ValueError, match="non-empty"):

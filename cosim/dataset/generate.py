@@ -810,20 +810,16 @@ def _check_ids(ids: range | None, samples: int) -> range:
     return ids
 
 
-def parse_id_range(text: str) -> range:
-    """``'START:STOP'`` (STOP exclusive, either side may be empty: ``':2000'``, ``'8000:'``) -> range.
-
-    An empty STOP means "to the end" and is returned as ``sys.maxsize``, clipped by the caller
-    to ``--samples``; ValueError naming the text when it is not two integers around a colon.
-    """
-    import sys
-
+def parse_id_range(text: str, samples: int) -> range:
+    """``'START:STOP'`` of an N-sample set -> ``range(START, STOP)``; an empty START is 0, an
+    empty STOP is N (``':2000'``, ``'8000:'``). ValueError naming the text when it is not two
+    integers around a colon, or STOP is not above START; :func:`generate` checks the bounds."""
     start, sep, stop = text.partition(":")
     try:
         if not sep:
             raise ValueError
         lo = int(start) if start.strip() else 0
-        hi = int(stop) if stop.strip() else sys.maxsize
+        hi = int(stop) if stop.strip() else samples
     except ValueError:
         raise ValueError(f"--ids: expected START:STOP (e.g. 8000:10000), got {text!r}") from None
     if hi <= lo:
