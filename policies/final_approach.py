@@ -1,4 +1,5 @@
-"""The final approach of a predicted path, straightened onto the path's own predicted end heading.
+"""The final approach of a predicted path: straightened onto its own predicted end heading, and
+staged when it would still turn while it is driven on odometry alone.
 
 DVDP predicts positions and orientations with two decoders. On the 2,000 eval samples (mirror
 averaged) the orientation decoder's final heading is off the true docked heading by 1.0 deg on
@@ -61,3 +62,80 @@ def straighten_final_approach(
     s = (1.0 - weight) * np.sin(yaw) + weight * heading[1]
     out_yaw = np.where(weight > 0, np.arctan2(s, c), yaw)
     return out_xy, out_yaw
+
+
+#: A path counts as straight over its final stretch when its heading turns, in all, by no more than
+#: this there (stage_off_axis_approach). A staging detour costs two turns in place and, from close
+#: to the dock, a drive away from it; below 25 deg of turn the slip it saves is a centimetre or two.
+STRAIGHT_TURN_RAD = np.radians(25.0)
+
+
+def stage_off_axis_approach(
+    xy: np.ndarray, yaw: np.ndarray, staging_m: float = 1.8, straight_m: float = 1.3
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """A path that still turns within its last ``straight_m`` -> a staged one: turn in place
+    towards the staging pose ``staging_m`` in front of the path's end along its end heading, drive
+    straight there, turn in place onto the end heading, drive straight to the end.
+
+    Why: a plan is driven out on odometry once it ends closer than the receding horizon's limit
+    (``replan_min_remaining_m``), and a skid-steer base slips sideways in every curve, which its
+    wheels cannot see (centimetres over a 30 deg turn), while a straight line costs nothing. From a
+    start beside the dock axis the network's path curves onto the axis in its last metre; staged,
+    the curve becomes two turns in place away from the dock, and the last ``staging_m`` are a
+    straight line, re-planned from a frame that faces the dock as every training frame does. This
+    is Nav2's docking server's staging pose, placed by the policy's own prediction.
+
+    ``xy`` (L, 2), ``yaw`` (L,) in the robot frame, ``xy[0]`` the robot. Returns the (possibly
+    new) path and whether it was staged; a path straight over its last ``straight_m`` (its heading
+    turning by no more than :data:`STRAIGHT_TURN_RAD` in all, the robot's own heading at the start
+    included), or ``staging_m = 0`` or ``straight_m = 0`` (nothing driven on odometry alone), comes
+    back unchanged. The staging pose may lie behind the robot: from beside the dock, too close to
+    curve onto its axis, the robot first drives away from it.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    yaw = np.asarray(yaw, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2 or yaw.shape != (len(xy),) or len(xy) < 2:
+        raise ValueError(
+            f"stage_off_axis_approach: need xy (L>=2, 2) and yaw (L,), got {xy.shape}, {yaw.shape}"
+        )
+    if not staging_m >= 0 or not straight_m >= 0:
+        raise ValueError(
+            f"stage_off_axis_approach: staging_m and straight_m must be >= 0, got {staging_m}, {straight_m}"
+        )
+    if staging_m == 0 or straight_m == 0 or turning_near_end(xy, yaw, straight_m) <= STRAIGHT_TURN_RAD:
+        return xy, yaw, False
+    end, heading = xy[-1], float(yaw[-1])
+    axis = np.array([np.cos(heading), np.sin(heading)])
+    stage = end - staging_m * axis
+    poses: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)]
+    if float(np.linalg.norm(stage)) >= 0.2:  # else the robot is at the staging pose: just turn
+        toward = float(np.arctan2(stage[1], stage[0]))
+        poses.append((0.0, 0.0, toward))
+        poses += [(*p, toward) for p in _line(np.zeros(2), stage)]
+        corner = stage
+    else:
+        corner = np.zeros(2)
+    poses.append((float(corner[0]), float(corner[1]), heading))
+    poses += [(*p, heading) for p in _line(corner, end)]
+    out = np.array(poses, dtype=np.float64)
+    return out[:, :2].copy(), out[:, 2].copy(), True
+
+
+def turning_near_end(xy: np.ndarray, yaw: np.ndarray, straight_m: float) -> float:
+    """How much the path's heading turns, in all (radians), over its last ``straight_m`` of arc
+    length (all of it when shorter): the sum of the absolute heading steps from the pose at
+    ``straight_m`` before the end (interpolated) to the end."""
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    to_end = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])  # decreasing to 0
+    steps = np.angle(np.exp(1j * np.diff(yaw)))  # (L-1,) heading change from point i to i+1
+    if to_end[0] <= straight_m:
+        return float(np.abs(steps).sum())
+    k = int(np.flatnonzero(to_end > straight_m)[-1])  # the last point farther out: step k is cut
+    cut = (straight_m - to_end[k + 1]) / max(to_end[k] - to_end[k + 1], 1e-12)
+    return float(abs(steps[k]) * cut + np.abs(steps[k + 1 :]).sum())
+
+
+def _line(a: np.ndarray, b: np.ndarray, step_m: float = 0.05) -> list[tuple[float, float]]:
+    """Points from ``a`` (excluded) to ``b`` (included), at most ``step_m`` apart."""
+    n = max(1, int(np.ceil(float(np.linalg.norm(b - a)) / step_m)))
+    return [tuple(a + (b - a) * (i / n)) for i in range(1, n + 1)]

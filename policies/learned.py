@@ -33,6 +33,13 @@ the network's end heading is accurate to about a degree, the direction of its la
 positions only to about five, and the controller drives the positions. ``final_straight_m: 0``
 publishes the network's path as is.
 
+Staging (``staging_distance_m``, 1.8 m by default): a path that still turns within its last
+``replan_min_remaining_m``, the stretch driven on odometry alone, is replaced by turn, straight line
+to a staging pose that far in front of the predicted docked pose on its axis, turn, straight line
+in (``policies.final_approach.stage_off_axis_approach``: a skid-steer base slips sideways in
+curves, unseen by its wheels); the re-plan from the staging pose faces the dock like the training
+frames. ``staging_distance_m: 0`` turns it off.
+
 Kept light: torch is imported only when the node loads the checkpoint.
 """
 
@@ -67,6 +74,9 @@ class LearnedPolicyConfig:
     )
     mirror_average: bool = True  # each plan the mean of the frame's and its mirror image's paths
     final_straight_m: float = 0.35  # the plan's last metres straight along its predicted end heading (0: off)
+    staging_distance_m: float = (
+        1.8  # path turning in its last replan_min_remaining_m: staged this far out (0: off)
+    )
 
     def checkpoint_path(self) -> Path:
         """``ckpt``, or the shipped checkpoint; ValueError when neither is given nor shipped."""
@@ -95,7 +105,13 @@ def check_learned_policy(policy_args: dict) -> LearnedPolicyConfig:
     for flag in ("mirror_average", "replan_needs_dock_in_view"):
         if not isinstance(getattr(cfg, flag), bool):
             raise ValueError(f"policy_args.{flag}: expected true or false, got {getattr(cfg, flag)!r}")
-    for name in ("replan_period_s", "replan_min_remaining_m", "plan_max_bearing_deg", "final_straight_m"):
+    for name in (
+        "replan_period_s",
+        "replan_min_remaining_m",
+        "plan_max_bearing_deg",
+        "final_straight_m",
+        "staging_distance_m",
+    ):
         value = getattr(cfg, name)
         if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
             raise ValueError(f"policy_args.{name}: expected a number >= 0, got {value!r}")

@@ -9,6 +9,7 @@ in its constructor, when a node for that policy is built.
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import TYPE_CHECKING, Any
 
@@ -20,6 +21,8 @@ from bridge.node import NodeIO
 
 if TYPE_CHECKING:
     from policies.nodes import PolicyNode
+
+log = logging.getLogger(__name__)
 
 
 class Planner:
@@ -162,9 +165,14 @@ class LearnedPlanner(Planner):
         self._sighting_stamp: float | None = None
         self._sighting: Any = None  # DockSighting of the frame at _sighting_stamp
         self._plan_end_odom: tuple[float, float] | None = None  # where the newest plan ends (odom)
+        # A staged plan's staging pose (odom x, y, heading): no re-plan before the robot stands
+        # there facing the dock (on the way it faces anywhere, and a frame without the dock, or a
+        # false sighting of it, is no plan).
+        self._staging_odom: tuple[float, float, float] | None = None
 
     def reset(self) -> None:
         self._plan_end_odom = None
+        self._staging_odom = None
 
     def step(self, io: NodeIO, status: Any, wanted: tuple[int, int]) -> None:
         node = self.node
@@ -190,7 +198,11 @@ class LearnedPlanner(Planner):
             return False
         if self._plan_end_odom is None or not node.odom_history:
             return False
-        x, y, _ = node.odom_history[-1][1]
+        x, y, th = node.odom_history[-1][1]
+        if self._staging_odom is not None and not _at_pose(
+            (x, y, th), self._staging_odom, STAGED_REPLAN_DIST_M, STAGED_REPLAN_TURN_RAD
+        ):
+            return False
         ex, ey = self._plan_end_odom
         return math.hypot(ex - x, ey - y) > cfg.replan_min_remaining_m
 
@@ -273,10 +285,38 @@ class LearnedPlanner(Planner):
             from policies.final_approach import straighten_final_approach
 
             xy, yaw = straighten_final_approach(xy, yaw, self.config.final_straight_m)
+        staged = False
+        if self.config.staging_distance_m > 0:
+            from policies.final_approach import stage_off_axis_approach
+
+            xy, yaw, staged = stage_off_axis_approach(
+                xy, yaw, self.config.staging_distance_m, self.config.replan_min_remaining_m
+            )
+            if staged:
+                log.info(
+                    "dvdp: path turns within its last %.1f m: staged", self.config.replan_min_remaining_m
+                )
         node.publish_plan(io, stamp, xy, yaw)
         origin = _pose_at(node.odom_history, stamp)
-        if origin is not None:  # the plan's end in the odometry frame, for the re-plan rule
+        self._staging_odom = None
+        if origin is not None:  # the plan's end (and staging pose) in the odometry frame, for re-plans
             c, s = math.cos(origin[2]), math.sin(origin[2])
             ex, ey = xy[-1]
             self._plan_end_odom = (origin[0] + c * ex - s * ey, origin[1] + s * ex + c * ey)
+            if staged:
+                back = self.config.staging_distance_m
+                sx, sy = ex - back * math.cos(yaw[-1]), ey - back * math.sin(yaw[-1])
+                heading = origin[2] + float(yaw[-1])
+                self._staging_odom = (origin[0] + c * sx - s * sy, origin[1] + s * sx + c * sy, heading)
         return True
+
+
+#: A staged plan is re-planned once the robot is this near its staging pose and turned onto its
+#: axis within this angle (LearnedPlanner._receding_due).
+STAGED_REPLAN_DIST_M = 0.3
+STAGED_REPLAN_TURN_RAD = math.radians(20.0)
+
+
+def _at_pose(pose, target, dist_m: float, turn_rad: float) -> bool:
+    dth = math.atan2(math.sin(pose[2] - target[2]), math.cos(pose[2] - target[2]))
+    return math.hypot(pose[0] - target[0], pose[1] - target[1]) <= dist_m and abs(dth) <= turn_rad

@@ -474,3 +474,140 @@ def test_seating_sees_through_a_chattering_charger_at_the_band_edge(debounce_s: 
         _, st, _, yaws = _dock_on_plates(sm, r, Plan(xy, yaw, tuple(r.pose), 1))
         results.append(st.phase == "docked" and abs(yaws[-1]) < math.radians(0.6))
     assert all(results) if settles else not all(results)
+
+
+def _world_points_in_base(pose, pts_world: np.ndarray) -> np.ndarray:
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    d = pts_world - np.array([x, y])
+    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+
+
+def _wall_at_x(x: float, half_span: float) -> np.ndarray:
+    ys = np.arange(-half_span, half_span + 1e-9, 0.02)
+    return np.stack([np.full_like(ys, x), ys], axis=1)
+
+
+def _drive_with_obstacles(sm, robot, plan, obstacles_world, contact_x, seconds):
+    """Like ``_dock_with_contact``, with world-fixed obstacle points seen from the robot
+    (``obstacles_world``: (N, 2), or a function of the phase giving them)."""
+    where = obstacles_world if callable(obstacles_world) else (lambda phase: obstacles_world)
+    t = 0.0
+    sm.update(t, _inputs(robot, start=True))
+    pts = _world_points_in_base(robot.pose, where("idle"))
+    cmd, st = sm.update(t, _inputs(robot, plan=plan, contact=False, obstacles_xy=pts))
+    details = [st.detail]
+    while t < seconds and st.phase not in ("docked", "failed"):
+        robot.apply(cmd)
+        t += DT
+        pts = _world_points_in_base(robot.pose, where(st.phase))
+        cmd, st = sm.update(t, _inputs(robot, contact=robot.pose[0] <= contact_x, obstacles_xy=pts))
+        if st.detail != details[-1]:
+            details.append(st.detail)
+    return t, cmd, st, details
+
+
+@pytest.mark.parametrize("deep_m, side_m", [(0.0, 0.0), (0.15, 0.0), (0.10, 0.07), (0.0, -0.07)])
+def test_the_perception_dock_box_covers_the_dock_face_of_a_plan_ending_too_deep_or_aside(
+    deep_m: float, side_m: float
+) -> None:
+    # The dock face is at x = 0.044 (the robot's front at the docked pose x = 0.35, facing -x),
+    # 0.6 m wide. A perceived dock ``deep_m`` too deep and ``side_m`` aside moves the plan's end,
+    # and the ignored box with it: the face the robot must touch has to stay inside the box, or
+    # the robot stops for it short of the charger. The tight default box (exact plans) does not
+    # allow for a 15 cm deep one.
+    from cosim.run.graph import PERCEPTION_DOCKING
+
+    box = {k: v for k, v in PERCEPTION_DOCKING.items() if k.startswith("dock_region")}
+    robot = (0.7, 0.0, math.pi)
+    face = _world_points_in_base(robot, _wall_at_x(0.05, 0.30))
+    plan = _plan((2.0, side_m, math.pi), dock=(-deep_m, side_m, 0.0))
+    for params, covers in ((DockingParams(**box), True), (DockingParams(), deep_m < 0.1 and side_m == 0)):
+        sm = DockingStateMachine(params)
+        assert sm._accept_plan(plan) is None
+        assert bool(sm._dock_region(robot).contains(face).all()) is covers
+
+
+class _StuckRobot(_Robot):
+    """Wheels turn as commanded (the twist says so), the base does not move: pushed against
+    something the LiDAR does not see, or wheels spinning on a slippery floor."""
+
+    def apply(self, cmd):
+        self.vel = cmd
+
+
+@pytest.mark.parametrize("stall_s", [3.0, 6.0])
+def test_a_robot_that_stops_moving_along_the_plan_fails_as_timeout_after_stall_s(stall_s: float) -> None:
+    r = _StuckRobot((2.0, 0.3, math.pi))
+    sm = DockingStateMachine(DockingParams(stall_s=stall_s, max_retries=0))
+    t, cmd, st, _ = _drive_with_obstacles(sm, r, _plan(r.pose), np.zeros((0, 2)), -1.0, 60.0)
+    assert st.phase == "failed" and st.failure == "timeout" and cmd == (0.0, 0.0)
+    assert "no progress" in st.detail
+    assert stall_s < t <= stall_s + 2 * DT
+
+
+def test_without_the_stall_watchdog_a_stuck_robot_waits_for_the_phase_limit() -> None:
+    r = _StuckRobot((2.0, 0.3, math.pi))
+    sm = DockingStateMachine(DockingParams(stall_s=0.0, timeout_approach_s=20.0, max_retries=0))
+    t, cmd, st, _ = _drive_with_obstacles(sm, r, _plan(r.pose), np.zeros((0, 2)), -1.0, 60.0)
+    assert st.failure == "timeout" and "exceeded 20 s" in st.detail and t > 20.0
+
+
+class _WalledRobot(_Robot):
+    """Stops against the dock face: never farther than x = 0.349 (front 1 mm into the face)."""
+
+    def apply(self, cmd):
+        super().apply(cmd)
+        self.pose = (max(self.pose[0], 0.349), *self.pose[1:])
+
+
+@pytest.mark.parametrize("behind", [False, True])
+def test_the_back_off_is_cut_short_only_by_what_lies_behind_the_robot(behind: bool) -> None:
+    # Pressed against the dock face (x = 0.044) by a plan 15 cm too deep, whose tight dock box
+    # begins beyond the face: no progress, timeout, back off 0.4 m. The face the robot backs away
+    # from must not cut the back-off short (the re-plan would come from a frame against the
+    # dock); something 5 cm behind its rear (at x = 0.654) when it starts must.
+    r = _WalledRobot((0.349, 0.0, math.pi))
+    sm = DockingStateMachine(DockingParams(max_retries=1, stall_s=2.0))
+    face = _wall_at_x(0.045, 1.0)
+    rear = _wall_at_x(0.705, 0.5)
+
+    def obstacles(phase: str) -> np.ndarray:
+        return np.concatenate([face, rear]) if behind and phase == "backing_off" else face
+
+    ahead = np.linspace(0.0, 0.149, 16)  # straight on to x = 0.20, the end of the deep plan
+    plan = Plan(np.stack([ahead, np.zeros_like(ahead)], axis=1), np.zeros_like(ahead), r.pose, 1)
+    _, _, st, details = _drive_with_obstacles(sm, r, plan, obstacles, -1.0, 60.0)
+    retry = next(d for d in details if d.startswith("retry 1"))
+    assert any(d.startswith("timeout: no progress") for d in details)
+    assert ("cut short" in retry) is behind and ("staging pose reached" in retry) is not behind
+
+
+@pytest.mark.parametrize("acquire", [True, False])
+def test_after_a_back_off_a_perception_policy_looks_for_the_dock_again_before_the_re_plan(
+    acquire: bool,
+) -> None:
+    # The approach times out facing away from the dock (a detour); after backing off, a camera
+    # policy must see the dock again before it plans: the robot turns until the policy reports it.
+    r = _Robot((2.0, 0.0, 0.0))  # dock at the origin, behind the robot
+    sm = DockingStateMachine(
+        DockingParams(acquire=acquire, timeout_approach_s=1.0, backoff_distance_m=0.1, max_retries=1)
+    )
+    facing_dock = lambda: abs(math.remainder(r.pose[2] - math.pi, 2 * math.pi)) < math.radians(20)  # noqa: E731
+    away = Plan(np.array([[0.0, 0.0], [1.0, 0.0]]), np.zeros(2), r.pose, 1)  # drives away from it
+    t = 0.0
+    cmd, st = sm.update(t, _inputs(r, start=True, dock_visible=False))
+    phases = [st.phase]
+    for _ in range(2000):  # 100 s at most
+        r.apply(cmd)
+        t += DT
+        plan = away if st.plan_request == 1 and st.plan_id is None else None
+        cmd, st = sm.update(t, _inputs(r, plan=plan, dock_visible=facing_dock()))
+        if st.phase != phases[-1]:
+            phases.append(st.phase)
+        if st.retries == 1 and st.phase == "waiting_for_plan" or st.phase == "failed":
+            break
+    assert st.phase == "waiting_for_plan" and "backing_off" in phases
+    after = phases[phases.index("backing_off") + 1 :]
+    assert after == (["acquiring", "waiting_for_plan"] if acquire else ["waiting_for_plan"])
+    assert facing_dock() is acquire and cmd == (0.0, 0.0)

@@ -63,11 +63,12 @@ def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
             rt.handle_tick(k, k * 0.04, {}, k + 1)
     assert len(feeder.plans) == 1  # planned once per start request
     xy, yaw = msgs.path_to_arrays(feeder.plans[0])
-    assert xy.shape == (cfg.num_points + 1, 2) and np.all(np.isfinite(xy))
+    assert xy.ndim == 2 and xy.shape[1] == 2 and np.all(np.isfinite(xy))
     assert xy[0].tolist() == [0.0, 0.0]  # the plan starts at the robot, in base_link
     # The node's plan is exactly the network's mirror-averaged prediction for that frame, its final
-    # approach straightened onto the predicted end heading (policies.final_approach).
-    from policies.final_approach import straighten_final_approach
+    # approach straightened onto the predicted end heading and, where it still turns within the
+    # last 1.3 m, staged (policies.final_approach).
+    from policies.final_approach import stage_off_axis_approach, straighten_final_approach
 
     batch = {
         "rgb": torch.from_numpy(rgb)[None],
@@ -84,10 +85,15 @@ def test_checkpoint_becomes_a_plan_on_the_bus(tmp_path):
         net_xy = np.concatenate([[[0.0, 0.0]], out["xy"][0].numpy().astype(np.float64)])
         net_yaw = np.concatenate([[0.0], np.arctan2(cs[:, 1], cs[:, 0])])
         want_xy, want_yaw = straighten_final_approach(net_xy, net_yaw, 0.35)
+        want_xy, want_yaw, _ = stage_off_axis_approach(want_xy, want_yaw, 1.8, 1.3)
+        assert plan[0].shape == want_xy.shape
         np.testing.assert_allclose(plan[0], want_xy, atol=1e-5)
         np.testing.assert_allclose(np.angle(np.exp(1j * (plan[1] - want_yaw))), 0.0, atol=1e-5)
-    # final_straight_m: 0 publishes the network's own path
-    raw_xy, raw_yaw = _plan_of(ckpt, feeder_args=(rgb, depth, K), final_straight_m=0.0)
+    # final_straight_m: 0 and staging_distance_m: 0 publish the network's own path
+    raw_xy, raw_yaw = _plan_of(
+        ckpt, feeder_args=(rgb, depth, K), final_straight_m=0.0, staging_distance_m=0.0
+    )
+    assert raw_xy.shape == (cfg.num_points + 1, 2)
     np.testing.assert_allclose(raw_xy[1:], plain["xy"][0].numpy(), atol=1e-5)
     cs = plain["cs"][0].numpy()
     np.testing.assert_allclose(raw_yaw[1:], np.arctan2(cs[:, 1], cs[:, 0]), atol=1e-5)
@@ -346,3 +352,30 @@ def test_a_new_request_plans_from_a_frame_taken_after_it(tmp_path):
             rt.handle_tick(k, round(k * 0.04, 6), {}, k + 1)
     assert len(feeder.plans) == 1
     assert msgs.stamp_s(feeder.plans[0].header) == pytest.approx(0.2)  # the tick-5 frame, not tick 0's
+
+
+def test_a_staged_plan_is_re_planned_only_from_its_staging_pose_facing_the_dock():
+    """On the way to the staging pose the camera faces anywhere: no re-plan until the robot stands
+    within 0.3 m of it, turned onto the dock axis within 20 deg (policies.planners)."""
+    from types import SimpleNamespace
+
+    from policies.learned import LearnedPolicyConfig
+    from policies.planners import LearnedPlanner
+
+    planner = object.__new__(LearnedPlanner)  # the rule only, without a network
+    node = SimpleNamespace(_last_replan=-10.0, odom_history=[])
+    planner.node, planner.config = node, LearnedPolicyConfig(replan_period_s=1.0)
+    planner._plan_end_odom = (4.0, 0.0)  # the predicted docked pose; staging pose 1.8 m before it
+    status = SimpleNamespace(phase="approach")
+
+    def due(pose, staging):
+        planner._staging_odom = staging
+        node.odom_history = [(0.0, pose)]
+        return planner._receding_due(SimpleNamespace(now=0.0), status)
+
+    staging = (2.2, 0.0, 0.0)
+    assert due((0.5, 1.0, -1.0), None)  # not staged: the ordinary rule (3.6 m from the end)
+    assert not due((0.5, 1.0, -1.0), staging)  # on the way, facing away
+    assert not due((2.2, 0.0, math.radians(90.0)), staging)  # there, not yet turned
+    assert due((2.1, 0.1, math.radians(10.0)), staging)  # there, facing the dock
+    assert not due((3.0, 0.0, 0.0), None)  # 1.0 m from the end: inside replan_min_remaining_m

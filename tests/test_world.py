@@ -215,3 +215,22 @@ def test_bad_inputs_are_rejected_with_names():
     with pytest.raises(ValueError, match="light index"):
         w.set_light(99, intensity=1.0)
     assert WorldParams().timestep == pytest.approx(0.002)
+
+
+def test_an_episode_docks_only_when_the_world_and_the_docking_server_agree():
+    from types import SimpleNamespace
+
+    from cosim.sim.world_process import episode_verdict
+
+    def status(phase, code):
+        return SimpleNamespace(phase=phase, result_code=code)
+
+    assert episode_verdict(True, [], None, status("docked", "success")) == (True, None)
+    assert episode_verdict(True, [], None, None) == (True, None)  # no controller: the world decides
+    # Standing docked while the server reports a failure is that failure, not a docking.
+    failed = status("failed", "collision_risk")
+    assert episode_verdict(True, [], None, failed) == (False, "collision_risk")
+    assert episode_verdict(False, [], None, status("docked", "success")) == (False, "not_docked")
+    assert episode_verdict(True, ["chair"], None, status("docked", "success")) == (False, "collision")
+    assert episode_verdict(True, [], "timeout", status("final_alignment", "")) == (False, "timeout")
+    assert episode_verdict(True, [], "stalled", None) == (False, "stalled")

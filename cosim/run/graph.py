@@ -134,7 +134,9 @@ class GraphSpec:
             # turns the robot until the policy reports it in view (docking acquire phase), and seats
             # the charging contacts on a perceived, not a true, dock heading (seating). A retry
             # backs off 1 m, not 0.4: the re-plan is made from where perception works (a tag is
-            # too close to see, DVDP's training starts end 1.2 m or more from the docked pose).
+            # too close to see, DVDP's training starts end 1.2 m or more from the docked pose). The
+            # dock is ignored as an obstacle in a larger box: a perceived plan may end 10 cm too
+            # deep or to one side, and the face the robot must touch would be an obstacle.
             "controller": {"contact_offset_m": off}
             if reads_oracle(self.policy)
             else {"contact_offset_m": off, "docking": PERCEPTION_DOCKING},
@@ -145,7 +147,13 @@ class GraphSpec:
 
 
 #: Docking parameters of every policy but the expert (see ``GraphSpec.node_params``).
-PERCEPTION_DOCKING = {"acquire": True, "seat": True, "backoff_distance_m": 1.0}
+PERCEPTION_DOCKING = {
+    "acquire": True,
+    "seat": True,
+    "backoff_distance_m": 1.0,
+    "dock_region_near_m": 0.25,
+    "dock_region_side_m": 0.1,
+}
 
 
 def link_faults(scenario: Scenario) -> list:

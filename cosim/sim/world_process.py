@@ -44,6 +44,30 @@ MISSION_MAX_RETRIES = 3
 ABORT_REASONS = ("stalled",)
 
 
+def episode_verdict(
+    docked: bool, collisions: list[str], end_reason: str | None, status: Any
+) -> tuple[bool, str | None]:
+    """``(success, failure)`` of an episode (docs/architecture.md, "Docking success").
+
+    ``docked``: the world's docking test at the end; ``end_reason``: why the episode ended early
+    (``timeout`` or one of :data:`ABORT_REASONS`), None when the docking server ended it;
+    ``status``: the last ``dock/status`` (None without a controller). A robot that stands docked
+    while its docking server reports a failure has not docked: the server's client (a behaviour
+    tree, an operator) acts on the failure, not on the pose.
+    """
+    aborted = end_reason in ("timeout", *ABORT_REASONS)
+    server_failed = status is not None and status.phase == "failed"
+    if docked and not collisions and not aborted and not server_failed:
+        return True, None
+    if aborted:
+        return False, end_reason
+    if collisions:
+        return False, "collision"
+    if status is not None and status.result_code not in ("", "success"):
+        return False, status.result_code
+    return False, "not_docked"
+
+
 @dataclass
 class EpisodeSpec:
     index: int
@@ -290,18 +314,7 @@ class WorldNode(Node):
         ds = w.docking_state()
         collisions = [c.geom for c in w.collisions()]
         status = self.last_status
-        failure = None
-        aborted = self.end_reason in ("timeout", *ABORT_REASONS)
-        success = bool(ds.success) and not collisions and not aborted
-        if not success:
-            if aborted:
-                failure = self.end_reason
-            elif collisions:
-                failure = "collision"
-            elif status is not None and status.result_code not in ("", "success"):
-                failure = status.result_code
-            else:
-                failure = "not_docked"
+        success, failure = episode_verdict(bool(ds.success), collisions, self.end_reason, status)
         result = {
             "index": spec.index,
             "seed": spec.seed,

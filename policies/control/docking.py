@@ -1,7 +1,8 @@
 """Docking state machine, shaped like Nav2's docking server (opennav_docking), without transport.
 
 Phases: ``idle -> [acquiring ->] waiting_for_plan -> approach -> final_alignment -> docked | failed``,
-plus ``backing_off`` between a recoverable failure and the re-plan. Each phase has a timeout;
+plus ``backing_off`` between a recoverable failure and the re-plan. Each phase has a timeout, and
+following a plan a stall watchdog (``stall_s``: no motion for that long is a ``timeout``);
 recoverable failures (``timeout``, ``collision_risk``, ``lost_dock``, ``no_contact``) are
 retried at most ``max_retries`` times by backing straight off to a staging pose
 ``backoff_distance_m`` behind the robot and asking the policy for a new plan (the status'
@@ -10,7 +11,8 @@ values are the ``failure`` codes of the run report, and :data:`NAV2_ERROR_CODES`
 the ``DockRobot`` action's error codes for a ROS 2 bridge.
 
 ``acquiring`` (``DockingParams.acquire``, set for every perception policy): a camera policy starts
-blind when the dock is out of view, so the robot first rotates in place (after standing still for
+blind when the dock is out of view, so the robot first rotates in place (on start, and again after
+every back-off) (after standing still for
 ``acquire_look_s`` so that a dock already in view is reported before anything moves) until the policy
 reports the dock in view (``dock_visible`` true) or sends a plan; at most ``acquire_turn_rad`` (one
 full turn) and ``acquire_timeout_s``, then the typed failure ``dock_not_found``. The expert reads the
@@ -146,6 +148,21 @@ class DockingParams:
     the springs chatter, and an edge found on one dropped sample is no edge."""
     final_alignment_dist_m: float = 0.7
     dock_ignore_dist_m: float = 1.2
+    dock_region_near_m: float = 0.12
+    """How far in front of the expected dock face (the plan's end) the ignored dock box begins.
+    Plan and odometry errors of a few centimetres must not turn the dock into an obstacle the robot
+    slows down for in its last centimetres; a perceived plan can end 10 cm or more too deep, and the
+    face the robot must touch then stands in front of the box (perception policies: 0.25)."""
+    dock_region_side_m: float = 0.05
+    """Margin of the ignored dock box beyond the dock's half width on each side (perception
+    policies: 0.1, for a plan that ends a few centimetres to one side of the dock)."""
+    stall_s: float = 6.0
+    """Following the plan, the robot has neither moved ``stall_move_m`` nor turned
+    ``stall_turn_rad`` for this long: a ``timeout`` (retried from a back-off) instead of creeping
+    on until the phase's limit. A dynamic window that scores every arc near an obstacle worse than
+    standing still picks a crawl that is neither progress nor "blocked". 0: off."""
+    stall_move_m: float = 0.02
+    stall_turn_rad: float = math.radians(2.0)
     contact_offset_m: float = 0.35
     dock_depth_m: float = 0.4
     dock_width_m: float = 0.6
@@ -264,6 +281,8 @@ class DockingStateMachine:
         self._last_yaw: float | None = None
         self._seating: _Seating | None = None
         self._last_w = 0.0  # the last angular command: the first seating sweep turns on that way
+        self._still_since: float | None = None  # stall watchdog: since when, and from where
+        self._still_pose: tuple[float, float, float] | None = None
 
     # ------------------------------------------------------------------ transitions
     def _enter(self, now: float, phase: Phase, detail: str = "") -> None:
@@ -272,6 +291,7 @@ class DockingStateMachine:
         self.phase = phase
         self._phase_t0 = now
         self._blocked_since = self._lost_since = self._goal_since = None
+        self._still_since = self._still_pose = None
         self._seek_from = None
         self._seating = None
         if detail:
@@ -312,6 +332,7 @@ class DockingStateMachine:
         self._plan_xy, self._plan_yaw = poses_from_frame(plan.origin_odom, xy, yaw)
         self._plan_id = plan.plan_id
         self._seek_from = self._goal_since = None  # a new plan has a new end
+        self._still_since = self._still_pose = None
         return None
 
     # ------------------------------------------------------------------ main entry
@@ -450,9 +471,27 @@ class DockingStateMachine:
                 return 0.0, 0.0
         else:
             self._blocked_since = None
+        if self._stalled(now, pose):
+            self._fail(now, Failure.TIMEOUT, f"no progress along the plan for {p.stall_s:.0f} s", pose)
+            return 0.0, 0.0
         if self.phase == Phase.APPROACH and info["remaining_m"] <= p.final_alignment_dist_m:
             self._enter(now, Phase.FINAL_ALIGNMENT, "final alignment")
         return v, w
+
+    def _stalled(self, now: float, pose) -> bool:
+        """Stall watchdog (``stall_s``): True once the robot has stood still that long."""
+        p = self.params
+        if p.stall_s <= 0:
+            return False
+        anchor = self._still_pose
+        if (
+            anchor is None
+            or math.hypot(pose[0] - anchor[0], pose[1] - anchor[1]) >= p.stall_move_m
+            or abs(wrap_angle_exact(pose[2] - anchor[2])) >= p.stall_turn_rad
+        ):
+            self._still_since, self._still_pose = now, (pose[0], pose[1], pose[2])
+            return False
+        return now - self._still_since > p.stall_s
 
     def _seek_contact(self, now: float, pose, vel, obstacles, creep: bool) -> tuple[float, float]:
         """At the plan's end with no contact: creep on along the final heading (``contact_seek_m``),
@@ -620,9 +659,7 @@ class DockingStateMachine:
         p = self.params
         gx, gy, gth = float(self._plan_xy[-1, 0]), float(self._plan_xy[-1, 1]), float(self._plan_yaw[-1])
         front = p.dwa.footprint_length_m / 2 + p.dwa.footprint_offset_x_m
-        # 12 cm in front of the expected dock face: plan and odometry errors of a few cm must not
-        # turn the dock into an obstacle the robot slows down for in its last centimetres.
-        near, far = front - 0.12, p.contact_offset_m + p.dock_depth_m
+        near, far = front - p.dock_region_near_m, p.contact_offset_m + p.dock_depth_m
         mid = 0.5 * (near + far)
         cx, cy = gx + mid * math.cos(gth), gy + mid * math.sin(gth)
         bx, by, byaw = se2_relative(pose, (cx, cy, gth))
@@ -631,7 +668,7 @@ class DockingStateMachine:
             cy=by,
             yaw=byaw,
             half_length=0.5 * (far - near),
-            half_width=0.5 * p.dock_width_m + 0.05,
+            half_width=0.5 * p.dock_width_m + p.dock_region_side_m,
         )
 
     def _back_off(self, now, pose, vel, obstacles, elapsed) -> tuple[float, float]:
@@ -644,6 +681,10 @@ class DockingStateMachine:
             pts = np.asarray(obstacles, dtype=np.float64)[:, :2]
             if ign is not None:
                 pts = pts[~ign.contains(pts)]
+            # Only what lies behind the robot's centre can come nearer as it backs straight off: the
+            # dock in front (outside the ignored box when the robot stands beside it) must not cut
+            # the back-off short and leave the re-plan to a frame taken against the dock.
+            pts = pts[pts[:, 0] < p.dwa.footprint_offset_x_m]
             probe = np.array([[-d, 0.0, 0.0] for d in (0.03, 0.06, 0.1)])
             rear_blocked = float(footprint_distance(pts, probe, p.dwa).min()) <= p.dwa.clearance_margin_m
         if travelled >= p.backoff_distance_m or rear_blocked or elapsed > p.timeout_backoff_s:
@@ -651,9 +692,15 @@ class DockingStateMachine:
             self.plan_request += 1
             self.controller.reset()
             why = "staging pose reached" if travelled >= p.backoff_distance_m else "back-off cut short"
-            self._enter(
-                now, Phase.WAITING_FOR_PLAN, f"retry {self.retries} after {self._pending.value} ({why})"
-            )
+            detail = f"retry {self.retries} after {self._pending.value} ({why})"
+            if p.acquire:
+                # The re-plan needs the dock in view again: a back-off from a blocked turn or a
+                # detour leaves the camera facing anywhere, and a camera policy's "plan" from a
+                # frame without the dock is no plan. Already in view, this costs acquire_look_s.
+                self._turned_rad, self._last_yaw = 0.0, None
+                self._enter(now, Phase.ACQUIRING, f"{detail}; looking for the dock")
+            else:
+                self._enter(now, Phase.WAITING_FOR_PLAN, detail)
             self._pending = None
             return 0.0, 0.0
         self._mode = "backing_off"

@@ -58,10 +58,13 @@ nodes:
         require_contact: true
         # As in simulation for every perception policy (cosim.run.graph.PERCEPTION_DOCKING): seat
         # the contacts across the charging band, back off 1 m (into the range where the camera
-        # policy works) before a re-plan. Not the acquire turn: on the robot the operator starts
+        # policy works) before a re-plan, ignore the dock as an obstacle in a box that allows for
+        # a perceived dock pose some centimetres off. Not the acquire turn: on the robot the operator starts
         # docking with the dock in view, and the robot does not turn on its own to search for it.
         seat: true
         backoff_distance_m: 1.0
+        dock_region_near_m: 0.25
+        dock_region_side_m: 0.1
     restart: never               # the docking state would be lost; a dead controller = cmd_vel stale = stop
   - name: policy
     node: policies.nodes:PolicyNode
