@@ -97,7 +97,7 @@ def test_to_dict_round_trips_through_the_parser():
 
 def test_shipped_nominal_scenario_is_the_readme_job():
     s = load_scenario(REPO / "scenarios" / "nominal.yaml")
-    assert s.world.scene == "living_room" and s.policy == "expert" and s.episodes == 20
+    assert s.world.scene == "living_room" and s.policy == "dvdp" and s.episodes == 20
     assert s.robot.start.distance_m == (1.5, 4.0)
     assert s.robot.start.bearing_deg == (-60.0, 60.0)
     assert s.robot.start.heading_deg == (-180.0, 180.0)

@@ -14,7 +14,7 @@ GOALS = {"run_rtf": 0.5}
 
 
 def section(quick: bool = False, scenario_path: str | Path = "scenarios/nominal.yaml") -> dict[str, Any]:
-    """Wall time and RTF of one nominal episode as processes; recorder on vs off, same call.
+    """Wall time and RTF of one nominal episode of the expert as processes; recorder on vs off, same call.
 
     With ``quick`` the episode timeout is cut to 15 s of sim time (RTF is a rate, so it is
     still comparable; the docking may not finish).
@@ -35,8 +35,10 @@ def section(quick: bool = False, scenario_path: str | Path = "scenarios/nominal.
     sc = load_scenario(path)
     out: dict[str, dict[str, Any]] = {}
     for record in (True, False):
+        # The expert, whatever the main job runs: the figure is the harness's speed, and its
+        # workload stays the one the earlier figures measured.
         rep = run_scenario(
-            sc, policy=None, out_dir=tmp / ("rec" if record else "norec"), record=record
+            sc, policy="expert", out_dir=tmp / ("rec" if record else "norec"), record=record
         ).to_dict()
         ep = rep["episodes"][0] if rep["episodes"] else {}
         sim_s = float(ep.get("sim_time_s", 0.0))
