@@ -320,14 +320,15 @@ def test_the_learned_policy_plans_from_the_recorded_frame(tmp_path):
     finally:
         torch.set_num_threads(prev)
     assert result.report["summary"]["failed"] == 0
-    assert fr.row["plan_poses"] == cfg.num_points + 1 and fr.row["points"] == cfg.num_points
     cs = out["cs"][0].numpy().astype(np.float64)
     xy = np.concatenate([[[0.0, 0.0]], out["xy"][0].numpy().astype(np.float64)])
     yaw = np.concatenate([[0.0], np.arctan2(cs[:, 1], cs[:, 0])])
-    from policies.final_approach import straighten_final_approach
+    from policies.final_approach import stage_off_axis_approach, straighten_final_approach
 
     xy, yaw = straighten_final_approach(xy, yaw, 0.35)  # as the policy publishes it
-    want_xy, want_yaw = resampled(xy, yaw, cfg.num_points)
+    xy, yaw, _ = stage_off_axis_approach(xy, yaw, 1.8, 1.3)
+    assert fr.row["plan_poses"] == len(xy) and fr.row["points"] == len(xy) - 1
+    want_xy, want_yaw = resampled(xy, yaw, len(xy) - 1)
     np.testing.assert_allclose(fr.paths["plan"][0], want_xy, atol=1e-4)
     np.testing.assert_allclose(fr.paths["plan"][1], want_yaw, atol=1e-4)
 
