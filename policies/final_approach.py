@@ -105,8 +105,7 @@ def stage_off_axis_approach(
     if staging_m == 0 or straight_m == 0 or turning_near_end(xy, yaw, straight_m) <= STRAIGHT_TURN_RAD:
         return xy, yaw, False
     end, heading = xy[-1], float(yaw[-1])
-    axis = np.array([np.cos(heading), np.sin(heading)])
-    stage = end - staging_m * axis
+    stage = np.array(staging_pose(xy, yaw, staging_m)[:2])
     poses: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)]
     if float(np.linalg.norm(stage)) >= 0.2:  # else the robot is at the staging pose: just turn
         toward = float(np.arctan2(stage[1], stage[0]))
@@ -119,6 +118,16 @@ def stage_off_axis_approach(
     poses += [(*p, heading) for p in _line(corner, end)]
     out = np.array(poses, dtype=np.float64)
     return out[:, :2].copy(), out[:, 2].copy(), True
+
+
+def staging_pose(xy: np.ndarray, yaw: np.ndarray, staging_m: float) -> tuple[float, float, float]:
+    """The pose ``staging_m`` in front of the path's end on its end heading's axis, facing along it."""
+    heading = float(yaw[-1])
+    return (
+        float(xy[-1][0] - staging_m * np.cos(heading)),
+        float(xy[-1][1] - staging_m * np.sin(heading)),
+        heading,
+    )
 
 
 def turning_near_end(xy: np.ndarray, yaw: np.ndarray, straight_m: float) -> float:

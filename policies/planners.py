@@ -304,10 +304,14 @@ class LearnedPlanner(Planner):
             ex, ey = xy[-1]
             self._plan_end_odom = (origin[0] + c * ex - s * ey, origin[1] + s * ex + c * ey)
             if staged:
-                back = self.config.staging_distance_m
-                sx, sy = ex - back * math.cos(yaw[-1]), ey - back * math.sin(yaw[-1])
-                heading = origin[2] + float(yaw[-1])
-                self._staging_odom = (origin[0] + c * sx - s * sy, origin[1] + s * sx + c * sy, heading)
+                from policies.final_approach import staging_pose
+
+                sx, sy, sth = staging_pose(xy, yaw, self.config.staging_distance_m)
+                self._staging_odom = (
+                    origin[0] + c * sx - s * sy,
+                    origin[1] + s * sx + c * sy,
+                    origin[2] + sth,
+                )
         return True
 
 
