@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bridge import messages as msgs
-from bridge.geometry import se2_relative
+from bridge.geometry import se2_compose, se2_relative, wrap_angle_exact
 from bridge.node import NodeIO
 
 if TYPE_CHECKING:
@@ -306,11 +306,8 @@ class LearnedPlanner(Planner):
             if staged:
                 from policies.final_approach import staging_pose
 
-                sx, sy, sth = staging_pose(xy, yaw, self.config.staging_distance_m)
-                self._staging_odom = (
-                    origin[0] + c * sx - s * sy,
-                    origin[1] + s * sx + c * sy,
-                    origin[2] + sth,
+                self._staging_odom = se2_compose(
+                    origin, staging_pose(xy, yaw, self.config.staging_distance_m)
                 )
         return True
 
@@ -322,5 +319,5 @@ STAGED_REPLAN_TURN_RAD = math.radians(20.0)
 
 
 def _at_pose(pose, target, dist_m: float, turn_rad: float) -> bool:
-    dth = math.atan2(math.sin(pose[2] - target[2]), math.cos(pose[2] - target[2]))
+    dth = wrap_angle_exact(pose[2] - target[2])
     return math.hypot(pose[0] - target[0], pose[1] - target[1]) <= dist_m and abs(dth) <= turn_rad

@@ -11,8 +11,8 @@ values are the ``failure`` codes of the run report, and :data:`NAV2_ERROR_CODES`
 the ``DockRobot`` action's error codes for a ROS 2 bridge.
 
 ``acquiring`` (``DockingParams.acquire``, set for every perception policy): a camera policy starts
-blind when the dock is out of view, so the robot first rotates in place (on start, and again after
-every back-off) (after standing still for
+blind when the dock is out of view, so the robot first rotates in place, on start and again after
+every back-off (after standing still for
 ``acquire_look_s`` so that a dock already in view is reported before anything moves) until the policy
 reports the dock in view (``dock_visible`` true) or sends a plan; at most ``acquire_turn_rad`` (one
 full turn) and ``acquire_timeout_s``, then the typed failure ``dock_not_found``. The expert reads the
