@@ -124,7 +124,8 @@ class _Graph:
         if self.episode == 0 and self.ticks_left == 2:
             self.alive.discard("lidar")  # killed; the launcher restarts it
         if self.ticks_left == 0:
-            self.results.append({"index": self.episode, "success": True})
+            trace = {"t": [0.1 * k for k in range(300)], "gt": [[0.0, 0.0, 0.0]] * 300}
+            self.results.append({"index": self.episode, "success": True, "trace": trace, "plans": [[[0.0]]]})
             self.episode = None
 
 
@@ -140,3 +141,13 @@ def test_a_participant_not_restarted_is_not_waited_for():
     graph, out = _Graph(), io.StringIO()
     run_episodes(graph, graph, threading.Event(), out, [], rejoin_timeout_s=5.0)
     assert graph.waits == 0 and graph.begun_with[1] == {"camera"}
+
+
+def test_a_written_result_keeps_its_time_series_in_the_file_not_in_memory():
+    """The world process runs for hundreds of episodes: what it has written it must not hold."""
+    graph, out = _Graph(), io.StringIO()
+    run_episodes(graph, graph, threading.Event(), out, [], rejoin_timeout_s=5.0)
+    written = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert [len(r["trace"]["t"]) for r in written] == [300, 300] and all("plans" in r for r in written)
+    assert [r["index"] for r in graph.results] == [0, 1] and all(r["success"] for r in graph.results)
+    assert not any(key in r for r in graph.results for key in ("trace", "plans"))

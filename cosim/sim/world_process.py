@@ -656,7 +656,12 @@ def run_episodes(node: WorldNode, master, stop, out, rejoin: list[str], rejoin_t
     """Step the lockstep master until every episode is done (or ``stop`` is set), writing each
     finished episode's result as one JSON line to ``out``. Before a tick that begins an episode,
     the restarting participants among ``rejoin`` that are down are waited for
-    (:func:`wait_for_rejoin`)."""
+    (:func:`wait_for_rejoin`).
+
+    Once written, a result keeps only its scalars in memory (:data:`RESULT_DETAIL_KEYS` dropped):
+    the trace and plans of every episode held for the whole run made the world process grow by
+    about 0.14 MB an episode, which a 100-episode soak reads as a leak.
+    """
     written = 0
     wall0 = time.perf_counter()
     while not node.finished and not stop.is_set():
@@ -664,11 +669,18 @@ def run_episodes(node: WorldNode, master, stop, out, rejoin: list[str], rejoin_t
             wait_for_rejoin(master.barrier, rejoin, rejoin_timeout_s)
         master.step()
         while written < len(node.results):
-            node.results[written]["wall_time_s"] = time.perf_counter() - wall0
-            out.write(json.dumps(node.results[written]) + "\n")
+            result = node.results[written]
+            result["wall_time_s"] = time.perf_counter() - wall0
+            out.write(json.dumps(result) + "\n")
             out.flush()
+            node.results[written] = {k: v for k, v in result.items() if k not in RESULT_DETAIL_KEYS}
             written += 1
             wall0 = time.perf_counter()
+
+
+RESULT_DETAIL_KEYS = frozenset({"trace", "plans", "events", "obstacles", "collided_with", "room"})
+"""The per-episode result fields that grow with the episode (time series, plans, the scene's
+outlines): written to the results file, not kept by the world process afterwards."""
 
 
 def wait_for_rejoin(barrier, names: list[str], timeout_s: float) -> list[str]:
