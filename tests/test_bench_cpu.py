@@ -46,3 +46,28 @@ def test_cpu_split_sums_the_deltas_and_refuses_unknown_readings():
     split = _cpu_split(1.5, [1.0, 2.0], [1.25, 2.5], 0.75, "master", "participants")
     assert split == {"master": 1.5, "participants": 0.75, "participants_each": [0.25, 0.5], "router": 0.75}
     assert _cpu_split(1.5, [1.0, None], [1.25, 2.5], 0.75, "master", "participants") is None
+
+
+def test_the_transport_benchmark_receiver_accepts_every_frame_it_is_sent():
+    """The latency figures wait for one ack per frame: a frame the receiving runtime rejects (a
+    stamp it takes for one from the future, a validation error) would stall the benchmark."""
+    import numpy as np
+
+    from bridge.messages import twist
+    from bridge.node import NodeRuntime
+    from bridge.transport import LocalBus
+    from cosim.bench.transport import KINDS, LAYER_PREFIX, _BenchSource, _frame_pair, receiver_runtime
+
+    bus = LocalBus()
+    acks: list[tuple[int, int]] = []
+    receiver = receiver_runtime(bus.transport(LAYER_PREFIX), lambda kind, count: acks.append((kind, count)))
+    sender = NodeRuntime(_BenchSource(), bus.transport(LAYER_PREFIX), lockstep=True)
+    rng = np.random.default_rng(0)
+    for i in range(4):
+        rgb, depth = _frame_pair(rng, float(i))
+        sender.publish(receiver.node.inputs[0].name, rgb)
+        sender.publish(receiver.node.inputs[1].name, depth)
+    sender.publish(receiver.node.inputs[2].name, twist(0.1, 0.0))
+    pair, twist = KINDS["layer_pair"], KINDS["layer_twist"]
+    assert acks == [(pair, 1), (pair, 2), (pair, 3), (pair, 4), (twist, 1)]
+    assert not any(stats.rejected for stats in receiver.stats.values())

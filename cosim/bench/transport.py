@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import queue
 import statistics
@@ -128,6 +129,14 @@ class _TimedRuntime(NodeRuntime):
         self._ack(kind, self._count[kind])
 
 
+def receiver_runtime(transport, ack) -> _TimedRuntime:
+    """The receiving side's node runtime on ``transport``, calling ``ack(kind, count)`` per
+    decoded depth image / Twist."""
+    # The ack reveals as a realtime poll does, but the frames carry sim stamps (0, 1, 2 ... s)
+    # that a clock-less receiver would take for stamps from the future: no tolerance check here.
+    return _TimedRuntime(_BenchSink(), transport, lockstep=True, ack=ack, future_tolerance_s=math.inf)
+
+
 def _worker_receiver(connect: str) -> int:
     """Receiver: our runtime on LAYER_PREFIX keys, raw subscribers on RAW_PREFIX keys."""
     import zenoh
@@ -142,7 +151,7 @@ def _worker_receiver(connect: str) -> int:
         ack_pub.put(pack(kind, count, time.monotonic_ns()))
 
     transport = ZenohTransport(session, prefix=LAYER_PREFIX)
-    runtime = _TimedRuntime(_BenchSink(), transport, lockstep=True, ack=ack)
+    runtime = receiver_runtime(transport, ack)
     counts = {KINDS["raw_pair"]: 0, KINDS["raw_twist"]: 0}
     keep: list[bytes] = []
 
