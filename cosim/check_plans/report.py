@@ -1,6 +1,6 @@
 """The output of ``cosim check-plans``: ``check_plans.json``, ``check_plans.md`` and two plots.
 
-- ``check_plans.json``: the report of :func:`cosim.check_plans.check_plans` (inputs, references,
+- ``check_plans.json``: the report of :func:`cosim.check_plans.check.check_plans` (inputs, references,
   what is missing and why, the summary, one row per selected frame).
 - ``check_plans.md``: the summary for people: counts, the errors against each reference (median /
   mean / max), medians per docking phase, failure and skip reasons, the plots.
@@ -20,19 +20,16 @@ from typing import Any
 
 import numpy as np
 
-from cosim.check_plans import (
-    ERRORS_PLOT,
-    METRICS,
-    OUT_JSON,
-    OUT_MD,
-    OVERLAY_FRAMES,
-    OVERLAY_PLOT,
-    REFERENCE_LABELS,
-    REFERENCES,
-    CheckResult,
-)
+from cosim.check_plans.check import CheckResult
+from cosim.check_plans.scoring import METRICS, REFERENCE_LABELS, REFERENCES
 
 log = logging.getLogger(__name__)
+
+OUT_JSON = "check_plans.json"
+OUT_MD = "check_plans.md"
+ERRORS_PLOT = "plots/errors.png"
+OVERLAY_PLOT = "plots/overlay.png"
+OVERLAY_FRAMES = 4
 
 _COLOURS = {
     "plan": "tab:red",
