@@ -44,7 +44,12 @@ class DockSightingConfig:
     hue_range: tuple[int, int] = (11, 26)
     """OpenCV hue (0-180) of the plates' orange under the scenes' lights (rendered: 14-21)."""
     min_saturation: int = 150
-    min_value: int = 30
+    min_value: int = 12
+    """Darkest plate pixel counted (HSV value, 0-255). The plates are told apart by hue,
+    saturation and the geometry tests, not by brightness: in a room lit at a quarter (the camera
+    has no auto-exposure) the plates render at value 25-40, and a floor of 30 found the dock in 15
+    of 120 frames facing it; at 12, in 120 of 120. Facing away, the dark frames give 3 false
+    sightings in 280 and the nominal ones 1 in 140, as at 30."""
     min_blob_px: int = 3
     max_blob_px: int = 6000
     plate_area_m2: float = 0.0036

@@ -96,3 +96,40 @@ def test_rendered_scenes_dock_in_view_seen_turned_away_not() -> None:
         finally:
             if cam is not None:
                 cam.close()
+
+
+@pytest.mark.integration
+def test_in_a_room_lit_at_a_quarter_the_dock_is_still_seen_and_nothing_else_is() -> None:
+    """``scenarios/ci/low_light.yaml``'s lighting fault (every light and the headlight at 25 %), the
+    camera without auto-exposure: the plates render dark but keep their hue and saturation."""
+    from cosim.faults import WorldFaults
+    from cosim.scenario import load_scenario
+    from cosim.sim.sensors.d455 import D455, D455Config
+    from cosim.sim.world_process import EpisodeSpec, build_world
+    from policies.dock_sighting import default_sighting_config
+
+    det = DockSightingDetector(default_sighting_config())
+    sc = load_scenario("scenarios/ci/low_light.yaml").with_overrides(episodes=3)
+    assert [f.params.intensity for f in sc.faults_of("lighting")] == [0.25]
+    for index in range(3):
+        spec = EpisodeSpec.from_scenario(sc, index)
+        world = build_world(spec.scene, spec.seed, spec.randomize)
+        x, y, _ = world.sample_start(
+            spec.start, np.random.default_rng(np.random.SeedSequence([spec.seed, 0xD0C]))
+        )
+        dx, dy, _ = world.build.dock_pose
+        facing = math.atan2(dy - y, dx - x)
+        world.reset((x, y, facing))
+        faults = WorldFaults(sc.faults, world, np.random.default_rng(index))
+        faults.apply(0.0)
+        cam = D455(world.model, world.data, D455Config(width=480, height=360), np.random.default_rng(index))
+        try:
+            for turn_deg, expected in ((0, True), (180, False), (90, False)):
+                world.reset((x, y, facing + math.radians(turn_deg)))
+                rgb = cam.render_color()
+                assert float(rgb.mean()) < 40, "the fault did not darken the room"
+                seen = det.detect(rgb, cam.render_aligned_depth_m(), cam.K, cam.T_base_camera())
+                assert seen.visible is expected, (index, turn_deg, seen)
+        finally:
+            cam.close()
+            faults.finish(0.0)
