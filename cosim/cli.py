@@ -263,7 +263,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from cosim.bench import soak as bench_soak
 
         try:
-            result = bench_soak.run(args.what, args)
+            result = bench_soak.bench_output(args.what, args, bench_soak.run(args.what, args))
         except ValueError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2

@@ -137,3 +137,58 @@ def test_chaos_run_kills_a_node_every_episode_and_every_episode_ends_typed(tmp_p
     # A killed node shows in its episode's result, or it came back in time to dock.
     for r in result["results"]:
         assert r["success"] or r["failure"]
+
+
+def test_soak_output_renders_on_the_results_page_with_the_command_that_made_it(tmp_path):
+    import argparse
+    import json
+
+    from cosim.bench import figure
+    from cosim.bench import results as br
+
+    result = {
+        "episodes": 100,
+        "warmup_episodes": 10,
+        "passed": False,
+        "figures": [
+            figure("soak_rss_growth_worst", 0.061, "fraction", None, "none", goal="< 0.05", met=False)
+        ],
+    }
+    args = argparse.Namespace(seed=3, scenario=None)
+    out = bench_soak.bench_output("soak", args, result)
+    assert out["passed"] is False and out["sections"]["soak"] is result
+    path = tmp_path / "soak.json"
+    path.write_text(json.dumps(out))
+    page = br.render([(str(path), br.load_bench(path))])
+    assert "- command: `cosim bench soak --episodes 100 --seed 3 --warmup 10 --json`" in page
+    assert "| `soak_rss_growth_worst` | 0.061 | fraction |" in page and "Goals met: 0; missed: 1" in page
+
+
+def test_a_shared_memory_pool_mapped_mid_run_is_told_apart_from_private_growth():
+    """VmRSS jumps by a pool's 64 MB when a process maps a Zenoh SHM pool; the private part stays."""
+    pool_kb = 64 * 1024
+    rows = [
+        {
+            "episodes": e,
+            "procs": {
+                "lidar": ProcSample(180_000 + (pool_kb if e >= 4 else 0), 20, pool_kb if e >= 4 else 0)
+            },
+        }
+        for e in range(1, 7)
+    ]
+    got = summarize_growth(rows, warmup=2)["lidar"]
+    assert got["rss_growth"] == pytest.approx(pool_kb / 180_000, abs=1e-4)  # the goal's figure: 36 %
+    assert got["private_growth"] == 0.0
+    assert (got["shmem_mb_warm"], got["shmem_mb_last"]) == (0.0, 64.0)
+
+
+def test_sample_process_reads_shared_memory_apart():
+    import mmap
+
+    before = sample_process(os.getpid())
+    shared = mmap.mmap(-1, 8 << 20, flags=mmap.MAP_SHARED)
+    shared.write(b"x" * (8 << 20))  # touch every page
+    during = sample_process(os.getpid())
+    shared.close()
+    assert before is not None and during is not None
+    assert during.shmem_kb - before.shmem_kb >= 8 * 1024 - 64

@@ -65,18 +65,27 @@ CHAOS_FAULT = """faults:
 @dataclass
 class ProcSample:
     rss_kb: int
+    """VmRSS: everything resident, shared-memory pages this process touched included."""
     fds: int
+    shmem_kb: int = 0
+    """RssShmem: the part of ``rss_kb`` that is shared memory (Zenoh's SHM pools, 64 MB each, map
+    into every process that sends or receives through them); a step of a pool's size here is a
+    pool mapped, not a leak, which shows in the private rest."""
 
 
 def sample_process(pid: int) -> ProcSample | None:
     """Resident memory and open descriptors of ``pid`` from /proc; None once it is gone."""
     try:
         with open(f"/proc/{pid}/status") as f:
-            rss = next((int(line.split()[1]) for line in f if line.startswith("VmRSS:")), 0)
+            fields = dict(line.split(":", 1) for line in f if ":" in line)
         fds = len(os.listdir(f"/proc/{pid}/fd"))
     except (FileNotFoundError, ProcessLookupError, PermissionError):
         return None
-    return ProcSample(rss, fds)
+
+    def kb(name: str) -> int:
+        return int(fields.get(name, "0 kB").split()[0])
+
+    return ProcSample(kb("VmRSS"), fds, kb("RssShmem"))
 
 
 def processes_in_groups(pgids: set[int]) -> list[dict[str, Any]]:
@@ -162,11 +171,18 @@ def summarize_growth(rows: list[dict[str, Any]], warmup: int) -> dict[str, Any]:
             "rss_growth": round(end.rss_kb / base.rss_kb - 1, 4) if base.rss_kb else None,
             "rss_kb_per_episode": round(slope, 1),
             "rss_growth_projected_100": round(projected / base.rss_kb - 1, 4) if base.rss_kb else None,
+            "shmem_mb_warm": round(base.shmem_kb / 1024, 1),
+            "shmem_mb_last": round(end.shmem_kb / 1024, 1),
+            "private_growth": _growth(base.rss_kb - base.shmem_kb, end.rss_kb - end.shmem_kb),
             "fds_warm": base.fds,
             "fds_last": end.fds,
             "last_sample_after_episodes": end_row["episodes"],
         }
     return out
+
+
+def _growth(before_kb: int, after_kb: int) -> float | None:
+    return round(after_kb / before_kb - 1, 4) if before_kb > 0 else None
 
 
 def _slope(points: list[tuple[int, int]]) -> float:
@@ -370,6 +386,24 @@ def run(what: str, args: argparse.Namespace) -> dict[str, Any]:
     return chaos(episodes, seed=args.seed, scenario=args.scenario, out=out)
 
 
+def bench_output(what: str, args: argparse.Namespace, result: dict[str, Any]) -> dict[str, Any]:
+    """``result`` in the shape of ``cosim bench --json`` (one section, the command that reproduces
+    it, the CPU count), so :mod:`cosim.bench.results` renders it beside the other sections;
+    ``passed`` stays at the top for the exit code."""
+    command = [f"cosim bench {what}", f"--episodes {result['episodes']}", f"--seed {args.seed}"]
+    if what == "soak":
+        command.append(f"--warmup {result['warmup_episodes']}")
+    if args.scenario:
+        command.append(f"--scenario {args.scenario}")
+    return {
+        "quick": False,
+        "cpu_count": os.cpu_count(),
+        "command": " ".join([*command, "--json"]),
+        "passed": result["passed"],
+        "sections": {what: result},
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m cosim.bench.soak", description=__doc__.split("\n\n")[0])
     parser.add_argument("what", choices=["soak", "chaos"], help="which benchmark")
@@ -378,7 +412,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level="INFO", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
-        result = run(args.what, args)
+        result = bench_output(args.what, args, run(args.what, args))
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
