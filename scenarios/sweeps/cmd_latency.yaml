@@ -2,7 +2,7 @@
 name: cmd_latency
 description: Command latency on scout/cmd_vel
 base: base/short_start_cmd_link.yaml
-policies: [expert, marker]
+policies: [expert, marker, dvdp]
 episodes: 4
 parameters:
   - field: faults.link.delay_ms

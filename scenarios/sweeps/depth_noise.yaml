@@ -2,7 +2,7 @@
 name: depth_noise
 description: Depth noise factor of the D455
 base: base/short_start.yaml
-policies: [expert, marker]
+policies: [expert, marker, dvdp]
 episodes: 4
 parameters:
   - field: faults.depth.noise_scale

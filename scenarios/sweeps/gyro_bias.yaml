@@ -2,7 +2,7 @@
 name: gyro_bias
 description: IMU gyro z bias
 base: base/short_start.yaml
-policies: [expert, marker]
+policies: [expert, marker, dvdp]
 episodes: 4
 parameters:
   - field: faults.imu.gyro_bias_dps[2]

@@ -2,7 +2,7 @@
 name: light_level
 description: Scene light level, from full to nearly dark
 base: base/short_start.yaml
-policies: [expert, marker]
+policies: [expert, marker, dvdp]
 episodes: 4
 parameters:
   - field: faults.lighting.intensity

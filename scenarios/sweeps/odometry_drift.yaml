@@ -4,7 +4,7 @@
 name: odometry_drift
 description: Wheel-odometry scale and yaw-rate bias errors, together, up to where every policy fails
 base: base/short_start.yaml
-policies: [expert, marker]
+policies: [expert, marker, dvdp]
 episodes: 4
 threshold: 0.9
 combine: zip

@@ -1,10 +1,10 @@
 # The low end of the odometry drift stress test in finer steps: the stress test's first non-zero
-# value (scale 0.05, bias 2 deg/s) already fails both policies, and the CI scenario passes the
+# value (scale 0.05, bias 2 deg/s) already fails the expert and the marker baseline, and the CI scenario passes the
 # expert with scale 0.03 plus a small random walk.
 name: odometry_drift_fine
 description: Wheel-odometry scale and yaw-rate bias errors, together, in fine steps up to 0.04 and 1.5 deg/s
 base: base/short_start.yaml
-policies: [expert, marker]
+policies: [expert, marker, dvdp]
 episodes: 4
 threshold: 0.9
 combine: zip

@@ -2,7 +2,7 @@
 name: pose_drift_lateral
 description: Lateral offset between believed and true start pose
 base: base/short_start.yaml
-policies: [expert, marker]
+policies: [expert, marker, dvdp]
 episodes: 4
 parameters:
   - field: faults.pose_drift.y_m
