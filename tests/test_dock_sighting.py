@@ -63,13 +63,25 @@ def test_without_depth_nothing_is_placed_so_nothing_is_seen() -> None:
     assert not det.detect(rgb, None, K, T_BC).visible
 
 
+def _world_facing_the_dock(sc, index: int):
+    """Episode ``index``'s world of scenario ``sc`` and its start position, facing the dock."""
+    from cosim.sim.world_process import EpisodeSpec, build_world
+
+    spec = EpisodeSpec.from_scenario(sc, index)
+    world = build_world(spec.scene, spec.seed, spec.randomize)
+    x, y, _ = world.sample_start(
+        spec.start, np.random.default_rng(np.random.SeedSequence([spec.seed, 0xD0C]))
+    )
+    dx, dy, _ = world.build.dock_pose
+    return world, (x, y, math.atan2(dy - y, dx - x))
+
+
 @pytest.mark.integration
 def test_rendered_scenes_dock_in_view_seen_turned_away_not() -> None:
     """Nominal scenes (textures, lights, clutter randomized): facing the dock from the episode's
     start position it is seen; turned 90 or 180 degrees away (wood floors, warm walls) it is not."""
     from cosim.scenario import load_scenario
     from cosim.sim.sensors.d455 import D455, D455Config
-    from cosim.sim.world_process import EpisodeSpec, build_world
     from policies.dock_sighting import default_sighting_config
 
     det = DockSightingDetector(default_sighting_config())
@@ -77,13 +89,7 @@ def test_rendered_scenes_dock_in_view_seen_turned_away_not() -> None:
     # 1: 3.8 m from the dock; 2 and 8: scenes whose floors gave false sightings before the
     # plate-area test; 13: 1.6 m.
     for index in (1, 2, 8, 13):
-        spec = EpisodeSpec.from_scenario(sc, index)
-        world = build_world(spec.scene, spec.seed, spec.randomize)
-        x, y, _ = world.sample_start(
-            spec.start, np.random.default_rng(np.random.SeedSequence([spec.seed, 0xD0C]))
-        )
-        dx, dy, _ = world.build.dock_pose
-        facing = math.atan2(dy - y, dx - x)
+        world, (x, y, facing) = _world_facing_the_dock(sc, index)
         cam = None
         try:
             for turn_deg, expected in ((0, True), (15, True), (90, False), (180, False), (-90, False)):
@@ -105,20 +111,13 @@ def test_in_a_room_lit_at_a_quarter_the_dock_is_still_seen_and_nothing_else_is()
     from cosim.faults import WorldFaults
     from cosim.scenario import load_scenario
     from cosim.sim.sensors.d455 import D455, D455Config
-    from cosim.sim.world_process import EpisodeSpec, build_world
     from policies.dock_sighting import default_sighting_config
 
     det = DockSightingDetector(default_sighting_config())
     sc = load_scenario("scenarios/ci/low_light.yaml").with_overrides(episodes=3)
     assert [f.params.intensity for f in sc.faults_of("lighting")] == [0.25]
     for index in range(3):
-        spec = EpisodeSpec.from_scenario(sc, index)
-        world = build_world(spec.scene, spec.seed, spec.randomize)
-        x, y, _ = world.sample_start(
-            spec.start, np.random.default_rng(np.random.SeedSequence([spec.seed, 0xD0C]))
-        )
-        dx, dy, _ = world.build.dock_pose
-        facing = math.atan2(dy - y, dx - x)
+        world, (x, y, facing) = _world_facing_the_dock(sc, index)
         world.reset((x, y, facing))
         faults = WorldFaults(sc.faults, world, np.random.default_rng(index))
         faults.apply(0.0)
