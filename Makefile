@@ -40,14 +40,16 @@ PYTEST_ARGS ?=
 # PYTEST_JOBS=2: `make pytest` on two pytest-xdist workers, one test file per worker at a time
 # (module fixtures are built once). Off by default.
 PYTEST_JOBS ?= 1
-XDIST := $(if $(filter-out 1,$(PYTEST_JOBS)),-n $(PYTEST_JOBS) --dist loadfile)
+# $(call xdist,N): pytest-xdist options for N workers, nothing for 1.
+xdist = $(if $(filter-out 1,$(1)),-n $(1) --dist loadfile)
+XDIST := $(call xdist,$(PYTEST_JOBS))
 
 # The fast tier: in-process tests of a second or less (no OS processes, Zenoh sessions or Ray),
 # on two pytest-xdist workers (one test file per worker at a time); UNIT_JOBS=1 runs them in this
 # process (a debugger, `-x` on the first failure in order).
 UNIT_JOBS ?= 2
 unit: setup
-	$(BIN)/pytest -q $(if $(filter-out 1,$(UNIT_JOBS)),-n $(UNIT_JOBS) --dist loadfile) -m "not process and not integration and not slow" $(PYTEST_ARGS)
+	$(BIN)/pytest -q $(call xdist,$(UNIT_JOBS)) -m "not process and not integration and not slow" $(PYTEST_ARGS)
 
 # In-process but seconds each: model fits and exports, closed-loop episodes, property sweeps.
 test-integration: setup

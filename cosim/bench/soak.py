@@ -168,9 +168,9 @@ def summarize_growth(rows: list[dict[str, Any]], warmup: int) -> dict[str, Any]:
         out[name] = {
             "rss_mb_warm": round(base.rss_kb / 1024, 1),
             "rss_mb_last": round(end.rss_kb / 1024, 1),
-            "rss_growth": round(end.rss_kb / base.rss_kb - 1, 4) if base.rss_kb else None,
+            "rss_growth": _growth(base.rss_kb, end.rss_kb),
             "rss_kb_per_episode": round(slope, 1),
-            "rss_growth_projected_100": round(projected / base.rss_kb - 1, 4) if base.rss_kb else None,
+            "rss_growth_projected_100": _growth(base.rss_kb, projected),
             "shmem_mb_warm": round(base.shmem_kb / 1024, 1),
             "shmem_mb_last": round(end.shmem_kb / 1024, 1),
             "private_growth": _growth(base.rss_kb - base.shmem_kb, end.rss_kb - end.shmem_kb),
@@ -181,7 +181,8 @@ def summarize_growth(rows: list[dict[str, Any]], warmup: int) -> dict[str, Any]:
     return out
 
 
-def _growth(before_kb: int, after_kb: int) -> float | None:
+def _growth(before_kb: float, after_kb: float) -> float | None:
+    """``after_kb`` over ``before_kb``, minus one, to 4 places; None without a baseline."""
     return round(after_kb / before_kb - 1, 4) if before_kb > 0 else None
 
 
