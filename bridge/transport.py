@@ -11,7 +11,9 @@ Payloads of ``SHM_MIN_BYTES`` or more (images, point clouds) are copied into a b
 process's own shared-memory pool and put as SHM: local subscribers then map the buffer
 instead of receiving a copy over the socket, and remote ones get the bytes as usual. (Putting
 a fresh ``bytes`` object and leaving the copy into SHM to Zenoh's transport optimization costs
-about 0.9 ms more per 640x480 RGB-D pair on the development box; see docs/transport.md.)
+about 0.9 ms more per 640x480 RGB-D pair on the development box; see docs/transport.md.) That
+optimization is off: it would map a second pool of its own, lazily, in every process the first
+time a large put misses ours, so a process's shared memory is bounded by its own pool.
 
 Every put carries an 8-byte attachment: the lockstep *visibility tag* (the tick from which
 a receiver may see the message, see :mod:`bridge.node`). The payload itself is plain CDR,
@@ -84,15 +86,18 @@ def zenoh_config(
     connect: list[str] | tuple[str, ...] = (),
     listen: list[str] | tuple[str, ...] = (),
     multicast_scouting: bool = False,
-    shm_pool_bytes: int = 64 * 1024 * 1024,
+    shm_optimization_bytes: int = 0,
     overlay: ZenohOverlay | None = None,
     adminspace: bool = False,
 ):
     """The one place that builds a Zenoh config.
 
     Loopback tests and local runs: a router at ``tcp/127.0.0.1:PORT`` and clients that
-    connect to it, scouting off. Multi-host: the same with the router's address. The SHM
-    pool holds several 640x480 RGB-D frames (0.9 MB + 0.6 MB each) in flight. ``overlay``
+    connect to it, scouting off. Multi-host: the same with the router's address. Shared memory
+    is on (buffers of a publisher's own pool, :class:`ZenohTransport`, reach local subscribers
+    without a copy); Zenoh's transport optimization, which copies large plain puts into a pool
+    it maps on first use, is off unless ``shm_optimization_bytes`` gives that pool a size (the
+    transport bench's raw-Zenoh baseline). ``overlay``
     (a ``--zenoh-config`` file, :mod:`bridge.zenoh_config_file`) is merged over all of this
     last, so a file may change anything, endpoints included. ``adminspace``: lets the session
     read its own listening locators back (:func:`listening_endpoints`, a router on port 0).
@@ -107,7 +112,10 @@ def zenoh_config(
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("transport/shared_memory/enabled", "true")
-    conf.insert_json5("transport/shared_memory/transport_optimization/pool_size", str(int(shm_pool_bytes)))
+    optimization = "transport/shared_memory/transport_optimization"
+    conf.insert_json5(f"{optimization}/enabled", json.dumps(shm_optimization_bytes > 0))
+    if shm_optimization_bytes > 0:
+        conf.insert_json5(f"{optimization}/pool_size", str(int(shm_optimization_bytes)))
     if adminspace:
         conf.insert_json5("adminspace/enabled", "true")
     if overlay is not None:
@@ -177,13 +185,15 @@ class ZenohTransport(Transport):
         if self._shm_provider is None:
             try:
                 self._shm_provider = zenoh.shm.ShmProvider.default_backend(self.shm_pool_bytes)
+                self._alloc_policy = zenoh.shm.GarbageCollect(alt_policy=zenoh.shm.Defragment())
             except Exception as exc:  # no /dev/shm, or too small: plain puts still work
                 self._shm_usable = False
                 log.warning("shared memory unavailable (%s); large payloads go as plain bytes", exc)
                 return None
         try:
-            # GarbageCollect: reclaim buffers the subscribers have released, then retry once.
-            buf = self._shm_provider.alloc(len(payload), zenoh.shm.GarbageCollect())
+            # Reclaim buffers the subscribers have released and retry; then defragment and retry
+            # (point clouds vary in size, so free space can be there but in pieces).
+            buf = self._shm_provider.alloc(len(payload), self._alloc_policy)
         except Exception:  # pool full (slow subscribers): never block a publisher on it
             self.shm_fallbacks += 1
             if self.shm_fallbacks == 1:

@@ -201,6 +201,50 @@ def test_large_payloads_go_through_our_shm_pool_and_fall_back_to_plain_bytes_whe
             assert (t.shm_puts, t.shm_fallbacks) == (0, 2)
 
 
+def _shm_mapped_bytes() -> int:
+    """Bytes of POSIX shared memory (/dev/shm segments) mapped into this process now."""
+    total = 0
+    with open("/proc/self/maps") as f:
+        for line in f:
+            if "/dev/shm/" in line:
+                lo, hi = line.split()[0].split("-")
+                total += int(hi, 16) - int(lo, 16)
+    return total
+
+
+@pytest.mark.parametrize("optimization_bytes", [0, 64 * 1024 * 1024], ids=["runtime", "zenoh_optimization"])
+def test_a_put_that_misses_our_pool_maps_no_more_shared_memory(net, optimization_bytes):
+    """A process's shared memory is bounded by its own pool: a put too large for it goes as plain
+    bytes. With Zenoh's transport optimization on (second case, which checks the measurement)
+    the same put maps a pool of the optimization's size into the process."""
+    client: Client = net["client"]
+    key = f"scout/echo/out/shm_bound_{optimization_bytes}"
+    rng = np.random.default_rng(12)
+    frame = msgs.serialize(msgs.image_from_array(rng.integers(0, 9, (240, 320), dtype=np.uint16), 1.0, "f"))
+    too_big = frame * 2
+    connect = [net["a"].endpoint]
+    t = ZenohTransport(
+        zenoh.open(zenoh_config(mode="client", connect=connect, shm_optimization_bytes=optimization_bytes)),
+        shm_pool_bytes=len(frame) * 3 // 2,
+    )
+    try:
+        put = t.declare_publisher(key, QOS["sensor"], lockstep=True)
+        put(frame, 1)  # through our pool: the pool and its bookkeeping are mapped from here on
+        client.wait("the pooled frame", lambda r: len(r.get(key, [])) >= 1)
+        before = _shm_mapped_bytes()
+        put(too_big, 2)
+        client.wait("the frame that missed the pool", lambda r: len(r.get(key, [])) >= 2)
+        grown = _shm_mapped_bytes() - before
+    finally:
+        t.close()
+    assert client.received[key] == [frame, too_big]
+    assert (t.shm_puts, t.shm_fallbacks) == (1, 1)
+    if optimization_bytes:
+        assert grown >= optimization_bytes
+    else:
+        assert grown == 0
+
+
 def test_every_message_type_crosses_a_process_hop_byte_exact(net):
     client: Client = net["client"]
     rng = np.random.default_rng(5)

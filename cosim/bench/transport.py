@@ -54,6 +54,9 @@ ACK_KEY = "bench_ctl/ack"
 READY_KEY = "bench_ctl/ready"
 PING_KEY = "bench_ping/ping"
 PONG_KEY = "bench_ping/pong"
+# The raw-Zenoh baseline of the RGB-D pair figures gets Zenoh's own best local path: its
+# transport optimization (off in the runtime's config) copying large puts into a 64 MiB pool.
+RAW_SHM_BYTES = 64 * 1024 * 1024
 # ack record: kind (0 layer pair, 1 raw pair, 2 layer twist, 3 raw twist), count, CLOCK_MONOTONIC ns
 ACK = struct.Struct("<BIQ")
 KINDS = {"layer_pair": 0, "raw_pair": 1, "layer_twist": 2, "raw_twist": 3}
@@ -141,7 +144,7 @@ def _worker_receiver(connect: str) -> int:
     """Receiver: our runtime on LAYER_PREFIX keys, raw subscribers on RAW_PREFIX keys."""
     import zenoh
 
-    session = zenoh.open(zenoh_config(mode="client", connect=[connect]))
+    session = zenoh.open(zenoh_config(mode="client", connect=[connect], shm_optimization_bytes=RAW_SHM_BYTES))
     ack_pub = session.declare_publisher(
         ACK_KEY, congestion_control=zenoh.CongestionControl.BLOCK, express=True
     )
@@ -341,10 +344,12 @@ def bench_transport_messages(quick: bool = False, seed: int = 0) -> dict[str, An
     n_pair, n_twist, n_tput, block = (30, 100, 20, 5) if quick else (100, 400, 60, 10)
     rng = np.random.default_rng(seed)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    router = zenoh.open(zenoh_config(mode="router", listen=[endpoint]))
+    router = zenoh.open(zenoh_config(mode="router", listen=[endpoint], shm_optimization_bytes=RAW_SHM_BYTES))
     procs = [_spawn_worker("receiver", "--connect", endpoint)]
     sender = None
-    sender_session = zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
+    sender_session = zenoh.open(
+        zenoh_config(mode="client", connect=[endpoint], shm_optimization_bytes=RAW_SHM_BYTES)
+    )
     try:
         _wait_liveliness(sender_session, READY_KEY, 1, 60.0)
         sender = _TransportSender(sender_session)
