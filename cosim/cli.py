@@ -118,13 +118,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_suite(args: argparse.Namespace) -> int:
-    from bridge.zenoh_config_file import ZenohConfigError
     from cosim.run import command as run_cmd
     from cosim.run.progress import EpisodeProgress, progress_wanted
     from cosim.run.report import SuiteCase, write_junit
+    from cosim.run.suite import SuiteOptions, run_suite
     from cosim.scenario import ScenarioError, load_scenario
-    from runtime.launcher import LaunchError
 
+    if args.workers < 1:
+        print(f"error: --workers must be >= 1, got {args.workers}", file=sys.stderr)
+        return 2
     files = sorted(Path(args.dir).glob("*.yaml"))
     if not files:
         print(f"error: {args.dir}: no *.yaml scenario files", file=sys.stderr)
@@ -157,32 +159,25 @@ def cmd_suite(args: argparse.Namespace) -> int:
             continue
         loaded.append((f, sc))
     total = sum(sc.episodes for _, sc in loaded)
+    options = SuiteOptions(
+        out_root=out_root,
+        episodes=args.episodes,
+        record_images=args.record_images,
+        in_process=args.in_process,
+        record=not args.no_record,
+        zenoh_config=_path_or_none(args.zenoh_config),
+        node_zenoh_config=_path_or_none(args.node_zenoh_config),
+    )
     with EpisodeProgress(total, enabled=progress_wanted(sys.stderr, False), stream=sys.stderr) as progress:
-        for f, sc in loaded:
-            t0 = time.perf_counter()
-            progress.set_description(sc.name)
-            progress.start_source()
-            try:
-                report = run_cmd.run_scenario(
-                    sc,
-                    policy=None,
-                    out_dir=out_root / sc.name,
-                    in_process=args.in_process,
-                    record=not args.no_record,
-                    progress=progress,
-                    zenoh_config=_path_or_none(args.zenoh_config),
-                    node_zenoh_config=_path_or_none(args.node_zenoh_config),
-                )
-            except (run_cmd.RunDirBusy, ZenohConfigError, LaunchError) as err:
-                cases.append(SuiteCase(name=sc.name, passed=False, error=str(err), file=str(f)))
-                progress.echo(f"{sc.name}: ERROR {err}")
-                continue
-            case = SuiteCase.from_report(report)
-            case.time_s = time.perf_counter() - t0
-            case.file = str(f)
-            cases.append(case)
-            verdict = "PASS" if case.passed else "FAIL"
-            progress.echo(f"{sc.name}: {verdict} ({case.time_s:.0f} s) {'; '.join(case.reasons)}")
+
+        def report_case(case: SuiteCase) -> None:
+            if case.error:
+                progress.echo(f"{case.name}: ERROR {case.error}")
+            else:
+                verdict = "PASS" if case.passed else "FAIL"
+                progress.echo(f"{case.name}: {verdict} ({case.time_s:.0f} s) {'; '.join(case.reasons)}")
+
+        cases += run_suite(loaded, options, workers=args.workers, progress=progress, on_case=report_case)
     if args.junit:
         write_junit(args.junit, cases)
     bad_input = any(c.error for c in cases)
@@ -649,6 +644,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="root of the run folders, one per scenario (default: a new runs/suite-YYYYmmdd-HHMMSS-xxxxxx)",
     )
     s.add_argument("--in-process", action="store_true", help="all nodes in this process (no Zenoh), faster")
+    s.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="scenarios run side by side, each its own run (same verdicts and results as one at a time)",
+    )
     s.add_argument("--no-record", action="store_true", help="no MCAP recording")
     s.add_argument(
         "--record-images",

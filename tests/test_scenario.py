@@ -512,7 +512,7 @@ def test_suite_reports_a_bad_file_as_an_error_case_and_runs_the_others(tmp_path,
 
     def fake_run(sc, **kwargs):
         ran.append(sc.name)
-        return types.SimpleNamespace(scenario=sc.name, passed=True, wall_time_s=0.1, extra={})
+        return types.SimpleNamespace(scenario=sc.name, passed=True, wall_time_s=0.1, extra={}, episodes=[])
 
     monkeypatch.setattr(cosim.run.command, "run_scenario", fake_run)
     (tmp_path / "a_bad.yaml").write_text("name: bad\ndescription: 2001-13-45\n")

@@ -68,9 +68,9 @@ class ProcSample:
     """VmRSS: everything resident, shared-memory pages this process touched included."""
     fds: int
     shmem_kb: int = 0
-    """RssShmem: the part of ``rss_kb`` that is shared memory (Zenoh's SHM pools, 64 MB each, map
-    into every process that sends or receives through them); a step of a pool's size here is a
-    pool mapped, not a leak, which shows in the private rest."""
+    """RssShmem: the part of ``rss_kb`` that is shared memory (the publishers' SHM pools, 32 MiB
+    each, map into every process that sends or receives through them); a step of a pool's size
+    here is a pool mapped, not a leak, which shows in the private rest."""
 
 
 def sample_process(pid: int) -> ProcSample | None:
