@@ -37,42 +37,45 @@ $(VENV)/.installed-ray: $(VENV)/.installed
 
 # Extra pytest arguments for the test targets, e.g. PYTEST_ARGS="-x" or PYTEST_ARGS="-k dwa".
 PYTEST_ARGS ?=
-# PYTEST_JOBS=2: `make pytest` on two pytest-xdist workers, one test file per worker at a time
-# (module fixtures are built once). Off by default.
-PYTEST_JOBS ?= 1
+# Every pytest target runs on PYTEST_JOBS pytest-xdist workers, one test file per worker at a time
+# (module fixtures are built once per file). Most process-tier tests wait on the processes they
+# start, so two workers on two cores take about 0.7x the time of one. PYTEST_JOBS=1 runs the
+# tests in this process, in file order (a debugger, `-x` on the first failure in order).
+PYTEST_JOBS ?= 2
 # $(call xdist,N): pytest-xdist options for N workers, nothing for 1.
 xdist = $(if $(filter-out 1,$(1)),-n $(1) --dist loadfile)
-XDIST := $(call xdist,$(PYTEST_JOBS))
+PYTEST := $(BIN)/pytest -q $(call xdist,$(PYTEST_JOBS))
 
-# The fast tier: in-process tests of a second or less (no OS processes, Zenoh sessions or Ray),
-# on two pytest-xdist workers (one test file per worker at a time); UNIT_JOBS=1 runs them in this
-# process (a debugger, `-x` on the first failure in order).
-UNIT_JOBS ?= 2
+# The fast tier: in-process tests of a second or less (no OS processes, Zenoh sessions or Ray).
 unit: setup
-	$(BIN)/pytest -q $(call xdist,$(UNIT_JOBS)) -m "not process and not integration and not slow" $(PYTEST_ARGS)
+	$(PYTEST) -m "not process and not integration and not slow" $(PYTEST_ARGS)
 
 # In-process but seconds each: model fits and exports, closed-loop episodes, property sweeps.
 test-integration: setup
-	$(BIN)/pytest -q -m "integration and not process and not slow" $(PYTEST_ARGS)
+	$(PYTEST) -m "integration and not process and not slow" $(PYTEST_ARGS)
 
 # Node graphs over Zenoh, cosim subprocesses, fresh interpreters, Ray.
 test-process: setup $(VENV)/.installed-ray
-	$(BIN)/pytest -q -m "process and not slow" $(PYTEST_ARGS)
+	$(PYTEST) -m "process and not slow" $(PYTEST_ARGS)
 
-# Every test but the slow ones (both tiers above): what `make test` runs.
+# Every test but the slow ones (the three tiers above): what `make test` runs.
 pytest: setup $(VENV)/.installed-ray
-	$(BIN)/pytest -q $(XDIST) $(PYTEST_ARGS)
+	$(PYTEST) $(PYTEST_ARGS)
 
-# The long closed-loop runs (harsher CI variants among them); not part of `make test`.
+# The long closed-loop runs (harsher CI variants among them); not part of `make test`. In this
+# process: some of them run on the wall clock and must not share the cores with each other.
 test-slow: setup $(VENV)/.installed-ray
 	$(BIN)/pytest -q -m slow $(PYTEST_ARGS)
 
+# Scenarios side by side on SUITE_WORKERS processes, each its own run (a lockstep run is a
+# function of scenario and seed, so the verdicts are those of one at a time).
+SUITE_WORKERS ?= 2
 suite: setup
-	$(BIN)/cosim suite scenarios/ci --junit runs/ci/junit.xml --out runs/ci
+	$(BIN)/cosim suite scenarios/ci --workers $(SUITE_WORKERS) --junit runs/ci/junit.xml --out runs/ci
 
 # The full-size robustness suite: every CI scenario with 20 episodes (about an hour on 2 cores).
 suite-full: setup
-	$(BIN)/cosim suite scenarios/ci --episodes 20 --junit runs/ci-full/junit.xml --out runs/ci-full
+	$(BIN)/cosim suite scenarios/ci --episodes 20 --workers $(SUITE_WORKERS) --junit runs/ci-full/junit.xml --out runs/ci-full
 
 test: lint pytest suite
 
