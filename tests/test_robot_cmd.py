@@ -41,6 +41,10 @@ def test_bad_input_exits_2_naming_what(tmp_path, capsys):
 def _publish_robot_topics(session, stop: threading.Event, depth_encoding: str, skew_s: float) -> None:
     pubs = {c.name: session.declare_publisher(f"scout/{c.name}") for c in ROBOT_TOPICS}
     rgb = np.zeros((48, 64, 3), np.uint8)
+    # 100 Hz on absolute deadlines, as a driver paced by its sensor: a late wake-up on a loaded
+    # host is caught up, not carried into every later period (the IMU's rate check is 50 Hz).
+    period_s = 0.01
+    due = time.monotonic()
     k = 0
     while not stop.is_set():
         t = time.time() + skew_s
@@ -62,7 +66,8 @@ def _publish_robot_topics(session, stop: threading.Event, depth_encoding: str, s
             )
             pubs["base/state"].put(msgs.serialize(msgs.string(state)))
         k += 1
-        stop.wait(0.01)
+        due += period_s
+        stop.wait(max(0.0, due - time.monotonic()))
 
 
 @pytest.mark.parametrize("fault", [None, "32FC1 depth", "clock 0.5 s ahead"])
