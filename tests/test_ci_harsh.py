@@ -152,8 +152,11 @@ def test_pose_drift_ahead_fails(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_larger_odometry_drift_fails(tmp_path: Path) -> None:
-    """5 % scale, 2 % left/right imbalance, 3x the random walk: the robot reaches the virtual
-    docking point 4-5 cm off the axis, where the expert no longer re-plans, and misses the plates."""
+    """5 % scale, 2 % left/right imbalance, 3x the random walk and a 10 deg/s yaw-rate bias on
+    the wheel odometry: the expert ends 0.5-1.4 m from the dock, retrying until the scenario ends,
+    without touching anything (seeds 0-6 measured, in-process). The scale, imbalance and walk alone
+    no longer fail it reliably: the seating, contact seek and stall retries recover 4-5 cm off the
+    axis, and 8-15 % scale errors dock for some seeds and not others."""
     sc = harsher(
         ci_scenario("odometry_drift"),
         "odometry",
@@ -163,11 +166,12 @@ def test_larger_odometry_drift_fails(tmp_path: Path) -> None:
         drift_yaw_deg_sqrt_s=0.3,
         slip_rate_hz=0.3,
         slip_fraction=0.3,
+        yaw_rate_bias_dps=10.0,
     )
     rep = run(sc, tmp_path)
     ep = only_episode(rep)
     assert not rep.passed and not ep.success and ep.collisions == 0
-    assert ep.failure == "timeout", ep.failure  # retrying off the plates until the scenario ends
+    assert ep.failure == "timeout", ep.failure  # retrying off the dock until the scenario ends
 
 
 @pytest.mark.slow
