@@ -142,9 +142,12 @@ def test_nominal_passes_in_process(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_pose_drift_ahead_fails(tmp_path: Path) -> None:
-    """The shipped 5 cm error the other way round: the robot believes it is 5 cm *ahead*, so it
-    stops 5 cm short of the plates, gets no charging contact, and its retries stop short too."""
-    rep = run(harsher(ci_scenario("pose_drift"), "pose_drift", x_m=0.05), tmp_path)
+    """The shipped error the other way round and six times larger: the robot believes it is 30 cm
+    *ahead*, so it stops short of the plates by more than the contact seek creeps (25 cm), gets no
+    charging contact, and its retries stop short too (seeds 0-6 measured, in-process: timeout,
+    0.33-0.78 m off, no contact). At 10-15 cm the contact seek reaches the plates for some seeds
+    (2 of 7 dock at 15 cm), so those are no test."""
+    rep = run(harsher(ci_scenario("pose_drift"), "pose_drift", x_m=0.3), tmp_path)
     ep = only_episode(rep)
     assert not rep.passed and not ep.success and ep.collisions == 0
     assert ep.failure == "timeout", ep.failure  # retrying short of the plates until the scenario ends
@@ -256,18 +259,20 @@ def test_heavy_packet_loss_fails(tmp_path: Path) -> None:
 @pytest.mark.process
 @pytest.mark.slow
 def test_darker_room_fails_low_light(tmp_path: Path) -> None:
-    """At 2 % of the scene's light the tag is no longer found: no plan, or the dock is lost."""
+    """At 2 % of the scene's light the tag is no longer found: the acquire turn ends without the
+    dock in view (``dock_not_found``), or the dock is lost on the way."""
     rep = run(harsher(ci_scenario("low_light"), "lighting", intensity=0.02), tmp_path, processes=True)
     ep = only_episode(rep)
     assert not rep.passed and not ep.success
-    assert ep.failure in ("no_plan", "lost_dock"), ep.failure
+    assert ep.failure in ("dock_not_found", "lost_dock"), ep.failure
 
 
 @pytest.mark.process
 @pytest.mark.slow
 def test_fully_hidden_face_fails_occluded_dock(tmp_path: Path) -> None:
-    """The occluder widened to hide the whole dock face (tag included) from the start: no plan."""
+    """The occluder widened to hide the whole dock face (tag included) from the start: the
+    acquire turn ends without the dock in view (``dock_not_found``)."""
     rep = run(harsher(ci_scenario("occluded_dock"), "occlusion", covers=1.0), tmp_path, processes=True)
     ep = only_episode(rep)
     assert not rep.passed and not ep.success
-    assert ep.failure == "no_plan", ep.failure
+    assert ep.failure == "dock_not_found", ep.failure

@@ -28,6 +28,7 @@ pass: {success_rate_min: 0.5, timeout_s: 30}
 """
 
 
+@pytest.mark.process
 @pytest.mark.slow
 def test_the_episode_after_a_restarted_lidar_docks(tmp_path):
     """End to end with real processes. Whether the restart beats the next episode's begin without
