@@ -304,9 +304,10 @@ def test_malformed_and_nan_payloads_are_rejected_counted_and_the_node_keeps_goin
         ("image", garbage),
         ("twist", good[3]),
     ]
+    with client.cond:  # counted before the first put: an echo may arrive while the rest go out
+        n_before = len(client.received.get("scout/echo/out/twist", []))
     for short, raw in sequence:
         client.put(f"scout/echo/in/{short}", raw)
-    n_before = len(client.received.get("scout/echo/out/twist", []))
     client.wait(
         "the last good twist", lambda r: len(r.get("scout/echo/out/twist", [])) >= n_before + len(good)
     )
