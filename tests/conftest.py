@@ -22,6 +22,11 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# On pytest-xdist workers (make pytest runs two on two cores) torch and OpenMP get one thread each,
+# before any test module imports torch: two workers with a thread per core each would spin
+# against each other in OpenMP barriers (a torch test ran 27x slower beside two busy neighbours).
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import _posixsubprocess  # noqa: E402
 import subprocess  # noqa: E402

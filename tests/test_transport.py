@@ -243,7 +243,7 @@ def test_a_put_that_misses_our_pool_maps_no_more_shared_memory(net, optimization
         # Zenoh sizes the pool it maps to the optimization's size, less a few pages of its own.
         assert grown > 0.9 * optimization_bytes
     else:
-        assert grown == 0
+        assert grown <= 0  # nothing mapped for it (another session's segment may have gone meanwhile)
 
 
 def test_every_message_type_crosses_a_process_hop_byte_exact(net):
