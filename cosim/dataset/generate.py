@@ -275,10 +275,17 @@ class FrameTap:
             "depth": resolve_key("camera/aligned_depth_to_color/image_raw", namespace),
             "info": resolve_key("camera/color/camera_info", namespace),
             "start": resolve_key("dock/start", namespace),
+            "episode": resolve_key("/sim/episode", namespace),
+            "state": resolve_key("/sim/state", namespace),
         }
         self._kind = {v: k for k, v in self.keys.items()}
         self.t_start: float | None = None
         self.frames: dict[str, dict[float, Any]] = {"color": {}, "depth": {}, "info": {}}
+        #: The episode's ``sim/episode`` begin description (scene, seed, randomize, t0) and the raw
+        #: ``sim/state`` payloads by stamp: what the camera rendered the start frame from, i.e. the
+        #: sample's render recipe (:mod:`cosim.dataset.recipes`).
+        self.episode: dict[str, Any] | None = None
+        self.states: dict[float, bytes] = {}
 
     @property
     def cutoff(self) -> float | None:
@@ -293,7 +300,19 @@ class FrameTap:
             if cmd.command == "start" and self.t_start is None:
                 self.t_start = msgs.stamp_s(cmd.header)
             return
+        if kind == "episode":
+            ep = msgs.decode(payload, msgs.EPISODE_CONTROL)
+            if ep.command == "begin" and self.episode is None:
+                self.episode = json.loads(ep.config_json)
+            return
         if self.cutoff is not None and self.complete:
+            return
+        if kind == "state":
+            t = msgs.stamp_s(msgs.decode(payload, msgs.SIM_STATE).header)
+            if self.cutoff is None or t <= self.cutoff:
+                self.states[t] = bytes(payload)
+                while len(self.states) > 8:  # the frame is rendered from one of the newest few
+                    del self.states[min(self.states)]
             return
         msg = msgs.decode(payload, msgs.CAMERA_INFO if kind == "info" else msgs.IMAGE)
         t = msgs.stamp_s(msg.header)
@@ -320,6 +339,32 @@ class FrameTap:
         if info is None:
             return None
         return self.frames["color"][t], self.frames["depth"][t], info, t
+
+
+def render_recipe_of(tap: FrameTap, t_frame: float) -> dict[str, Any] | None:
+    """What the camera rendered the start frame from, as JSON: the ``sim/episode`` begin
+    description and the ``sim/state`` of the frame's stamp (qpos, mocap poses, the look values:
+    lights and fault geometry). Floats keep every bit (JSON writes them round-trip exact), so
+    :func:`cosim.dataset.recipes.render_start_frame` reproduces the frame. None if either was not
+    on the bus (an episode recorded without the simulator's topics)."""
+    payload = tap.states.get(t_frame)
+    if tap.episode is None or payload is None:
+        return None
+    st = msgs.decode(payload, msgs.SIM_STATE)
+    return {
+        "episode": tap.episode,
+        "state": {
+            "stamp_s": t_frame,
+            "tick": int(st.tick),
+            "episode": int(st.episode),
+            "qpos": np.asarray(st.qpos, dtype=np.float64).tolist(),
+            "mocap_pos": np.asarray(st.mocap_pos, dtype=np.float64).tolist(),
+            "mocap_quat": np.asarray(st.mocap_quat, dtype=np.float64).tolist(),
+            "look_keys": list(st.look_keys),
+            "look_sizes": [int(v) for v in st.look_sizes],
+            "look_values": np.asarray(st.look_values, dtype=np.float64).tolist(),
+        },
+    }
 
 
 def start_frame_map(
@@ -420,6 +465,7 @@ def build_sample(
         "final_heading_error_deg": float(result["final_heading_error_deg"]),
         "frame_time_offset_s": round(float(t_frame - t_state), 6),
         "source": GENERATOR,
+        "render": render_recipe_of(tap, t_frame),
     }
     return Sample(
         rgb=np.array(msgs.image_to_array(color), dtype=np.uint8),
