@@ -391,6 +391,36 @@ def cmd_dataset_manifest(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_dataset_labels(args: argparse.Namespace) -> int:
+    from cosim.dataset.generate import parse_id_range
+    from learning.labels import LabelError, export_labels
+
+    try:
+        info = json.loads((Path(args.dir) / "dataset.json").read_text()) if Path(args.dir).is_dir() else None
+        if info is None:
+            raise ValueError(f"{args.dir}: not a dataset folder")
+        samples = int(info["samples"])
+        ids = range(0, samples) if args.ids is None else parse_id_range(args.ids, samples)
+        rep = export_labels(
+            args.dir,
+            args.out,
+            ids,
+            chunk=args.chunk,
+            allow_missing=args.allow_missing,
+            progress=not args.no_progress,
+        )
+    except (OSError, KeyError, LabelError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for name in rep["skipped"]:
+        print(f"skipped {name}")
+    print(
+        f"{args.out}: {len(rep['written'])} chunk(s) written, {len(rep['unchanged'])} unchanged, "
+        f"{len(rep['skipped'])} skipped; labels sha256 {rep['content_sha256'][:16]}"
+    )
+    return 0
+
+
 def cmd_compare_experts(args: argparse.Namespace) -> int:
     from cosim.dataset.compare_experts import compare_experts
 
@@ -806,6 +836,27 @@ def build_parser() -> argparse.ArgumentParser:
     mf.add_argument("--name", default=None, help="dataset name in the manifest (default: the folder's)")
     mf.add_argument("--no-progress", action="store_true", help="no progress bar")
     mf.set_defaults(func=cmd_dataset_manifest)
+    lb = ds.add_parser(
+        "labels",
+        help="export a dataset's labels and render recipes (no images) as xz chunks for git",
+        description="Writes LABELS/labels/ids-FIRST-LAST.npz.xz, one per CHUNK ids, from a generated "
+        "dataset: the paths, trajectories, obstacle maps, camera models and metas with the render "
+        "recipes (docs/dataset_format.md). A chunk whose ids are not all generated yet is skipped; "
+        "rerun as generation goes on.",
+    )
+    lb.add_argument("dir", help="dataset folder (cosim dataset generate --out)")
+    lb.add_argument("--out", required=True, help="label store folder (e.g. datasets/dvdp-v1)")
+    lb.add_argument(
+        "--ids", metavar="START:STOP", default=None, help="ids to export, whole chunks (default: all)"
+    )
+    lb.add_argument("--chunk", type=int, default=500, help="ids per chunk file (default 500)")
+    lb.add_argument(
+        "--allow-missing",
+        action="store_true",
+        help="write chunks with ids absent from the dataset (a generation known to have finished)",
+    )
+    lb.add_argument("--no-progress", action="store_true", help="no progress bar")
+    lb.set_defaults(func=cmd_dataset_labels)
     ce = ds.add_parser(
         "compare-experts",
         help="run the same attempt plans with the privileged and the sensor expert; compare labels",

@@ -823,7 +823,15 @@ def generate(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
-    _log_run(out, {"event": "end", "generated": stats.samples, "wall_s": round(wall, 3)})
+    _log_run(  # gave_up: the label export tells an id given up from one not generated yet
+        out,
+        {
+            "event": "end",
+            "generated": stats.samples,
+            "wall_s": round(wall, 3),
+            "gave_up": sorted(stats.gave_up),
+        },
+    )
     summary = write_summary(
         out,
         samples,
