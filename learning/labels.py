@@ -17,15 +17,17 @@ sees the repetition across its samples (metas, maps) that per-member zlib would 
 
 - ``__header__``: JSON ``{"format", "version", "ids", "splits", "missing"}`` (``missing``: ids of the
   chunk's range the generator gave up on);
-- ``traj_offsets`` (n+1,) int64 and ``traj`` (T, 3) float32 x, y, yaw; ``path`` (n, Q, 3) float32;
+- ``traj_offsets`` (n+1,) int64 and ``traj``: the (T, 3) float32 x, y, yaw of every sample's
+  trajectory, stored component by component (3, T); ``path``: (n, Q, 3) float32 stored as (3, n, Q);
 - ``map_shapes`` (n, 2) int64, ``map_offsets`` (n+1,) int64, ``map_bits`` (packed uint8, row-major,
   one ``np.packbits`` per map), ``map_origin_xy`` (n, 2) float64;
 - ``K`` (n, 3, 3), ``D`` (n, 5), ``T_base_camera`` (n, 4, 4) float64;
 - ``scalars``: JSON list of ``{depth_scale, traj_rate_hz, map_resolution_m}``; ``meta``: JSON list.
 
 The float32 arrays are stored as :func:`pack_floats` gives them (the difference of consecutive
-bit patterns, split into byte planes): exact, and xz then finds the structure of a smooth
-trajectory (2.3 KB a sample raw, 1.25 KB stored). Reading is bounded: a chunk file larger than
+bit patterns, split into byte planes), one component after another: exact, and xz then finds the
+structure of a smooth series (a trajectory: 2.3 KB a sample raw, 1.14 KB stored; a whole sample
+with its meta and map about 2.1 KB). Reading is bounded: a chunk file larger than
 :data:`MAX_CHUNK_BYTES` or decompressing past :data:`MAX_CHUNK_DECOMPRESSED` is refused before
 it is parsed.
 """
@@ -47,7 +49,7 @@ import numpy as np
 from learning.data import Sample, SampleError, atomic_write_bytes
 
 FORMAT = "scout-dock-labels"
-VERSION = 1
+VERSION = 2
 LABEL_DIR = "labels"
 INFO_FILE = "dataset.json"
 #: a chunk of 500 samples is about 1.2 MB stored and 10 MB unpacked
@@ -165,8 +167,10 @@ def encode_chunk(records: list[Labels], missing: Iterable[int] = ()) -> bytes:
     arrays = {
         "__header__": _json(header),
         "traj_offsets": np.cumsum([0] + [len(r.traj_xy) for r in records]).astype(np.int64),
-        "traj": pack_floats(traj),
-        "path": pack_floats(path),
+        # one component after another (all x, all y, all yaw): the running difference then steps
+        # along a smooth series, not across x -> y -> yaw of one pose (2.3 KB -> 1.14 KB a sample)
+        "traj": pack_floats(traj.T),
+        "path": pack_floats(path.transpose(2, 0, 1)),
         "map_shapes": np.array([r.obstacle_map.shape for r in records], dtype=np.int64).reshape(-1, 2),
         "map_offsets": np.cumsum([0] + [len(b) for b in bits]).astype(np.int64),
         "map_bits": np.concatenate(bits) if bits else np.zeros(0, np.uint8),
@@ -229,9 +233,11 @@ def decode_chunk(path: str | Path) -> tuple[list[Labels], list[int]]:
             ids, splits = [int(i) for i in hdr["ids"]], [str(s) for s in hdr["splits"]]
             n = len(ids)
             field = "traj"
-            traj = unpack_floats(z["traj"], tuple(hdr["traj_shape"]))
+            t_rows, t_cols = (int(v) for v in hdr["traj_shape"])
+            traj = unpack_floats(z["traj"], (t_cols, t_rows)).T
             field = "path"
-            path_arr = unpack_floats(z["path"], tuple(hdr["path_shape"]))
+            n_p, q_p, c_p = (int(v) for v in hdr["path_shape"])
+            path_arr = unpack_floats(z["path"], (c_p, n_p, q_p)).transpose(1, 2, 0)
             field = "map_bits"
             toff, moff, shapes, mbits = z["traj_offsets"], z["map_offsets"], z["map_shapes"], z["map_bits"]
             origin, K, D, T = z["map_origin_xy"], z["K"], z["D"], z["T_base_camera"]
