@@ -421,6 +421,33 @@ def cmd_dataset_labels(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_dataset_render(args: argparse.Namespace) -> int:
+    from cosim.dataset.recipes import RecipeError
+    from cosim.dataset.render_cache import render_cache
+    from learning.cache import CacheError
+    from learning.labels import LabelError
+
+    try:
+        rep = render_cache(
+            args.labels,
+            args.out,
+            input_size=args.input_size,
+            depth_stride=args.depth_stride,
+            full_res=args.full_res,
+            workers=args.workers,
+            progress=not args.no_progress,
+        )
+    except (OSError, CacheError, LabelError, RecipeError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(
+        f"{args.out}: {len(rep['written'])} chunk(s) rendered ({rep['samples_rendered']} samples in "
+        f"{rep['wall_s']:.0f} s, {rep['cpu_s_per_sample']} CPU s and {rep['bytes_per_sample']} bytes a "
+        f"sample), {len(rep['unchanged'])} up to date; renderer {rep['renderer']}"
+    )
+    return 0
+
+
 def cmd_compare_experts(args: argparse.Namespace) -> int:
     from cosim.dataset.compare_experts import compare_experts
 
@@ -857,6 +884,31 @@ def build_parser() -> argparse.ArgumentParser:
     )
     lb.add_argument("--no-progress", action="store_true", help="no progress bar")
     lb.set_defaults(func=cmd_dataset_labels)
+    rd = ds.add_parser(
+        "render",
+        help="render a label store's start frames from their recipes into a training cache",
+        description="Renders each sample's start frame again from its recipe (the generator's camera "
+        "node: the same bytes on the same renderer) and keeps what the model reads: the image at "
+        "--input-size and the depth pixels of the --depth-stride sub-sampling, for the frame and its "
+        "mirror (docs/dataset_format.md). Chunks already rendered from the same labels are kept; "
+        "rerun as labels land. cosim train and cosim eval take the cache as --data.",
+    )
+    rd.add_argument("labels", help="label store folder (e.g. datasets/dvdp-v1)")
+    rd.add_argument(
+        "--out", required=True, help="cache folder (e.g. ~/.cache/scout-dock-cosim/render/dvdp-v1-128)"
+    )
+    rd.add_argument(
+        "--input-size", type=int, default=128, help="image size the model reads (dvdp_compact: 128)"
+    )
+    rd.add_argument(
+        "--depth-stride", type=int, default=10, help="depth sub-sampling stride (dvdp_compact: 10)"
+    )
+    rd.add_argument(
+        "--full-res", action="store_true", help="keep the full frames (any model size; 1.5 MB a sample)"
+    )
+    rd.add_argument("--workers", type=int, default=2, help="render processes (one core each)")
+    rd.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rd.set_defaults(func=cmd_dataset_render)
     ce = ds.add_parser(
         "compare-experts",
         help="run the same attempt plans with the privileged and the sensor expert; compare labels",

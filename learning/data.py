@@ -839,6 +839,10 @@ class DockingDataset(Dataset):
         """The full stored sample at position ``i`` of this dataset."""
         return self.reader.sample(self.ids[i])
 
+    def label_fields(self, sample_id: int) -> dict:
+        """What the metrics check a path against (no image decode): obstacle map and meta."""
+        return self.reader.fields(sample_id, ["obstacle_map", "map_resolution_m", "map_origin_xy", "meta"])
+
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         sid = self.ids[i]
         s = self.reader.sample(sid)

@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from learning import metrics as M
-from learning.data import DockingDataset, load_index, make_loader
+from learning.cache import open_dataset, splits_present
+from learning.data import DockingDataset, make_loader
 from policies.checkpoint import CheckpointError, checkpoint_file, dvdp_api, load_checkpoint, resolve_device
 
 log = logging.getLogger(__name__)
@@ -27,6 +28,8 @@ DISPLAY_NAMES = {
     "dvdp_compact": "DVDP (compact)",
     "dvdp_no_crossatt": "w/o CrossAtt",
     "dvdp_no_ar": "w/o Decoder",
+    "dvdp_kinematic": "DVDP, kinematic head",
+    "dvdp_compact_kinematic": "DVDP (compact), kinematic head",
     "centerpose": "CenterPose",
     "anygrasp": "AnyGrasp",
     "pvn3d": "PVN3D",
@@ -92,7 +95,7 @@ def score_predictions(
     """Per-sample metrics, each checked against its own obstacle map."""
     rows = []
     for k, sid in enumerate(pred["sample_id"].tolist()):
-        f = dataset.reader.fields(sid, ["obstacle_map", "map_resolution_m", "map_origin_xy"])
+        f = dataset.label_fields(sid)
         r = M.sample_metrics(
             pred["xy"][k],
             pred["yaw"][k],
@@ -152,7 +155,7 @@ def plot_paths(
     any_pred = next(iter(preds.values()))
     for ax, k in zip(axes.flat, positions, strict=False):
         sid = int(any_pred["sample_id"][k])
-        f = dataset.reader.fields(sid, ["obstacle_map", "map_resolution_m", "map_origin_xy"])
+        f = dataset.label_fields(sid)
         om, res, org = f["obstacle_map"], f["map_resolution_m"], f["map_origin_xy"]
         ext = [org[0], org[0] + om.shape[1] * res, org[1], org[1] + om.shape[0] * res]
         ax.imshow(om, origin="lower", extent=ext, cmap="Greys", vmin=0, vmax=1.5, interpolation="nearest")
@@ -214,7 +217,8 @@ def evaluate(
     if not ckpts:
         raise ValueError("evaluate: give at least one checkpoint")
     dev = resolve_device(device)
-    load_index(data_dir)  # fails early with a clear message on a missing dataset
+    if split not in splits_present(data_dir):  # fails early with a clear message on a missing dataset
+        raise ValueError(f"evaluate: {data_dir} has no split {split!r} (splits: {splits_present(data_dir)})")
     loaded = [load_checkpoint(c, dev) for c in ckpts]  # fail fast on any bad checkpoint
     if names is not None and len(names) != len(ckpts):
         raise ValueError(f"evaluate: {len(names)} names for {len(ckpts)} checkpoints")
@@ -234,10 +238,14 @@ def evaluate(
         runs += [(c, f"{label} + mirror avg.", m, True) for c, label, m, _ in runs]
     for c, label, (model, cfg), mirrored in runs:
         q = getattr(cfg, "num_points", None)
-        ds = DockingDataset(data_dir, split, num_points=q)
+        ds = open_dataset(data_dir, split, num_points=q)
+        if hasattr(ds, "check_model"):
+            ds.check_model(cfg.input_size, cfg.depth_stride)
         pred = predict_dataset(model, ds, batch_size, dev, progress, mirror_average=mirrored)
         rows = score_predictions(ds, pred, limits, margin_m)
         agg = M.aggregate(rows)
+        metas = [ds.label_fields(r["sample_id"])["meta"] for r in rows]
+        agg["breakdown"] = M.sr_breakdown(rows, metas)
         cfg_dict = dvdp_api().config_to_dict(cfg)
         result["methods"].append(
             {
@@ -299,6 +307,8 @@ def evaluate(
             f"Expert paths: {result['expert_check']['collision_free_pct']:.1f}% collision-free, "
             f"{result['expert_check']['plausible_pct']:.1f}% plausible.",
         ]
+        for m in result["methods"]:
+            md += ["", f"## SR breakdown: {m['name']}", "", *M.format_breakdown(m["breakdown"])]
         if n_plots > 0:
             n = result["n_samples"]
             positions = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n_plots, n))})
@@ -313,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="cosim eval", description="Paper metrics (Table I/II) of checkpoints on a split"
     )
-    p.add_argument("--data", required=True, help="dataset directory")
+    p.add_argument("--data", required=True, help="render cache (cosim dataset render) or image dataset")
     p.add_argument("--ckpt", required=True, nargs="+", help="checkpoint files or training output directories")
     p.add_argument(
         "--split", default="eval", help="which split of the dataset to score: eval (default) or train"

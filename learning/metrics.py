@@ -256,3 +256,77 @@ def aggregate(per_sample: Iterable[dict]) -> dict:
         # turns and straights, so a sideways first step does not stop it). Checkpoint selection.
         "dockable_pct": 100.0 * float(np.mean([r["final_ok"] and r["collision_free"] for r in rows])),
     }
+
+
+#: start-distance bands of the SR breakdown (metres from the dock's virtual point)
+DISTANCE_BANDS_M = ((1.5, 2.5), (2.5, 4.0))
+#: the SR conditions a sample can fail, in the order the breakdown lists them
+FAILING_CONDITIONS = ("final_position", "final_heading", "collision", "plausibility")
+
+
+def failed_conditions(row: dict) -> list[str]:
+    """Which of the SR conditions a per-sample row fails (empty for a success)."""
+    out = []
+    if not row["fdpe_m"] < FDPE_THRESHOLD_M:
+        out.append("final_position")
+    if not row["fdoe_deg"] < FDOE_THRESHOLD_DEG:
+        out.append("final_heading")
+    if not row["collision_free"]:
+        out.append("collision")
+    if not row["plausible"]:
+        out.append("plausibility")
+    return out
+
+
+def _band(d: float) -> str:
+    for lo, hi in DISTANCE_BANDS_M:
+        if lo <= d < hi or (hi == DISTANCE_BANDS_M[-1][1] and d == hi):
+            return f"{lo:g}-{hi:g} m"
+    return "other"
+
+
+def sr_breakdown(rows: Sequence[dict], metas: Sequence[dict]) -> dict:
+    """SR by start distance band and by scene, and how many samples fail each SR condition.
+
+    ``metas``: each row's sample meta (``start.distance_m``, ``scene``). ``failing`` counts, per
+    condition, the samples that fail it (``any``) and those that fail it alone (``only``): the
+    ``only`` column is what fixing that one condition would add to SR.
+    """
+    if len(rows) != len(metas):
+        raise ValueError(f"sr_breakdown: {len(rows)} rows but {len(metas)} metas")
+
+    def group(key) -> dict[str, dict]:
+        groups: dict[str, list[bool]] = {}
+        for r, m in zip(rows, metas, strict=True):
+            groups.setdefault(key(m), []).append(bool(r["success"]))
+        return {k: {"n": len(v), "sr_pct": 100.0 * float(np.mean(v))} for k, v in sorted(groups.items())}
+
+    failing = {c: {"any": 0, "only": 0} for c in FAILING_CONDITIONS}
+    for r in rows:
+        f = failed_conditions(r)
+        for c in f:
+            failing[c]["any"] += 1
+        if len(f) == 1:
+            failing[f[0]]["only"] += 1
+    return {
+        "n": len(rows),
+        "by_distance": group(lambda m: _band(float(m.get("start", {}).get("distance_m", float("nan"))))),
+        "by_scene": group(lambda m: str(m.get("scene", "?"))),
+        "failing": failing,
+    }
+
+
+def format_breakdown(b: dict) -> list[str]:
+    """Markdown lines of :func:`sr_breakdown`."""
+    n = b["n"]
+    out = ["| Start distance | n | SR |", "|---|--:|--:|"]
+    out += [f"| {k} | {v['n']} | {v['sr_pct']:.1f}% |" for k, v in b["by_distance"].items()]
+    out += ["", "| Scene | n | SR |", "|---|--:|--:|"]
+    out += [f"| {k} | {v['n']} | {v['sr_pct']:.1f}% |" for k, v in b["by_scene"].items()]
+    out += ["", "| Failing condition | samples failing it | failing it alone |", "|---|--:|--:|"]
+    out += [
+        f"| {c.replace('_', ' ')} | {v['any']} ({100.0 * v['any'] / n:.1f}%) | "
+        f"{v['only']} ({100.0 * v['only'] / n:.1f}%) |"
+        for c, v in b["failing"].items()
+    ]
+    return out

@@ -46,7 +46,8 @@ from safetensors.torch import save as st_save
 from tqdm import tqdm
 
 from learning import metrics as M
-from learning.data import DockingDataset, atomic_write_bytes, load_index, make_loader
+from learning.cache import open_dataset, split_ids, splits_present
+from learning.data import atomic_write_bytes, make_loader
 from learning.evaluate import predict_dataset, score_predictions
 from policies.checkpoint import (
     CKPT_FORMAT,
@@ -194,12 +195,11 @@ def save_resume(
 
 
 def _split_ids(data_dir: Path, val_fraction: float) -> tuple[list[int], list[int]]:
-    index = load_index(data_dir)
-    train_ids = index.ids("train")
+    train_ids = split_ids(data_dir, "train")
     if not train_ids:
-        have = sorted({e["split"] for e in index.entries})
+        have = splits_present(data_dir)
         raise TrainError(f"dataset {data_dir}: no 'train' samples (splits present: {have or 'none'})")
-    val_ids = index.ids("val")
+    val_ids = split_ids(data_dir, "val")
     if not val_ids and val_fraction > 0:
         every = max(2, round(1.0 / val_fraction))
         val_ids = train_ids[::every]
@@ -306,6 +306,10 @@ class TrainSettings:
     ``mirror_prob``: the chance that a training sample is mirrored left-right
     (:func:`policies.mirror.mirror_batch`: image, intrinsics, extrinsic and path together, so the
     geometry stays exact); validation never mirrors.
+    ``patience``: stop once that many epochs in a row have not improved the selected validation
+    figure (``select_by``); ``epochs`` is then the cap (and the length of the cosine schedule).
+    ``threads``: torch's intra-op threads (``torch.set_num_threads``; default: torch's own, one
+    per core). Data come from memory, so the step's compute is all the run does.
     """
 
     config_file: str | Path | None = None
@@ -330,6 +334,8 @@ class TrainSettings:
     rollout_mix: float = 0.0
     rollout_ramp_fraction: float = 0.5
     mirror_prob: float = 0.0
+    patience: int | None = None
+    threads: int | None = None
 
     def validate(self) -> TrainSettings:
         if self.batch_size < 1 or self.epochs < 0:
@@ -343,6 +349,10 @@ class TrainSettings:
                 f"need 0 <= rollout_mix <= 1 and 0 <= rollout_ramp_fraction <= 1; "
                 f"got {self.rollout_mix}, {self.rollout_ramp_fraction}"
             )
+        if self.patience is not None and self.patience < 1:
+            raise TrainError(f"patience must be >= 1 epoch, got {self.patience}")
+        if self.threads is not None and self.threads < 1:
+            raise TrainError(f"threads must be >= 1, got {self.threads}")
         if not 0.0 <= self.mirror_prob <= 1.0:
             raise TrainError(f"need 0 <= mirror_prob <= 1, got {self.mirror_prob}")
         if not (0.0 <= self.warmup_fraction < 1.0 and 0.0 <= self.min_lr_ratio <= 1.0 and self.lr > 0):
@@ -369,6 +379,8 @@ class TrainSettings:
             "rollout_mix": self.rollout_mix,
             "rollout_ramp_fraction": self.rollout_ramp_fraction,
             "mirror_prob": self.mirror_prob,
+            "patience": self.patience,
+            "threads": torch.get_num_threads(),
         }
 
 
@@ -386,6 +398,8 @@ def train(
     s = (settings or TrainSettings(**fields)).validate()
     if settings is not None and fields:
         s = dataclasses.replace(s, **fields).validate()
+    if s.threads is not None:
+        torch.set_num_threads(s.threads)
     run = _Run(Path(data_dir), policy, Path(out_dir), s)
     with torch.random.fork_rng(devices=run.fork_devices):
         run.start()
@@ -398,12 +412,18 @@ def train(
             dynamic_ncols=True,
             file=sys.stderr,
         )
-        stopped = False
+        stopped = patience_stop = False
         while run.state["epoch"] < s.epochs and not stopped:
             stopped = run.train_epoch(bar)
             if stopped and run.state["step_in_epoch"] < run.steps_per_epoch:
                 break
             run.end_epoch(bar)
+            if s.patience is not None and epochs_without_improvement(run.state, s.select_by) >= s.patience:
+                log.info(
+                    "no better validation for %d epochs: stopping at epoch %d", s.patience, run.state["epoch"]
+                )
+                patience_stop = True
+                break
         bar.close()
     state = run.state
     return {
@@ -411,11 +431,18 @@ def train(
         "epochs_done": state["epoch"],
         "global_step": state["global_step"],
         "stopped_early": stopped,
+        "stopped_by_patience": patience_stop,
         "best_val_loss": state["best_val_loss"],
         "best_epoch": state.get("best_epoch"),
         "history": state["history"],
         "device": str(run.dev),
     }
+
+
+def epochs_without_improvement(state: dict, select_by: str) -> int:
+    """Epochs since the best one by ``select_by`` (0 when the last epoch is the best)."""
+    best = select_epoch(state["history"], select_by)
+    return 0 if best is None else int(state["history"][-1]["epoch"]) - best
 
 
 class _Run:
@@ -429,8 +456,10 @@ class _Run:
         self.cfg_dict = self.api.config_to_dict(self.cfg)
         train_ids, val_ids = _split_ids(data_dir, s.val_fraction)
         q = getattr(self.cfg, "num_points", None)
-        self.train_ds = DockingDataset(data_dir, None, ids=train_ids, num_points=q)
-        self.val_ds = DockingDataset(data_dir, None, ids=val_ids, num_points=q) if val_ids else None
+        self.train_ds = open_dataset(data_dir, None, ids=train_ids, num_points=q)
+        self.val_ds = open_dataset(data_dir, None, ids=val_ids, num_points=q) if val_ids else None
+        if hasattr(self.train_ds, "check_model"):
+            self.train_ds.check_model(self.cfg.input_size, self.cfg.depth_stride)
         out.mkdir(parents=True, exist_ok=True)
         self.steps_per_epoch = math.ceil(len(self.train_ds) / s.batch_size)
         self.total_steps = self.steps_per_epoch * s.epochs
@@ -621,7 +650,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="cosim train", description="Train a registered policy on a docking dataset"
     )
-    p.add_argument("--data", required=True, help="dataset directory (learning.data format)")
+    p.add_argument(
+        "--data",
+        required=True,
+        help="render cache (cosim dataset render) or image dataset (cosim dataset generate)",
+    )
     p.add_argument("--policy", required=True, help="registered model name, e.g. dvdp, dvdp_compact")
     p.add_argument("--out", required=True, help="output directory (checkpoints, history)")
     p.add_argument("--config", default=None, help="JSON/YAML file of config fields overriding the defaults")
@@ -667,6 +700,18 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="chance that a training sample is mirrored left-right (image, camera and path together)",
     )
+    p.add_argument(
+        "--patience",
+        type=int,
+        default=None,
+        help="stop when this many epochs in a row did not improve the --select-by figure (--epochs: the cap)",
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch intra-op threads (default: one per core; docs/learning.md has the 2-core figures)",
+    )
     p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
     p.add_argument("--checkpoint-every", type=int, default=200, help="steps between resume checkpoints")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT holds a resumable run")
@@ -702,6 +747,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             rollout_mix=args.rollout_mix,
             rollout_ramp_fraction=args.rollout_ramp_fraction,
             mirror_prob=args.mirror_prob,
+            patience=args.patience,
+            threads=args.threads,
         )
     except (FileNotFoundError, TrainError, CheckpointError, ValueError) as e:
         print(f"cosim train: error: {e}", file=sys.stderr)

@@ -36,6 +36,10 @@ def mirror_batch(batch: dict[str, Tensor], flip: Tensor) -> dict[str, Tensor]:
 
     Fields (those present): ``rgb`` (B,H,W,3), ``depth`` (B,H,W), ``K`` (B,3,3),
     ``dist_coeffs`` (B,5), ``T_base_camera`` (B,4,4), ``path_xy`` (B,Q,2), ``path_yaw`` (B,Q).
+    A cached batch (:mod:`learning.cache`) has ``depth`` and ``depth_mirror`` as Omega samples of
+    the frame and of its mirror, swapped here, and ``image_hw``, the full width that K's
+    principal point mirrors about; its ``rgb`` at the model's size flips as it is (the bilinear
+    taps of an image and of its flip are mirror images, so resize and flip commute).
     Other fields pass through unchanged. Mirroring twice gives the batch back exactly.
     """
     B = flip.shape[0]
@@ -54,7 +58,8 @@ def mirror_batch(batch: dict[str, Tensor], flip: Tensor) -> dict[str, Tensor]:
         return out[field]
 
     width = None
-    for field in ("rgb", "depth"):
+    cached = "depth_mirror" in batch  # a cached batch: Omega of the frame and of its mirror image
+    for field in ("rgb",) if cached else ("rgb", "depth"):
         if field in batch:
             x = batch[field]
             width = x.shape[2]
@@ -62,6 +67,14 @@ def mirror_batch(batch: dict[str, Tensor], flip: Tensor) -> dict[str, Tensor]:
             # signed are flipped and viewed back (bit-exact)
             xs = x.view(_SIGNED_VIEW[x.dtype]) if x.dtype in _SIGNED_VIEW else x
             out[field] = where(field, torch.flip(xs, dims=[2]), xs).view(x.dtype)
+    if cached:
+        # Omega of the flipped frame is not the flip of Omega (its columns are s//2 + s*i from
+        # the other edge), so the cache keeps both and the mirror swaps them
+        a, b = batch["depth"], batch["depth_mirror"]
+        out["depth"] = where("depth", b, a)
+        out["depth_mirror"] = where("depth_mirror", a, b)
+    if "image_hw" in batch:
+        width = int(batch["image_hw"][0, 1])  # K is the full frame's
     if "K" in batch:
         if width is None:
             raise ValueError("mirroring K needs the image width: batch has neither 'rgb' nor 'depth'")

@@ -41,6 +41,8 @@ EXPECTED = [
     "anygrasp",
     "pvn3d",
     "hoang",
+    "dvdp_kinematic",
+    "dvdp_compact_kinematic",
 ]
 
 
@@ -73,7 +75,9 @@ def test_variant_trains_predicts_and_exports(name, tmp_path):
     loss, parts = m.loss(b)
     loss.backward()
     assert torch.isfinite(loss) and set(parts) == {"loss", "pos_l1", "ori_l1"}
-    assert m.pos_decoder.head.weight.grad.abs().sum() > 0 and m.ori_decoder.head.weight.grad.abs().sum() > 0
+    decoders = [d for d in (m.pos_decoder, m.ori_decoder) if d is not None]
+    assert len(decoders) == (1 if name.endswith("kinematic") else 2)
+    assert all(d.head.weight.grad.abs().sum() > 0 for d in decoders)
     m.eval()
     b1 = {k: v[:1] for k, v in b.items()}
     with torch.no_grad():

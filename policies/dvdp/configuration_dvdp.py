@@ -22,6 +22,9 @@ from typing import Any
 ENCODERS = ("dvdp", "centerpose", "anygrasp", "pvn3d", "hoang")
 FUSIONS = ("cross_attention", "sum_ln")
 DECODERS = ("ar", "parallel")
+HEADS = ("pose", "kinematic")
+#: fields added after checkpoints were first shipped, with the value every earlier checkpoint had
+LATER_FIELDS: dict[str, Any] = {"head": "pose"}
 
 
 class ConfigMismatchError(ValueError):
@@ -41,6 +44,10 @@ class DVDPConfig:
     fusion: str = "cross_attention"  # dvdp encoder only: cross_attention | sum_ln (ablation)
     decoder: str = "ar"  # ar (paper) | parallel (ablation "w/o Decoder")
     num_points: int = 32  # Q = T: points of the predicted path (same for every variant)
+    # pose (paper): a position decoder and an orientation decoder output the poses directly.
+    # kinematic: one decoder outputs per-step forward and turning increments, integrated to poses,
+    # so that every path is kinematically plausible for a skid-steer base (modeling_dvdp.py)
+    head: str = "pose"
 
     # --- RGB stream -------------------------------------------------------------------------
     input_size: int = 512  # the image is resized to input_size x input_size (paper: 512)
@@ -98,6 +105,8 @@ class DVDPConfig:
             raise ValueError(f"DVDPConfig.fusion={self.fusion!r} not in {FUSIONS}")
         if self.decoder not in DECODERS:
             raise ValueError(f"DVDPConfig.decoder={self.decoder!r} not in {DECODERS}")
+        if self.head not in HEADS:
+            raise ValueError(f"DVDPConfig.head={self.head!r} not in {HEADS}")
         if len(self.dla_levels) != 6 or len(self.dla_channels) != 6:
             raise ValueError("DVDPConfig.dla_levels / dla_channels need 6 entries (DLA-34 layout)")
         if self.fap_dim % len(self.ppm_bins):
@@ -149,6 +158,8 @@ _VARIANTS: dict[str, dict[str, Any]] = {
     "anygrasp": dict(encoder="anygrasp"),
     "pvn3d": dict(encoder="pvn3d"),
     "hoang": dict(encoder="hoang"),
+    "dvdp_kinematic": dict(head="kinematic"),
+    "dvdp_compact_kinematic": dict(_COMPACT, head="kinematic"),
 }
 
 _REGISTRY: dict[str, Callable[..., DVDPConfig]] = {}
@@ -216,6 +227,7 @@ def config_from_dict(d: dict[str, Any]) -> DVDPConfig:
     if not isinstance(d, dict):
         raise ConfigMismatchError(f"config must be a dict, got {type(d).__name__}", ["<root>"])
     known = [f.name for f in fields(DVDPConfig)]
+    d = {**{k: v for k, v in LATER_FIELDS.items() if k not in d}, **d}  # checkpoints older than a field
     unknown = sorted(set(d) - set(known))
     missing = sorted(set(known) - set(d))
     if unknown or missing:

@@ -140,6 +140,11 @@ STEP_OUTPUTS = ("y", "cache_out")
 
 def _decoders(model: DockingPathModel) -> tuple[PathDecoder, PathDecoder]:
     dp, do = model.pos_decoder, model.ori_decoder
+    if do is None:
+        raise ValueError(
+            f"export_onnx_split({model.cfg.model}): the kinematic head is one decoder of increments, "
+            "not the decoder pair this graph steps; use export_onnx"
+        )
     if not dp.autoregressive:
         raise ValueError(
             f"export_onnx_split({model.cfg.model}): decoder={model.cfg.decoder!r} has no AR loop; "

@@ -291,15 +291,23 @@ class ImagePreprocessor(nn.Module):
             )
         return self._taps[key]
 
-    def forward(self, rgb: Tensor, channels_last: bool = False) -> Tensor:
+    def resize(self, rgb: Tensor) -> Tensor:
+        """uint8 (B,H,W,3) -> (B,S,S,3) float32 in 0..255: the bilinear resize alone.
+
+        An S x S input passes through exactly (every tap lands on a pixel with weight 0), so an
+        image cached at the model's size (:mod:`learning.cache`, this resize rounded to uint8)
+        meets the same normalisation as a full frame.
+        """
         H, W = int(rgb.shape[1]), int(rgb.shape[2])  # ints also while tracing (export bakes shapes in)
         S = self.size
         rows, cols, lr, lc = self.taps(H, W, rgb.device)
         x = rgb.index_select(1, rows).float()  # (B, 2S, W, 3) rows i0 then rows i1
         x = torch.lerp(x[:, :S], x[:, S:], lr)  # (B, S, W, 3)
         x = x.index_select(2, cols)  # (B, S, 2S, 3)
-        x = torch.lerp(x[:, :, :S], x[:, :, S:], lc)  # (B, S, S, 3), 0..255
-        x = x.permute(0, 3, 1, 2)  # channels_last view of (B, 3, S, S)
+        return torch.lerp(x[:, :, :S], x[:, :, S:], lc)  # (B, S, S, 3), 0..255
+
+    def forward(self, rgb: Tensor, channels_last: bool = False) -> Tensor:
+        x = self.resize(rgb).permute(0, 3, 1, 2)  # channels_last view of (B, 3, S, S)
         x = x * self.gain + self.offset
         return x.contiguous(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
 
@@ -315,6 +323,17 @@ def pixel_grid(h: int, w: int, stride: int, dtype: torch.dtype = torch.float64) 
     vs = torch.arange(stride // 2, h, stride, dtype=dtype)
     v, u = torch.meshgrid(vs, us, indexing="ij")
     return u.reshape(-1), v.reshape(-1)
+
+
+def omega_shape(h: int, w: int, stride: int) -> tuple[int, int]:
+    """Rows and columns of the sub-sampling Omega of an h x w image (:func:`pixel_grid`)."""
+    return len(range(stride // 2, h, stride)), len(range(stride // 2, w, stride))
+
+
+def omega_sample(depth: Tensor, stride: int) -> Tensor:
+    """The depth pixels of Omega: (..., H, W) -> (..., h, w), rows and columns s//2 + s*i."""
+    s = stride
+    return depth[..., s // 2 :: s, s // 2 :: s]
 
 
 def normalised_rays(K: Tensor, u: Tensor, v: Tensor) -> Tensor:
@@ -385,12 +404,26 @@ class BackProjector(nn.Module):
         K: Tensor,
         T_base_camera: Tensor | None = None,
         dist: Tensor | None = None,
+        image_hw: tuple[int, int] | None = None,
     ) -> dict[str, Tensor]:
-        """depth (B,H,W) raw -> dict of pts (B,N,3) body frame, pts_cam, w, valid (B,N), uv (B,N,2), cov."""
-        B, H, W = depth.shape
+        """depth (B,H,W) raw -> dict of pts (B,N,3) body frame, pts_cam, w, valid (B,N), uv (B,N,2), cov.
+
+        ``image_hw``: the depth is already Omega's pixels (:func:`omega_sample`) of an image of
+        this size, whose K this is (a cached batch); the result is the same, bit for bit.
+        """
         s = self.cfg.depth_stride
+        if image_hw is None:
+            B, H, W = depth.shape
+            p = omega_sample(depth, s).reshape(B, -1).float()  # p_Omega (B, N) raw units
+        else:
+            (B, h, w), (H, W) = depth.shape, (int(image_hw[0]), int(image_hw[1]))
+            if (h, w) != omega_shape(H, W, s):
+                raise ValueError(
+                    f"depth of {h}x{w} is not the stride-{s} Omega of a {H}x{W} image "
+                    f"({omega_shape(H, W, s)}): the cache was made for another depth_stride"
+                )
+            p = depth.reshape(B, -1).float()
         D = self.directions(K, H, W, dist)  # (B|1, 3, N)
-        p = depth[:, s // 2 :: s, s // 2 :: s].reshape(B, -1).float()  # p_Omega (B, N) raw units
         scale = depth_scale.reshape(B, 1).float()
         z = p / scale  # metric depth (B, N)
         valid = (z > self.cfg.min_depth_m) & (z < self.cfg.max_depth_m)

@@ -367,6 +367,111 @@ class PathDecoder(nn.Module):
         return torch.cat(ys, 1)
 
 
+#: the kinematic head's step bounds, just inside the plausibility rule's (learning/metrics.py:
+#: a step of at most 0.5 m and 90 deg), so that float rounding never crosses them
+KIN_MAX_STEP_M = 0.49
+KIN_MAX_TURN_RAD = math.radians(89.0)
+
+
+def integrate_steps(raw: Tensor, start: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """Per-step increments -> poses: raw (B,T,3) -> xy (B,T,2), cs (B,T,2), theta (B,T).
+
+    Step t moves ``ds = 0.49 tanh(a)`` metres (negative: reversing) along the direction
+    ``theta_{t-1} + lam * dtheta`` and turns by ``dtheta = 89deg tanh(b)``, ``lam = sigmoid(c)``.
+    The direction of travel lies between the step's first and last heading, so the step is what a
+    skid-steer base does when it turns while it drives (lam 0.5: a constant-curvature arc; lam 1:
+    turn in place, then drive; lam 0: drive, then turn), never a sideways slide: every path passes
+    the plausibility rule by construction. ``start`` (B,3) x, y, theta: the pose before step 1
+    (default: the origin, the start base_link frame). Differentiable throughout.
+    """
+    ds = KIN_MAX_STEP_M * torch.tanh(raw[..., 0])
+    dth = KIN_MAX_TURN_RAD * torch.tanh(raw[..., 1])
+    lam = torch.sigmoid(raw[..., 2])
+    th0 = raw.new_zeros(raw.shape[0], 1) if start is None else start[:, 2:3]
+    theta = th0 + torch.cumsum(dth, 1)  # (B,T) heading after each step
+    before = torch.cat([th0, theta[:, :-1]], 1)  # heading before each step
+    phi = before + lam * dth  # direction of travel
+    step = torch.stack([ds * torch.cos(phi), ds * torch.sin(phi)], -1)  # (B,T,2)
+    xy = torch.cumsum(step, 1)
+    if start is not None:
+        xy = xy + start[:, None, :2]
+    return xy, torch.stack([torch.cos(theta), torch.sin(theta)], -1), theta
+
+
+class KinematicDecoder(PathDecoder):
+    """One decoder of per-step (forward, turn, turn share) increments, integrated to poses.
+
+    The paper's two decoders output positions and headings freely; their paths can slide sideways
+    (a first point beside the start while the heading still points ahead), which the plausibility
+    rule rejects. Here the outputs are the increments of :func:`integrate_steps` and the decoder's
+    input at step t is the pose it has reached, (x, y, cos, sin): autoregressive over its own path,
+    like the paper's position decoder. Teacher forcing feeds the ground-truth poses as inputs and
+    integrates the predicted increments from the start, so the loss is on the poses the model
+    would drive to (the paper's loss, eq. 8, unchanged).
+    """
+
+    def __init__(self, cfg: DVDPConfig):
+        super().__init__(cfg, unit_norm=False)
+        d = cfg.d_model
+        self.inp = nn.Linear(4, d)
+        self.head = nn.Linear(d, 3)
+        # start as a gentle arc: small steps, little turning (tanh / sigmoid in their linear range)
+        nn.init.normal_(self.head.weight, std=0.01)
+        nn.init.zeros_(self.head.bias)
+
+    def _out(self, h: Tensor) -> Tensor:
+        return self.head(self.ln_f(h))
+
+    def teacher_forced(self, mem: Tensor, xy: Tensor, cs: Tensor) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+        """Inputs: the poses (B,T,2) + (B,T,2) shifted right (ground truth or a rollout mix) ->
+        the integrated predicted path xy (B,T,2), cs (B,T,2)."""
+        if not self.autoregressive:
+            return self.parallel(mem)
+        prev = torch.cat([xy, cs], -1)[:, :-1]  # (B,T-1,4)
+        raw = self._out(self._run(self._tokens(prev), mem, causal=True))  # (B,T,3)
+        xy_p, cs_p, _ = integrate_steps(raw)
+        return xy_p, cs_p
+
+    def parallel(self, mem: Tensor) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+        q = (self.queries + self.pos).expand(mem.shape[0], -1, -1)
+        xy, cs, _ = integrate_steps(self._out(self._run(q, mem, causal=False)))
+        return xy, cs
+
+    def generate(self, mem: Tensor, use_cache: bool = True) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+        """Greedy decoding -> xy (B,T,2), cs (B,T,2); each step's input is the pose reached so far.
+
+        ``use_cache=False`` recomputes the prefix each step (the reference of the KV-cached loop)."""
+        if not self.autoregressive:
+            return self.parallel(mem)
+        B = mem.shape[0]
+        pose = mem.new_zeros(B, 3)  # x, y, theta
+        xs, cs = [], []
+        if use_cache:
+            mem_kv = [layer.cross_att.memory_kv(mem) for layer in self.layers]
+            caches: list[tuple[Tensor, Tensor] | None] = [None] * len(self.layers)
+            tok = self.start.expand(B, 1, -1)
+        prev = mem.new_zeros(B, 0, 4)
+        for t in range(self.T):
+            if use_cache:
+                x = tok + self.pos[t]
+                for i, layer in enumerate(self.layers):
+                    x, caches[i] = layer.step(x, caches[i], mem_kv[i])
+                raw = self._out(x)  # (B,1,3)
+            else:
+                raw = self._out(self._run(self._tokens(prev), mem, causal=True)[:, -1:])
+            xy, c, theta = integrate_steps(raw, pose)
+            pose = torch.cat([xy[:, 0], theta], -1)
+            xs.append(xy)
+            cs.append(c)
+            if t + 1 < self.T:
+                nxt = torch.cat([xy, c], -1)  # (B,1,4)
+                if use_cache:
+                    tok = self.inp(nxt)
+                else:
+                    prev = torch.cat([prev, nxt], 1)
+        return torch.cat(xs, 1), torch.cat(cs, 1)
+
+
 def _stack(a: Tensor, b: Tensor, bias: bool = False) -> Tensor:
     """Stack one parameter of two decoders on a leading axis: weights transposed for bmm, (2,1,n) biases."""
     return torch.stack([a, b])[:, None] if bias else torch.stack([a.t(), b.t()])
@@ -468,6 +573,16 @@ def generate_pair(pos: PathDecoder, ori: PathDecoder, mem: Tensor) -> tuple[Tens
 # ============================================================================================
 
 
+def image_hw(batch: dict[str, Tensor]) -> tuple[int, int] | None:
+    """The full image size of a cached batch (``image_hw`` (B,2), one size per batch), else None."""
+    hw = batch.get("image_hw")
+    if hw is None:
+        return None
+    if hw.dim() != 2 or hw.shape[1] != 2 or bool((hw != hw[:1]).any()):
+        raise ValueError(f"batch['image_hw'] must be (B,2) with one image size, got {hw.tolist()}")
+    return int(hw[0, 0]), int(hw[0, 1])
+
+
 class DockingPathModel(nn.Module):
     """RGB-D -> (Q positions, Q unit orientation vectors) in the start base_link frame.
 
@@ -481,8 +596,10 @@ class DockingPathModel(nn.Module):
         self.cfg = cfg
         self.backproject = BackProjector(cfg)
         self.encoder = make_encoder(cfg)
-        self.pos_decoder = PathDecoder(cfg, unit_norm=False)
-        self.ori_decoder = PathDecoder(cfg, unit_norm=True)
+        self.kinematic = cfg.head == "kinematic"
+        # kinematic: one decoder of increments (pos_decoder) gives both positions and headings
+        self.pos_decoder = KinematicDecoder(cfg) if self.kinematic else PathDecoder(cfg, unit_norm=False)
+        self.ori_decoder = None if self.kinematic else PathDecoder(cfg, unit_norm=True)
         self.preprocess = ImagePreprocessor(cfg.input_size)
         self.channels_last_input = False
 
@@ -520,6 +637,7 @@ class DockingPathModel(nn.Module):
                 batch["K"],
                 batch.get("T_base_camera"),
                 batch.get("dist_coeffs"),
+                image_hw(batch),
             )
         return StreamInputs(img, pc)
 
@@ -542,6 +660,9 @@ class DockingPathModel(nn.Module):
         loop.  All agree to float rounding.
         """
         dp, do = self.pos_decoder, self.ori_decoder
+        if self.kinematic:
+            xy, cs = dp.generate(mem, use_cache)
+            return {"xy": xy, "cs": cs}
         stacked = use_cache and dp.autoregressive and not (self.training and self.cfg.dropout > 0)
         if stacked and not exporting():
             xy, cs = generate_pair(dp, do, mem)
@@ -555,10 +676,14 @@ class DockingPathModel(nn.Module):
         self._check(batch, targets=True)
         mem = self.encode(batch)
         xy_t, cs_t = self.targets(batch)
-        return {
-            "xy": self.pos_decoder.teacher_forced(mem, xy_t),
-            "cs": self.ori_decoder.teacher_forced(mem, cs_t),
-        }
+        xy, cs = self.teacher_forced(mem, xy_t, cs_t)
+        return {"xy": xy, "cs": cs}
+
+    def teacher_forced(self, mem: Tensor, xy_in: Tensor, cs_in: Tensor) -> tuple[Tensor, Tensor]:
+        """Both heads' training pass on the input path (B,T,2) + (B,T,2) -> xy, cs (B,T,2)."""
+        if self.kinematic:
+            return self.pos_decoder.teacher_forced(mem, xy_in, cs_in)
+        return self.pos_decoder.teacher_forced(mem, xy_in), self.ori_decoder.teacher_forced(mem, cs_in)
 
     @staticmethod
     def targets(batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
@@ -586,8 +711,7 @@ class DockingPathModel(nn.Module):
             pick = torch.rand(xy_t.shape[:2], device=xy_t.device)[..., None] < rollout_mix  # (B,T,1)
             xy_in = torch.where(pick, roll["xy"], xy_t)
             cs_in = torch.where(pick, roll["cs"], cs_t)
-        out_xy = self.pos_decoder.teacher_forced(mem, xy_in)
-        out_cs = self.ori_decoder.teacher_forced(mem, cs_in)
+        out_xy, out_cs = self.teacher_forced(mem, xy_in, cs_in)
         pos = (out_xy - xy_t).abs().sum(-1).mean()
         ori = (out_cs - cs_t).abs().sum(-1).mean()
         loss = self.cfg.loss_alpha * pos + self.cfg.loss_beta * ori
