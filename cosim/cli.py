@@ -422,10 +422,7 @@ def cmd_dataset_labels(args: argparse.Namespace) -> int:
 
 
 def cmd_dataset_render(args: argparse.Namespace) -> int:
-    from cosim.dataset.recipes import RecipeError
     from cosim.dataset.render_cache import render_cache
-    from learning.cache import CacheError
-    from learning.labels import LabelError
 
     try:
         rep = render_cache(
@@ -436,8 +433,9 @@ def cmd_dataset_render(args: argparse.Namespace) -> int:
             full_res=args.full_res,
             workers=args.workers,
             progress=not args.no_progress,
+            from_images=args.from_images,
         )
-    except (OSError, CacheError, LabelError, RecipeError) as err:
+    except (OSError, ValueError) as err:  # CacheError, LabelError, RecipeError, ShardError
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(
@@ -907,6 +905,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--full-res", action="store_true", help="keep the full frames (any model size; 1.5 MB a sample)"
     )
     rd.add_argument("--workers", type=int, default=2, help="render processes (one core each)")
+    rd.add_argument(
+        "--from-images",
+        metavar="DIR",
+        default=None,
+        help="take the frames from this image dataset (cosim dataset generate --out) instead of rendering",
+    )
     rd.add_argument("--no-progress", action="store_true", help="no progress bar")
     rd.set_defaults(func=cmd_dataset_render)
     ce = ds.add_parser(

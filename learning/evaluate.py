@@ -340,6 +340,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="one more row per checkpoint: paths averaged with the mirrored frame's, as the dvdp policy runs",
     )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch intra-op threads (default 1, as cosim train: two fight over 2 shared cores; 0: all)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as the last line of stdout")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
     return p
@@ -347,6 +353,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.threads < 0:
+        print(f"cosim eval: error: --threads must be >= 0, got {args.threads}", file=sys.stderr)
+        return 2
+    if args.threads:
+        torch.set_num_threads(args.threads)
     try:
         res = evaluate(
             args.data,

@@ -709,8 +709,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--threads",
         type=int,
-        default=None,
-        help="torch intra-op threads (default: one per core; docs/learning.md has the 2-core figures)",
+        default=1,
+        help="torch intra-op threads (default 1: on 2 shared cores two threads fight whatever else runs, "
+        "8x slower in cosim bench train; 0: one per core); run a second job beside it instead",
     )
     p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
     p.add_argument("--checkpoint-every", type=int, default=200, help="steps between resume checkpoints")
@@ -722,6 +723,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.threads < 0:
+        print(f"cosim train: error: --threads must be >= 0, got {args.threads}", file=sys.stderr)
+        return 2
     try:
         summary = train(
             args.data,
@@ -748,7 +752,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             rollout_ramp_fraction=args.rollout_ramp_fraction,
             mirror_prob=args.mirror_prob,
             patience=args.patience,
-            threads=args.threads,
+            threads=args.threads or None,
         )
     except (FileNotFoundError, TrainError, CheckpointError, ValueError) as e:
         print(f"cosim train: error: {e}", file=sys.stderr)

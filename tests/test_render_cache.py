@@ -235,3 +235,15 @@ def test_cli_render_train_and_eval_from_the_cache(store, cache, tmp_path, capsys
     failing = {c: v["any"] for c, v in b["failing"].items()}
     assert set(failing) == {"final_position", "final_heading", "collision", "plausibility"}
     assert "SR breakdown" in (out / "eval.md").read_text()
+
+
+def test_converting_the_stored_frames_gives_the_rendered_cache(dataset, store, cache, tmp_path):
+    conv = tmp_path / "converted"
+    rep = render_cache(
+        store, conv, input_size=SIZE, depth_stride=STRIDE, workers=1, progress=False, from_images=dataset
+    )
+    assert rep["renderer"].startswith("stored frames of"), rep
+    for name in rep["written"]:
+        _, a = rc.read_chunk(conv / rc.CHUNK_DIR / name)
+        _, b = rc.read_chunk(cache / rc.CHUNK_DIR / name)
+        assert a.keys() == b.keys() and all(a[k].tobytes() == b[k].tobytes() for k in a), name

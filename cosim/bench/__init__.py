@@ -18,6 +18,7 @@ sensors        :mod:`cosim.bench.sensors`    D455 and MID-360 frames vs the bare
 policy         :mod:`cosim.bench.policy`     DVDP variants' latency vs the bare DLA-34 trunk
 controller     :mod:`cosim.bench.control`    DWA cycle and EKF step vs bare numpy
 dataset        :mod:`cosim.bench.dataset`    generation throughput, privileged vs full-sensor expert
+train          :mod:`cosim.bench.train`      a training step from the render cache vs the bare step
 run            :mod:`cosim.bench.run`        one nominal episode as processes, recorder on/off
 =============  ==========================  =================================================
 
@@ -55,6 +56,7 @@ SECTIONS: dict[str, Section] = {
     "policy": Section("cosim.bench.policy"),
     "controller": Section("cosim.bench.control"),
     "dataset": Section("cosim.bench.dataset"),
+    "train": Section("cosim.bench.train"),
     "run": Section("cosim.bench.run"),
 }
 WHATS = tuple(SECTIONS)

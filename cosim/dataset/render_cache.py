@@ -35,7 +35,7 @@ from learning.cache import (
     read_chunk_header,
     write_chunk,
 )
-from learning.data import atomic_write_bytes
+from learning.data import DatasetReader, atomic_write_bytes
 from learning.labels import LabelStore, decode_chunk
 
 log = logging.getLogger(__name__)
@@ -80,18 +80,58 @@ def _render_batch(
     return out, gl_backend(), time.process_time() - t0
 
 
+def _stored_batch(
+    reader: DatasetReader, items: list[tuple[int, dict[str, Any], list[list[float]]]], **view: Any
+) -> tuple[list[tuple[int, dict[str, np.ndarray], tuple[int, int]]], str, float]:
+    """:func:`_render_batch` with the frames an image dataset stored (a conversion, no rendering)."""
+    t0 = time.process_time()
+    out = []
+    for sid, _, K in items:
+        s = reader.sample(sid)
+        if not np.array_equal(s.K, np.asarray(K)):
+            raise CacheError(f"{reader.root}: sample {sid}'s K is not the labels' (another dataset?)")
+        arrays = (
+            {"rgb": s.rgb, "depth": s.depth}
+            if view["full_res"]
+            else model_view(s.rgb, s.depth, view["input_size"], view["depth_stride"])
+        )
+        out.append((sid, arrays, (int(s.rgb.shape[0]), int(s.rgb.shape[1]))))
+    return out, f"stored frames of {reader.root}", time.process_time() - t0
+
+
 def _rendered_batches(
-    plan: list, input_size: int, depth_stride: int, full_res: bool, workers: int
+    plan: list,
+    input_size: int,
+    depth_stride: int,
+    full_res: bool,
+    workers: int,
+    from_images: Path | None = None,
 ) -> Iterator[tuple[int, tuple]]:
     """(chunk index, :func:`_render_batch` result) for every batch of every planned chunk.
 
     One worker renders in this process; more render in spawned processes, results as they finish.
+    ``from_images``: the frames are read from that image dataset instead (in this process).
     """
     tasks = [
         (c, [(r.sample_id, r.meta, r.K.tolist()) for r in records[k : k + BATCH]])
         for c, (_, _, records) in enumerate(plan)
         for k in range(0, len(records), BATCH)
     ]
+    if from_images is not None:
+        reader = DatasetReader(from_images)
+        missing = [sid for _, items in tasks for sid, _, _ in items if sid not in reader.index]
+        if missing:
+            raise CacheError(
+                f"{from_images}: holds no frames of samples {missing[:5]} ({len(missing)} in all)"
+            )
+        for c, items in tasks:
+            yield (
+                c,
+                _stored_batch(
+                    reader, items, input_size=input_size, depth_stride=depth_stride, full_res=full_res
+                ),
+            )
+        return
     if workers == 1 or len(tasks) <= 1:
         os.environ.setdefault("MUJOCO_GL", "egl")
         for c, items in tasks:
@@ -160,8 +200,13 @@ def render_cache(
     full_res: bool = False,
     workers: int = 2,
     progress: bool = True,
+    from_images: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Render every label chunk not yet in the cache ``out``; returns a summary (figures included)."""
+    """Render every label chunk not yet in the cache ``out``; returns a summary (figures included).
+
+    ``from_images``: take the start frames from that image dataset (``cosim dataset generate``'s
+    format, the one the labels were exported from) instead of rendering them: a conversion.
+    """
     labels_root, out = Path(labels_root), Path(out)
     store = LabelStore(labels_root)
     if not store.chunks:
@@ -196,7 +241,10 @@ def render_cache(
         c: {} for c in range(len(plan))
     }
     try:
-        for c, (rendered, gl, cpu) in _rendered_batches(plan, input_size, depth_stride, full_res, workers):
+        src = None if from_images is None else Path(from_images)
+        for c, (rendered, gl, cpu) in _rendered_batches(
+            plan, input_size, depth_stride, full_res, workers, src
+        ):
             cpu_s, renderer = cpu_s + cpu, gl
             for sid, arrays, hw in rendered:
                 parts[c][sid] = (arrays, hw)
