@@ -12,7 +12,7 @@ TORCH ?= torch==2.13.0
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint unit test-integration test-process pytest test-slow suite suite-full dataset train clean
+.PHONY: setup demo test lint unit test-integration test-process pytest test-slow suite suite-full dataset render train clean
 
 setup: $(VENV)/.installed
 
@@ -81,15 +81,37 @@ test: lint pytest suite
 
 # The learned policy's long jobs (docs/learning.md): each resumes where it stopped when rerun.
 DATA ?= $(HOME)/.cache/scout-dock-cosim/datasets/dvdp-v1
-TRAIN_OUT ?= $(HOME)/.cache/scout-dock-cosim/train/dvdp_compact-v1
+LABELS ?= datasets/dvdp-v1
+CACHE ?= $(HOME)/.cache/scout-dock-cosim/render/dvdp-v1-128
+TRAIN_OUT ?= $(HOME)/.cache/scout-dock-cosim/train/dvdp_compact-v2
+INIT ?= models/dvdp_compact.safetensors
+POLICY ?= dvdp_compact_kinematic
+# the eval split first, then the train split; 500 ids a chunk
+CHUNKS ?= $(shell seq 8000 500 9500) $(shell seq 0 500 7500)
 
+# Expert rollouts chunk by chunk; each chunk's labels are exported into LABELS and committed
+# there at once (a lost machine loses at most one chunk). A chunk already in LABELS is skipped.
 dataset: setup
-	$(BIN)/cosim dataset generate --out $(DATA) --samples 10000 --workers 2 --seed 0 --no-progress
-	$(BIN)/cosim dataset manifest $(DATA) --out datasets/dvdp-v1.json --no-progress
+	@for start in $(CHUNKS); do \
+	  stop=$$((start + 500)); name=$$(printf 'ids-%06d-%06d.npz.xz' $$start $$((stop - 1))); \
+	  if [ -f $(LABELS)/labels/$$name ]; then echo "$$name: in $(LABELS)"; continue; fi; \
+	  $(BIN)/cosim dataset generate --out $(DATA) --samples 10000 --workers 2 --seed 0 \
+	    --ids $$start:$$stop --no-progress || exit 1; \
+	  $(BIN)/cosim dataset labels $(DATA) --out $(LABELS) --ids $$start:$$stop --no-progress || exit 1; \
+	  git -C $(LABELS) add . && git -C $(LABELS) commit -q \
+	    -m "Dataset dvdp-v1: labels and render recipes of ids $$start-$$((stop - 1))" -- . || exit 1; \
+	done
 
+# The start frames rendered again from the recipes, at the compact model's 128 x 128 / stride 10.
+render: setup
+	$(BIN)/cosim dataset render $(LABELS) --out $(CACHE) --workers 2 --no-progress
+
+# From the shipped weights (a lost machine never restarts from scratch), until validation stops
+# improving; one torch thread (docs/learning.md, "Threads").
 train: setup
-	$(BIN)/cosim train --data $(DATA) --policy dvdp_compact --out $(TRAIN_OUT) --epochs 20 --lr 3e-4 \
-		--batch-size 16 --seed 0 --rollout-mix 1.0 --rollout-ramp-fraction 0.5 --mirror-prob 0.5 --no-progress
+	$(BIN)/cosim train --data $(CACHE) --policy $(POLICY) --init $(INIT) --out $(TRAIN_OUT) --epochs 40 \
+		--patience 4 --lr 3e-4 --batch-size 16 --seed 0 --rollout-mix 1.0 --rollout-ramp-fraction 0.5 \
+		--mirror-prob 0.5 --threads 1 --no-progress
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache

@@ -40,6 +40,7 @@ import io
 import json
 import lzma
 import re
+from collections import Counter
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -446,8 +447,48 @@ def export_labels(
             report["written"].append(path.name)
     finally:
         reader.close()
-    report["content_sha256"] = LabelStore(labels_root).content_sha256()
+    manifest = write_manifest(labels_root)
+    report["content_sha256"] = manifest["content_sha256"]
     return report
+
+
+MANIFEST_FILE = "manifest.json"
+
+
+def store_manifest(labels_root: str | Path) -> dict[str, Any]:
+    """What a label store holds: counts per split and scene, the ids given up, every chunk with
+    its sha256 and size, and the content hash (over the samples, independent of the chunking)."""
+    store = LabelStore(labels_root)
+    recs = list(store)
+    info = store.info()
+    chunks = []
+    for p in store.chunks:
+        data = p.read_bytes()
+        ids = [int(v) for v in _CHUNK_RE.match(p.name).groups()]  # type: ignore[union-attr]
+        chunks.append(
+            {"file": p.name, "ids": ids, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+        )
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "generator": info.get("generator"),
+        "samples_planned": info.get("samples"),
+        "seed": info.get("seed"),
+        "present": len(recs),
+        "by_split": dict(sorted(Counter(r.split for r in recs).items())),
+        "by_scene": dict(sorted(Counter(str(r.meta.get("scene", "?")) for r in recs).items())),
+        "gave_up": sorted(store.missing),
+        "chunks": chunks,
+        "bytes": sum(c["bytes"] for c in chunks),
+        "content_sha256": store.content_sha256(),
+    }
+
+
+def write_manifest(labels_root: str | Path) -> dict[str, Any]:
+    """:func:`store_manifest` written to ``ROOT/manifest.json`` (atomically)."""
+    m = store_manifest(labels_root)
+    atomic_write_bytes(Path(labels_root) / MANIFEST_FILE, (json.dumps(m, indent=1) + "\n").encode())
+    return m
 
 
 def _same_content(path: Path, records: list[Labels], missing: list[int]) -> bool:

@@ -488,13 +488,14 @@ class _Run:
                 self.state["step_in_epoch"],
             )
         elif s.init is not None:
-            _init_from(s.init, self.model, self.cfg_dict)
+            self.state["init"] = _init_from(s.init, self.model, self.cfg_dict)
         meta = {
             "config": self.cfg_dict,
             "train": {
                 "data": str(self.data_dir),
                 "policy": self.policy,
                 **s.recorded(),
+                "init_transfer": self.state.get("init"),
                 "n_train": len(self.train_ds),
                 "n_val": len(self.val_ds) if self.val_ds else 0,
             },
@@ -627,18 +628,43 @@ def _load_resume(path: Path, model, opt, cfg_dict: dict, dev: torch.device) -> d
     return json.loads(meta["progress"])
 
 
-def _init_from(init: str | Path, model: torch.nn.Module, cfg_dict: dict) -> None:
+#: config fields that may differ between an --init checkpoint and the model it starts (the head and
+#: the decoder's wiring); every other field must match, so the encoder's weights mean the same
+TRANSFERABLE_FIELDS = ("model", "head")
+
+
+def _init_from(init: str | Path, model: torch.nn.Module, cfg_dict: dict) -> dict[str, Any]:
+    """Start ``model`` from the weights of checkpoint ``init``; returns what was taken.
+
+    The same model: every tensor, checked by name and shape. Another variant that differs only in
+    :data:`TRANSFERABLE_FIELDS` (a pose-head checkpoint starting a kinematic-head model): every
+    tensor whose name and shape match (the encoder whole, the decoder layers), the rest (the
+    kinematic head's input and output layers) freshly initialised and listed.
+    """
     p = checkpoint_file(init)
     init_cfg = config_from_checkpoint(p)
     init_dict = dvdp_api().config_to_dict(init_cfg)
-    if init_dict.get("model") != cfg_dict.get("model"):
-        raise CheckpointError(
-            f"--init {p} is a {init_dict.get('model')!r} model, not {cfg_dict.get('model')!r}"
-        )
     tensors = load_tensors(p)
-    check_state_dict(model, tensors, str(p))
-    model.load_state_dict(tensors)
-    log.info("initialised weights from %s", p)
+    if init_dict.get("model") == cfg_dict.get("model"):
+        check_state_dict(model, tensors, str(p))
+        model.load_state_dict(tensors)
+        log.info("initialised weights from %s", p)
+        return {"from": str(p), "model": init_dict["model"], "loaded": len(tensors), "fresh": []}
+    differ = sorted(k for k in cfg_dict if k not in TRANSFERABLE_FIELDS and init_dict.get(k) != cfg_dict[k])
+    if differ:
+        raise CheckpointError(
+            f"--init {p} is a {init_dict.get('model')!r} model, not {cfg_dict.get('model')!r}, and "
+            f"differs in {differ}: only a variant with the same encoder and sizes can start this one"
+        )
+    own = model.state_dict()
+    take = {k: v for k, v in tensors.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+    enc = [k for k in own if k.startswith("encoder.") and k not in take]
+    if enc:
+        raise CheckpointError(f"--init {p}: encoder tensors {enc[:3]} do not fit; not the same encoder")
+    model.load_state_dict({**own, **take})
+    fresh = sorted(k for k in own if k not in take)
+    log.info("initialised %d tensors from %s (%s); fresh: %s", len(take), p, init_dict["model"], fresh)
+    return {"from": str(p), "model": init_dict["model"], "loaded": len(take), "fresh": fresh}
 
 
 # --------------------------------------------------------------------------------------------

@@ -88,3 +88,23 @@ def test_checkpoints_older_than_the_head_field_load_as_the_pose_head():
     assert config_from_dict(d).head == "pose"
     with pytest.raises(ValueError, match="head='wheels'"):
         get_config("dvdp_compact", head="wheels")
+
+
+def test_a_pose_head_checkpoint_starts_a_kinematic_model_with_its_encoder(tmp_path):
+    from learning.train import _init_from, save_checkpoint
+    from policies.checkpoint import CheckpointError
+
+    torch.manual_seed(1)
+    pose = build_model(get_config("dvdp_compact", **TINY))
+    ckpt = save_checkpoint(tmp_path / "pose.safetensors", pose, pose.cfg)
+    kin = _model()
+    got = _init_from(ckpt, kin, config_to_dict(kin.cfg))
+    own = kin.state_dict()
+    for k, v in pose.state_dict().items():
+        if k.startswith("encoder.") or k.startswith("pos_decoder.layers."):
+            assert torch.equal(own[k], v), k
+    assert {"pos_decoder.inp.weight", "pos_decoder.head.weight", "pos_decoder.head.bias"} <= set(got["fresh"])
+    assert got["loaded"] > 0 and got["model"] == "dvdp_compact"
+    other = build_model(get_config("dvdp_compact_kinematic", **{**TINY, "d_model": 64}))
+    with pytest.raises(CheckpointError, match=r"differs in \['d_model'"):
+        _init_from(ckpt, other, config_to_dict(other.cfg))

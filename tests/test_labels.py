@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import lzma
@@ -210,3 +211,17 @@ def test_cli_exports_and_refuses_a_folder_that_is_no_dataset(data, tmp_path, cap
     assert main(["dataset", "labels", str(tmp_path / "nothing"), "--out", str(tmp_path / "m")]) == 2
     assert "not a dataset folder" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
+
+
+def test_the_manifest_counts_the_store_and_hashes_each_chunk(data, tmp_path):
+    rep = lab.export_labels(data, tmp_path, range(0, N), chunk=4)
+    m = json.loads((tmp_path / lab.MANIFEST_FILE).read_text())
+    reader = DatasetReader(data)
+    assert m["present"] == N and m["content_sha256"] == rep["content_sha256"]
+    assert m["by_split"] == {s: len(reader.index.ids(s)) for s in ("eval", "train")}
+    assert sum(m["by_scene"].values()) == N
+    assert [c["file"] for c in m["chunks"]] == rep["written"]
+    for c in m["chunks"]:
+        blob = (tmp_path / lab.LABEL_DIR / c["file"]).read_bytes()
+        assert c["bytes"] == len(blob) and c["sha256"] == hashlib.sha256(blob).hexdigest()
+    assert m["bytes"] == sum(c["bytes"] for c in m["chunks"])

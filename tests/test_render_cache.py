@@ -247,3 +247,46 @@ def test_converting_the_stored_frames_gives_the_rendered_cache(dataset, store, c
         _, a = rc.read_chunk(conv / rc.CHUNK_DIR / name)
         _, b = rc.read_chunk(cache / rc.CHUNK_DIR / name)
         assert a.keys() == b.keys() and all(a[k].tobytes() == b[k].tobytes() for k in a), name
+
+
+#: what another GL implementation may change in a re-rendered frame (docs/dataset_format.md)
+GL_TOLERANCE = {"rgb_mean_abs_levels": 2.0, "depth_share_off_by_1pct": 0.01}
+
+
+@pytest.mark.process
+def test_another_rasteriser_stays_within_the_stated_tolerance(dataset, store, tmp_path):
+    """Mesa's softpipe (not the llvmpipe the dataset was made on) renders the recipes again."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "softpipe"
+    env = {**os.environ, "GALLIUM_DRIVER": "softpipe", "MUJOCO_GL": "egl"}
+    cmd = [sys.executable, "-c", "import sys; from cosim.cli import main; sys.exit(main(sys.argv[1:]))"]
+    args = [
+        "dataset",
+        "render",
+        str(store),
+        "--out",
+        str(out),
+        "--full-res",
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
+    subprocess.run([*cmd, *args], env=env, check=True, timeout=600, capture_output=True)
+    assert json.loads((out / rc.CACHE_INFO).read_text())["renderer"].startswith("softpipe")
+    reader = DatasetReader(dataset)
+    cache = rc.RenderCache(out, store)
+    differs = False
+    for sid in cache.ids():
+        s, img = reader.sample(sid), cache.images(sid)
+        rgb_err = float(np.abs(img["rgb"].astype(int) - s.rgb.astype(int)).mean())
+        d0, d1 = s.depth.astype(float), img["depth"].astype(float)
+        off = float(np.mean(np.abs(d1 - d0) > 0.01 * np.maximum(d0, 1.0)))
+        assert rgb_err <= GL_TOLERANCE["rgb_mean_abs_levels"], (
+            f"sample {sid}: colour off by {rgb_err:.2f} levels"
+        )
+        assert off <= GL_TOLERANCE["depth_share_off_by_1pct"], f"sample {sid}: {off:.2%} of depth pixels off"
+        differs |= rgb_err > 0
+    assert differs, "softpipe rendered llvmpipe's bytes: the comparison compared nothing"
