@@ -15,6 +15,7 @@ Yang, Chen, Yuan), section III-B (sizes of ``dvdp``) and Tables I-II
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any
@@ -97,8 +98,49 @@ class DVDPConfig:
     loss_alpha: float = 0.63
     loss_beta: float = 0.37
 
+    def _check_values(self) -> None:
+        """Every number finite and in its range: sizes and counts >= 1, scalars >= 0 (field named)."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name in ("model", "encoder", "fusion", "decoder", "head"):
+                if not isinstance(v, str):
+                    raise ValueError(f"DVDPConfig.{f.name}={v!r} must be a string")
+                continue
+            if f.name == "uncertainty_pooling":
+                if not isinstance(v, bool):
+                    raise ValueError(f"DVDPConfig.{f.name}={v!r} must be true or false")
+                continue
+            flat = list(_flatten(v)) if isinstance(v, tuple | list) else [v]
+            if isinstance(v, tuple | list) and not flat:
+                raise ValueError(f"DVDPConfig.{f.name} is empty")
+            for x in flat:
+                if isinstance(x, bool) or not isinstance(x, int | float):
+                    raise ValueError(f"DVDPConfig.{f.name}={v!r}: {x!r} is not a number")
+                if not math.isfinite(x):
+                    raise ValueError(f"DVDPConfig.{f.name}={v!r} must be finite")
+                if f.name in _SIGNED_FIELDS:
+                    continue
+                if isinstance(f.default, int) or f.name in _COUNT_TUPLES:
+                    if not isinstance(x, int) or x < (0 if f.name in _MAY_BE_ZERO else 1):
+                        what = "whole numbers" if isinstance(v, tuple | list) else "a whole number"
+                        raise ValueError(f"DVDPConfig.{f.name}={v!r} must be {what} >= 1")
+                elif x < 0:
+                    raise ValueError(f"DVDPConfig.{f.name}={v!r} must be >= 0")
+        if not self.dropout < 1.0:
+            raise ValueError(f"DVDPConfig.dropout={self.dropout} must be < 1")
+        if self.loss_alpha + self.loss_beta <= 0:
+            raise ValueError("DVDPConfig.loss_alpha + loss_beta must be > 0")
+        if not self.min_depth_m < self.max_depth_m:
+            raise ValueError(
+                f"DVDPConfig.min_depth_m={self.min_depth_m} must be below max_depth_m={self.max_depth_m}"
+            )
+        b = self.voxel_bounds_m
+        if len(b) == 6 and not (b[0] < b[1] and b[2] < b[3] and b[4] < b[5]):
+            raise ValueError(f"DVDPConfig.voxel_bounds_m={b}: each minimum must be below its maximum")
+
     def validate(self) -> None:
         """Raise ValueError naming the field when a value cannot build a model."""
+        self._check_values()
         if self.encoder not in ENCODERS:
             raise ValueError(f"DVDPConfig.encoder={self.encoder!r} not in {ENCODERS}")
         if self.fusion not in FUSIONS:
@@ -121,6 +163,23 @@ class DVDPConfig:
             raise ValueError("DVDPConfig.num_points and depth_stride must be >= 1")
         if len(self.voxel_bounds_m) != 6 or len(self.voxel_grid) != 3:
             raise ValueError("DVDPConfig.voxel_bounds_m needs 6 numbers and voxel_grid 3")
+
+
+#: tuples whose entries are counts or sizes (whole numbers >= 1)
+_COUNT_TUPLES = ("dla_levels", "dla_channels", "ppm_bins", "resnet_blocks", "sa_npoints", "sa_nsamples",
+                 "sa_mlps", "voxel_grid", "voxel_widths")  # fmt: skip
+#: numbers that may be negative (coordinates)
+_SIGNED_FIELDS = ("voxel_bounds_m",)
+#: counts that may be 0
+_MAY_BE_ZERO: tuple[str, ...] = ()
+
+
+def _flatten(v: Any) -> Any:
+    for x in v:
+        if isinstance(x, tuple | list):
+            yield from _flatten(x)
+        else:
+            yield x
 
 
 # --------------------------------------------------------------------------------------------
