@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from policies.dvdp import build_model, get_config, list_models, synthetic_batch
+from policies.dvdp import build_model, config_to_dict, get_config, list_models, synthetic_batch
 from policies.dvdp.export import export_onnx, onnx_session, run_onnx
 
 SMALL = dict(
@@ -44,6 +44,14 @@ EXPECTED = [
     "dvdp_kinematic",
     "dvdp_compact_kinematic",
 ]
+COMPACT_COPIES = [
+    "dvdp_no_crossatt_compact",
+    "dvdp_no_ar_compact",
+    "centerpose_compact",
+    "anygrasp_compact",
+    "pvn3d_compact",
+    "hoang_compact",
+]
 
 
 @pytest.fixture(autouse=True)
@@ -60,8 +68,14 @@ def _model(name: str):
 
 
 def test_registry_lists_every_variant_with_the_same_q():
-    assert list_models() == EXPECTED
-    assert {get_config(n).num_points for n in EXPECTED} == {32}
+    assert list_models() == EXPECTED + COMPACT_COPIES
+    assert {get_config(n).num_points for n in EXPECTED + COMPACT_COPIES} == {32}
+    # a compact copy is its variant at dvdp_compact's sizes: only the architecture fields differ
+    compact = config_to_dict(get_config("dvdp_compact"))
+    for name in COMPACT_COPIES:
+        c, base = config_to_dict(get_config(name)), config_to_dict(get_config(name.removesuffix("_compact")))
+        arch = {k for k in ("encoder", "fusion", "decoder", "head") if base[k] != compact[k]}
+        assert {k for k in c if c[k] != compact[k]} == arch | {"model"}, name
     assert (
         get_config("dvdp_no_crossatt").fusion == "sum_ln" and get_config("dvdp_no_ar").decoder == "parallel"
     )

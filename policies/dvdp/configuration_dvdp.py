@@ -219,6 +219,13 @@ _VARIANTS: dict[str, dict[str, Any]] = {
     "hoang": dict(encoder="hoang"),
     "dvdp_kinematic": dict(head="kinematic"),
     "dvdp_compact_kinematic": dict(_COMPACT, head="kinematic"),
+    # every comparison variant at the compact size too (Tables I/II trained on CPU)
+    "dvdp_no_crossatt_compact": dict(_COMPACT, fusion="sum_ln"),
+    "dvdp_no_ar_compact": dict(_COMPACT, decoder="parallel"),
+    "centerpose_compact": dict(_COMPACT, encoder="centerpose"),
+    "anygrasp_compact": dict(_COMPACT, encoder="anygrasp"),
+    "pvn3d_compact": dict(_COMPACT, encoder="pvn3d"),
+    "hoang_compact": dict(_COMPACT, encoder="hoang"),
 }
 
 _REGISTRY: dict[str, Callable[..., DVDPConfig]] = {}
