@@ -446,6 +446,18 @@ def cmd_dataset_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tables(args: argparse.Namespace) -> int:
+    from learning.tables import write_tables
+
+    try:
+        out = write_tables(args.eval_json, args.out)
+    except (OSError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}")
+    return 0
+
+
 def cmd_compare_experts(args: argparse.Namespace) -> int:
     from cosim.dataset.compare_experts import compare_experts
 
@@ -715,6 +727,17 @@ def build_parser() -> argparse.ArgumentParser:
     _zenoh_arguments(s)
     s.set_defaults(func=cmd_suite)
 
+    tb = sub.add_parser(
+        "tables",
+        help="the paper's Tables I and II from a cosim eval result, the paper's numbers beside ours",
+        description="Reads EVAL.json (cosim eval --out DIR writes DIR/eval.json with one row per "
+        "checkpoint) and writes Table I (DVDP against CenterPose, AnyGrasp, PVN3D, Hoang et al.) and "
+        "Table II (w/o CrossAtt, w/o Decoder) in the paper's layout: each SR with its Wilson 95 % "
+        "interval, the paper's row beside it, and the Kendall tau between the two rankings.",
+    )
+    tb.add_argument("eval_json", metavar="EVAL.json", help="cosim eval's eval.json")
+    tb.add_argument("--out", required=True, help="markdown file to write (e.g. docs/results/tables.md)")
+    tb.set_defaults(func=cmd_tables)
     b = sub.add_parser("bench", help="performance figures, each with its baseline from the same run")
     b.add_argument(
         "what",

@@ -45,6 +45,25 @@ DISPLAY_NAMES = {
 
 EXPERT_ROW_NAME = "Expert labels (sanity)"
 
+#: the paper's Tables I (comparison) and II (ablation), for the rows beside ours
+PAPER_TABLE_I = {
+    "DVDP": dict(l2_m=0.044, aer_deg=4.6, fdpe_m=0.0445, fdoe_deg=4.5, sr_pct=73.2),
+    "CenterPose": dict(l2_m=0.070, aer_deg=6.2, fdpe_m=0.073, fdoe_deg=5.9, sr_pct=27.1),
+    "AnyGrasp": dict(l2_m=0.067, aer_deg=7.3, fdpe_m=0.065, fdoe_deg=6.7, sr_pct=28.9),
+    "PVN3D": dict(l2_m=0.055, aer_deg=5.3, fdpe_m=0.057, fdoe_deg=5.6, sr_pct=46.5),
+    "Hoang et al.": dict(l2_m=0.051, aer_deg=4.9, fdpe_m=0.047, fdoe_deg=5.0, sr_pct=53.3),
+}
+PAPER_TABLE_II = {
+    "DVDP": dict(l2_m=0.044, aer_deg=4.6, fdpe_m=0.045, fdoe_deg=4.5, sr_pct=73.2),
+    "w/o CrossAtt": dict(l2_m=0.064, aer_deg=5.8, fdpe_m=0.064, fdoe_deg=5.9, sr_pct=35.6),
+    "w/o Decoder": dict(l2_m=0.048, aer_deg=4.8, fdpe_m=0.047, fdoe_deg=4.7, sr_pct=66.8),
+}
+
+
+def paper_row(name: str = "DVDP", table: dict = PAPER_TABLE_I) -> dict:
+    """A row of the paper's table in the layout of ours (no sample count)."""
+    return {"name": f"{name} (paper)", **table[name]}
+
 
 def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
@@ -117,8 +136,16 @@ def score_predictions(
     return rows
 
 
+def _sr_interval(r: dict) -> str:
+    if "n" not in r or not r.get("n"):
+        return "–"
+    lo, hi = M.wilson_interval(round(r["sr_pct"] * r["n"] / 100.0), int(r["n"]))
+    return f"{lo:.1f}-{hi:.1f}%"
+
+
 def format_table(rows: Sequence[dict], markdown: bool = False) -> str:
-    """The paper's Table I/II layout: Method | L2 Dis. | AER | FDPE | FDOE | SR."""
+    """The paper's Table I/II layout: Method | L2 Dis. | AER | FDPE | FDOE | SR, and (markdown)
+    the Wilson 95 % interval of each SR over its samples."""
     head = ["Method", "L2 Dis. ↓", "AER ↓", "FDPE ↓", "FDOE ↓", "SR ↑"]
     body = [
         [
@@ -132,7 +159,8 @@ def format_table(rows: Sequence[dict], markdown: bool = False) -> str:
         for r in rows
     ]
     if markdown:
-        lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + [":-:"] * 5) + "|"]
+        head, body = [*head, "SR 95 % CI"], [[*b, _sr_interval(r)] for b, r in zip(body, rows, strict=True)]
+        lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + [":-:"] * 6) + "|"]
         lines += ["| " + " | ".join(b) + " |" for b in body]
         return "\n".join(lines)
     widths = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
@@ -297,7 +325,10 @@ def evaluate(
         md = [
             f"# Offline evaluation: split `{split}` of `{data_dir}` ({result['n_samples']} samples)",
             "",
-            format_table([*result["methods"], result["expert_row"]], markdown=True),
+            format_table([*result["methods"], result["expert_row"], paper_row()], markdown=True),
+            "",
+            "The paper's row is its Table I, on its own data (10,000 virtual samples, 2,000 for "
+            "evaluation); ours are on this dataset's eval split.",
             "",
             "SR = FDPE < 0.05 m and FDOE < 5° and collision-free and kinematically plausible "
             "(rules in `learning/metrics.py`). Share of samples meeting each rule:",

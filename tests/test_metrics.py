@@ -136,3 +136,36 @@ def test_bad_shapes_are_named():
         M.sample_metrics(np.zeros((3, 2)), np.zeros(3), np.zeros((4, 2)), np.zeros(4))
     with pytest.raises(ValueError, match="obstacle_map"):
         M.first_collision(np.zeros((2, 2)), np.zeros(2), np.zeros(5), RES, (0, 0))
+
+
+def test_wilson_interval_known_answers():
+    # 50 of 100: the textbook 40.38-59.62 %; none of 10 still leaves 27.8 % possible
+    lo, hi = M.wilson_interval(50, 100)
+    assert abs(lo - 40.383) < 1e-3 and abs(hi - 59.617) < 1e-3
+    lo, hi = M.wilson_interval(0, 10)
+    assert lo == 0.0 and abs(hi - 27.753) < 1e-3
+    with pytest.raises(ValueError, match="n must be > 0"):
+        M.wilson_interval(0, 0)
+
+
+def test_sr_breakdown_groups_and_counts_the_failing_conditions():
+    ok = dict(fdpe_m=0.01, fdoe_deg=1.0, collision_free=True, plausible=True, success=True)
+    rows = [
+        ok,
+        {**ok, "fdpe_m": 0.2, "success": False},
+        {**ok, "fdpe_m": 0.2, "plausible": False, "success": False},
+        {**ok, "collision_free": False, "success": False},
+    ]
+    metas = [
+        {"scene": "yard", "start": {"distance_m": 1.6}},
+        {"scene": "yard", "start": {"distance_m": 3.9}},
+        {"scene": "study", "start": {"distance_m": 2.5}},
+        {"scene": "study", "start": {"distance_m": 4.0}},
+    ]
+    b = M.sr_breakdown(rows, metas)
+    assert b["by_distance"] == {"1.5-2.5 m": {"n": 1, "sr_pct": 100.0}, "2.5-4 m": {"n": 3, "sr_pct": 0.0}}
+    assert b["by_scene"] == {"study": {"n": 2, "sr_pct": 0.0}, "yard": {"n": 2, "sr_pct": 50.0}}
+    assert b["failing"]["final_position"] == {"any": 2, "only": 1}
+    assert b["failing"]["plausibility"] == {"any": 1, "only": 0}
+    assert b["failing"]["collision"] == {"any": 1, "only": 1}
+    assert b["failing"]["final_heading"] == {"any": 0, "only": 0}
