@@ -394,6 +394,8 @@ def test_in_process_sample_equals_the_multi_process_zenoh_run(tmp_path):
         "scout/camera/aligned_depth_to_color/image_raw",
         "scout/camera/color/camera_info",
         "scout/dock/start",
+        "sim/episode",  # with the world state: the render recipe, as in-process generation keeps it
+        "sim/state",
     ]
     msgs = [(m.topic.lstrip("/"), m.data) for m in read_mcap(mcap, topics=topics)]  # ROS names -> keys
     smp = sample_from_messages(results[0], msgs, plan, s, SEED)
