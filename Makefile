@@ -12,7 +12,7 @@ TORCH ?= torch==2.13.0
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint unit test-integration test-process pytest test-slow suite suite-full dataset render train clean
+.PHONY: setup demo test lint unit test-integration test-process pytest test-slow suite suite-full dataset render train variants clean
 
 setup: $(VENV)/.installed
 
@@ -112,6 +112,17 @@ train: setup
 	$(BIN)/cosim train --data $(CACHE) --policy $(POLICY) --init $(INIT) --out $(TRAIN_OUT) --epochs 40 \
 		--patience 4 --lr 3e-4 --batch-size 16 --seed 0 --rollout-mix 1.0 --rollout-ramp-fraction 0.5 \
 		--mirror-prob 0.5 --threads 1 --no-progress
+
+# Tables I/II: every comparison variant at the compact size, from scratch, the same epochs each,
+# two runs side by side on one thread each; rerun to resume. Then cosim eval + cosim tables.
+VARIANTS ?= dvdp_compact dvdp_no_crossatt_compact dvdp_no_ar_compact centerpose_compact \
+	anygrasp_compact pvn3d_compact hoang_compact
+VARIANT_EPOCHS ?= 10
+VARIANT_OUT ?= $(HOME)/.cache/scout-dock-cosim/train/variants
+variants: setup
+	echo $(VARIANTS) | tr ' ' '\n' | xargs -P 2 -I{} $(BIN)/cosim train --data $(CACHE) --policy {} \
+		--out $(VARIANT_OUT)/{} --epochs $(VARIANT_EPOCHS) --lr 3e-4 --batch-size 16 --seed 0 \
+		--rollout-mix 1.0 --rollout-ramp-fraction 0.5 --mirror-prob 0.5 --threads 1 --no-progress
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache
