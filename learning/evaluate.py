@@ -20,6 +20,7 @@ from learning import metrics as M
 from learning.cache import open_dataset, splits_present
 from learning.data import DockingDataset, make_loader
 from policies.checkpoint import CheckpointError, checkpoint_file, dvdp_api, load_checkpoint, resolve_device
+from policies.path_headings import headings_along_path
 
 log = logging.getLogger(__name__)
 
@@ -238,8 +239,12 @@ def evaluate(
     progress: bool = True,
     print_table: bool = True,
     mirror_average: bool = False,
+    headings_along: bool = False,
 ) -> dict:
     """Score each checkpoint on ``split``; print the table, write eval.json, eval.md, paths.png.
+
+    ``headings_along``: each row gets a twin whose headings are set along its own positions
+    (:func:`policies.path_headings.headings_along_path`: positions and final heading as predicted).
 
     ``mirror_average``: each checkpoint gets a second row, its paths averaged with those of the
     mirrored frame (:func:`policies.mirror.predict_mirror_averaged`, as the ``dvdp`` policy runs).
@@ -276,23 +281,29 @@ def evaluate(
         if hasattr(ds, "check_model"):
             ds.check_model(cfg.input_size, cfg.depth_stride)
         pred = predict_dataset(model, ds, batch_size, dev, progress, mirror_average=mirrored)
-        rows = score_predictions(ds, pred, limits, margin_m)
-        agg = M.aggregate(rows)
-        metas = [ds.label_fields(r["sample_id"])["meta"] for r in rows]
-        agg["breakdown"] = M.sr_breakdown(rows, metas)
         cfg_dict = dvdp_api().config_to_dict(cfg)
-        result["methods"].append(
-            {
-                "name": label,
-                "ckpt": str(checkpoint_file(c)),
-                "model": cfg_dict["model"],
-                "mirror_average": mirrored,
-                "loss": pred["loss"],
-                **agg,
-            }
-        )
-        result["methods"][-1]["per_sample"] = rows
-        preds[label] = pred
+        variants = [(label, pred, False)]
+        if headings_along:
+            along = {**pred, "yaw": headings_along_path(pred["xy"], pred["yaw"])}
+            variants.append((f"{label} + headings along path", along, True))
+        for name, p, along_path in variants:
+            rows = score_predictions(ds, p, limits, margin_m)
+            agg = M.aggregate(rows)
+            metas = [ds.label_fields(r["sample_id"])["meta"] for r in rows]
+            agg["breakdown"] = M.sr_breakdown(rows, metas)
+            result["methods"].append(
+                {
+                    "name": name,
+                    "ckpt": str(checkpoint_file(c)),
+                    "model": cfg_dict["model"],
+                    "mirror_average": mirrored,
+                    "headings_along_path": along_path,
+                    "loss": pred["loss"],
+                    **agg,
+                }
+            )
+            result["methods"][-1]["per_sample"] = rows
+            preds[name] = p
         if gt_rows is None:
             gt_pred = {**pred, "xy": pred["gt_xy"], "yaw": pred["gt_yaw"]}
             gt_rows = M.aggregate(score_predictions(ds, gt_pred, limits, margin_m))
@@ -378,6 +389,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="one more row per checkpoint: paths averaged with the mirrored frame's, as the dvdp policy runs",
     )
     p.add_argument(
+        "--headings-along-path",
+        action="store_true",
+        help="one more row per row: the headings set along the predicted positions (turn, then straight)",
+    )
+    p.add_argument(
         "--threads",
         type=int,
         default=1,
@@ -407,6 +423,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             names=args.name,
             progress=not args.no_progress,
             mirror_average=args.mirror_average,
+            headings_along=args.headings_along_path,
         )
     except (FileNotFoundError, CheckpointError, ValueError) as e:
         print(f"cosim eval: error: {e}", file=sys.stderr)

@@ -86,7 +86,7 @@ def paper_tables(result: dict[str, Any], where: str = "eval.json") -> str:
     by_paper: dict[str, dict] = {}
     extra = []
     for m in methods:
-        name = PAPER_NAMES.get(m.get("model", ""))
+        name = None if m.get("headings_along_path") else PAPER_NAMES.get(m.get("model", ""))
         if name is None:
             extra.append(m)
         elif name in by_paper:
