@@ -410,11 +410,19 @@ def export_labels(
     data_root, labels_root = Path(data_root), Path(labels_root)
     if chunk < 1:
         raise ValueError(f"chunk: expected >= 1 ids, got {chunk}")
-    if ids.step != 1 or ids.start % chunk or ids.stop % chunk:
-        raise ValueError(f"ids {ids.start}:{ids.stop}: must be a range of whole chunks of {chunk} ids")
     info = read_dataset_info(data_root)
     if info is None:
         raise ValueError(f"{data_root}: no dataset.json: not a generated dataset")
+    n_set = int(info.get("samples", ids.stop))
+    if ids.step != 1 or ids.start % chunk or (ids.stop % chunk and ids.stop != n_set):
+        raise ValueError(
+            f"ids {ids.start}:{ids.stop}: must be a range of whole chunks of {chunk} ids "
+            f"(the last chunk of the {n_set}-sample set may be shorter)"
+        )
+    if labels_root.exists() and not labels_root.is_dir():
+        raise ValueError(f"{labels_root}: exists and is not a folder")
+    if labels_root.is_dir() and not LabelStore.is_store(labels_root) and any(labels_root.iterdir()):
+        raise ValueError(f"{labels_root}: a folder with other files and no {LABEL_DIR}/: not a label store")
     index = load_index(data_root)
     reader = DatasetReader(data_root, index)
     given_up = gave_up_ids(data_root)
@@ -424,7 +432,7 @@ def export_labels(
     starts = range(ids.start, ids.stop, chunk)
     try:
         for first in tqdm(starts, desc="label chunks", unit="chunk", disable=not progress):
-            last = first + chunk - 1
+            last = min(first + chunk, ids.stop) - 1
             present = [i for i in range(first, last + 1) if i in index]
             absent = [i for i in range(first, last + 1) if i not in index]
             if any(i not in given_up for i in absent) and not allow_missing:

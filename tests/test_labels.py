@@ -225,3 +225,11 @@ def test_the_manifest_counts_the_store_and_hashes_each_chunk(data, tmp_path):
         blob = (tmp_path / lab.LABEL_DIR / c["file"]).read_bytes()
         assert c["bytes"] == len(blob) and c["sha256"] == hashlib.sha256(blob).hexdigest()
     assert m["bytes"] == sum(c["bytes"] for c in m["chunks"])
+
+
+def test_the_last_chunk_of_a_set_may_be_short_and_no_other(data, tmp_path):
+    rep = lab.export_labels(data, tmp_path, range(0, N), chunk=5)
+    assert rep["written"] == [lab.chunk_name(0, 4), lab.chunk_name(5, 9), lab.chunk_name(10, 11)]
+    assert lab.LabelStore(tmp_path).ids() == list(range(N))
+    with pytest.raises(ValueError, match="whole chunks of 5 ids"):
+        lab.export_labels(data, tmp_path / "b", range(0, 7), chunk=5)

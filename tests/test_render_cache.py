@@ -290,3 +290,19 @@ def test_another_rasteriser_stays_within_the_stated_tolerance(dataset, store, tm
         assert off <= GL_TOLERANCE["depth_share_off_by_1pct"], f"sample {sid}: {off:.2%} of depth pixels off"
         differs |= rgb_err > 0
     assert differs, "softpipe rendered llvmpipe's bytes: the comparison compared nothing"
+
+
+def test_render_and_labels_never_write_into_a_folder_of_something_else(dataset, store, tmp_path, capsys):
+    other = tmp_path / "run"
+    other.mkdir()
+    (other / "report.json").write_text("{}")
+    argv = ["dataset", "render", str(store), "--out", str(other), "--no-progress"]
+    assert cosim_main(argv) == 2
+    assert "not a cache; use another --out" in capsys.readouterr().err
+    assert sorted(p.name for p in other.iterdir()) == ["report.json"]
+    assert cosim_main(["dataset", "labels", str(dataset), "--out", str(other), "--no-progress"]) == 2
+    assert "not a label store" in capsys.readouterr().err
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    assert cosim_main(["dataset", "render", str(store), "--out", str(a_file), "--no-progress"]) == 2
+    assert "is not a folder" in capsys.readouterr().err and a_file.read_text() == "x"

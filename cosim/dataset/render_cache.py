@@ -159,6 +159,12 @@ def _write_info(out: Path, labels_root: Path, input_size: int, depth_stride: int
         "full_res": full_res,
     }
     p = out / CACHE_INFO
+    if out.exists() and not out.is_dir():
+        raise CacheError(f"{out}: exists and is not a folder")
+    if out.is_dir() and not p.is_file() and any(out.iterdir()):
+        raise CacheError(
+            f"{out}: a folder with other files and no {CACHE_INFO}: not a cache; use another --out"
+        )
     if p.is_file():
         try:
             old = json.loads(p.read_text())
