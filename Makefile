@@ -111,7 +111,7 @@ render: setup
 train: setup
 	$(BIN)/cosim train --data $(CACHE) --policy $(POLICY) --init $(INIT) --out $(TRAIN_OUT) --epochs 40 \
 		--patience 4 --lr 3e-4 --batch-size 16 --seed 0 --rollout-mix 1.0 --rollout-ramp-fraction 0.5 \
-		--mirror-prob 0.5 --threads 1 --no-progress
+		--mirror-prob 0.5 --threads 1 --channels-last --no-progress
 
 # Tables I/II: every comparison variant at the compact size, from scratch, the same epochs each,
 # two runs side by side on one thread each; rerun to resume. Then cosim eval + cosim tables.
@@ -122,7 +122,7 @@ VARIANT_OUT ?= $(HOME)/.cache/scout-dock-cosim/train/variants
 variants: setup
 	echo $(VARIANTS) | tr ' ' '\n' | xargs -P 2 -I{} $(BIN)/cosim train --data $(CACHE) --policy {} \
 		--out $(VARIANT_OUT)/{} --epochs $(VARIANT_EPOCHS) --lr 3e-4 --batch-size 16 --seed 0 \
-		--rollout-mix 1.0 --rollout-ramp-fraction 0.5 --mirror-prob 0.5 --threads 1 --no-progress
+		--rollout-mix 1.0 --rollout-ramp-fraction 0.5 --mirror-prob 0.5 --threads 1 --channels-last --no-progress
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache

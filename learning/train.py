@@ -310,6 +310,8 @@ class TrainSettings:
     figure (``select_by``); ``epochs`` is then the cap (and the length of the cosine schedule).
     ``threads``: torch's intra-op threads (``torch.set_num_threads``; default: torch's own, one
     per core). Data come from memory, so the step's compute is all the run does.
+    ``channels_last``: the convolutions' weights and the image in NHWC, which oneDNN's CPU
+    convolutions (forward and backward) run faster; the same arithmetic up to float rounding.
     """
 
     config_file: str | Path | None = None
@@ -336,6 +338,7 @@ class TrainSettings:
     mirror_prob: float = 0.0
     patience: int | None = None
     threads: int | None = None
+    channels_last: bool = False
 
     def validate(self) -> TrainSettings:
         if self.batch_size < 1 or self.epochs < 0:
@@ -380,6 +383,7 @@ class TrainSettings:
             "rollout_ramp_fraction": self.rollout_ramp_fraction,
             "mirror_prob": self.mirror_prob,
             "patience": self.patience,
+            "channels_last": self.channels_last,
             "threads": torch.get_num_threads(),
         }
 
@@ -476,6 +480,9 @@ class _Run:
         s = self.s
         torch.manual_seed(s.seed)
         self.model = self.api.build_model(self.cfg).to(self.dev)
+        if s.channels_last:
+            self.model = self.model.to(memory_format=torch.channels_last)
+            self.model.channels_last_input = True
         self.opt = torch.optim.Adam(self.model.parameters(), lr=s.lr)
         self.state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "best_val_loss": None, "history": []}
         resume_path = self.out / RESUME_FILE
@@ -739,6 +746,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="torch intra-op threads (default 1: on 2 shared cores two threads fight whatever else runs, "
         "8x slower in cosim bench train; 0: one per core); run a second job beside it instead",
     )
+    p.add_argument(
+        "--channels-last",
+        action="store_true",
+        help="NHWC convolutions (about 10 %% faster steps on CPU; cosim bench train)",
+    )
     p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
     p.add_argument("--checkpoint-every", type=int, default=200, help="steps between resume checkpoints")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT holds a resumable run")
@@ -779,6 +791,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             mirror_prob=args.mirror_prob,
             patience=args.patience,
             threads=args.threads or None,
+            channels_last=args.channels_last,
         )
     except (FileNotFoundError, TrainError, CheckpointError, ValueError) as e:
         print(f"cosim train: error: {e}", file=sys.stderr)

@@ -166,9 +166,9 @@ def test_training_lowers_loss_and_writes_checkpoints(data_dir, tmp_path):
     assert isinstance(model, TinyModel) and not model.training
 
 
-@pytest.mark.parametrize("mirror_prob", [0.0, 0.5])
-def test_resume_continues_exactly(data_dir, tmp_path, mirror_prob):
-    kw = {**KW, "mirror_prob": mirror_prob}
+@pytest.mark.parametrize("mirror_prob, channels_last", [(0.0, False), (0.5, False), (0.5, True)])
+def test_resume_continues_exactly(data_dir, tmp_path, mirror_prob, channels_last):
+    kw = {**KW, "mirror_prob": mirror_prob, "channels_last": channels_last}
     ref = tmp_path / "ref"
     T.train(data_dir, STANDIN, ref, **kw)
     cut = tmp_path / "cut"

@@ -1,15 +1,16 @@
 """Training-step benchmark: a step fed from the render cache beside the bare step, in one run.
 
 The bare step is the model's forward and backward (``model.loss``, ``backward``, gradient clip,
-Adam) on one batch already collated in memory: what a training step cannot go below. Timed
-beside it, interleaved round by round so that load changes hit every mode alike:
+Adam) on one batch already collated in memory, on one torch thread (``cosim train``'s default):
+what a training step cannot go below. Timed beside it, interleaved round by round so that load
+changes hit every mode alike:
 
 * ``cache``: the trainer's step fed by ``make_loader`` over a :class:`learning.cache.CachedDockingDataset`
   (images at the model's 128 x 128, depth at Omega), mirror augmentation on, as ``cosim train --data CACHE``;
 * ``images``: the same step fed by a :class:`learning.data.DockingDataset` of 640 x 480 PNG
   frames, which decodes both images of every sample at every step (the format before the cache);
-* ``bare_1_thread``: the bare step with one torch thread (``--threads 1``), against the default
-  of one per core.
+* ``bare_all_threads``: the bare step on one torch thread per core (torch's default);
+* ``bare_channels_last``: the bare step with NHWC convolutions (``cosim train --channels-last``).
 
 The data are synthetic samples (:func:`learning.data.write_synthetic_dataset`, 640 x 480), made
 into a label store and a cache with the converter of ``cosim dataset render --from-images``, so
@@ -94,25 +95,30 @@ def bench_train(repeats: int = 5, samples: int = 48) -> dict[str, Any]:
         torch.manual_seed(0)
         model = build_model(cfg).train()
         step = _stepper(model)
+        torch.manual_seed(0)
+        nhwc = build_model(cfg).train().to(memory_format=torch.channels_last)
+        nhwc.channels_last_input = True
+        step_nhwc = _stepper(nhwc)
         cached = CachedDockingDataset(cache, "train", num_points=cfg.num_points)
         stored = DockingDataset(images, "train", num_points=cfg.num_points)
         fixed = collate([cached[i] for i in range(BATCH)])
 
-        def bare() -> float:
-            return step(fixed)
+        def one_thread(fn: Callable[[], float]) -> Callable[[], float]:
+            def run() -> float:
+                torch.set_num_threads(1)
+                try:
+                    return fn()
+                finally:
+                    torch.set_num_threads(threads)
 
-        def bare_1_thread() -> float:
-            torch.set_num_threads(1)
-            try:
-                return step(fixed)
-            finally:
-                torch.set_num_threads(threads)
+            return run
 
         fns = {
-            "bare": bare,
-            "cache": _fed(lambda: make_loader(cached, BATCH, shuffle=True), step),
-            "images": _fed(lambda: make_loader(stored, BATCH, shuffle=True), step),
-            "bare_1_thread": bare_1_thread,
+            "bare": one_thread(lambda: step(fixed)),
+            "cache": one_thread(_fed(lambda: make_loader(cached, BATCH, shuffle=True), step)),
+            "images": one_thread(_fed(lambda: make_loader(stored, BATCH, shuffle=True), step)),
+            "bare_all_threads": lambda: step(fixed),
+            "bare_channels_last": one_thread(lambda: step_nhwc(fixed)),
         }
         for fn in fns.values():  # warm-up: allocator, taps, ray caches
             fn()
@@ -139,7 +145,7 @@ def bench_train(repeats: int = 5, samples: int = 48) -> dict[str, Any]:
 def section(quick: bool = False) -> dict[str, Any]:
     res = bench_train(repeats=2 if quick else 6, samples=32 if quick else 48)
     m = {k: v["median_ms"] for k, v in res["modes"].items()}
-    bare = f"bare forward + backward + Adam on an in-memory batch of {BATCH} ({res['threads']} threads)"
+    bare = f"bare forward + backward + Adam on an in-memory batch of {BATCH}, one thread"
     figures = [
         figure(
             "train_step_from_cache",
@@ -151,6 +157,7 @@ def section(quick: bool = False) -> dict[str, Any]:
             met=m["cache"] <= (1 + CACHE_OVERHEAD_GOAL) * m["bare"],
         ),
         figure("train_step_from_png_frames", m["images"], "ms", m["bare"], bare),
-        figure("train_step_bare_1_thread", m["bare_1_thread"], "ms", m["bare"], bare),
+        figure(f"train_step_bare_{res['threads']}_threads", m["bare_all_threads"], "ms", m["bare"], bare),
+        figure("train_step_bare_channels_last", m["bare_channels_last"], "ms", m["bare"], bare),
     ]
     return {"figures": figures, "detail": res}
