@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from learning.data import SHARD_DIR, DockingDataset, atomic_write_bytes, load_index, resample_path
+from learning.data import SHARD_DIR, DockingDataset, atomic_write_bytes, batch_item, load_index, resample_path
 from learning.labels import LabelError, Labels, LabelStore
 from policies.dvdp.layers import ImagePreprocessor, omega_sample
 
@@ -327,17 +327,7 @@ class CachedDockingDataset(Dataset):
         path_xy, path_yaw = r.path_xy, r.path_yaw
         if self.num_points is not None and self.num_points != len(path_xy):
             path_xy, path_yaw = resample_path(r.traj_xy, r.traj_yaw, self.num_points)
-        item = {
-            "rgb": torch.from_numpy(np.array(img["rgb"])),
-            "depth": torch.from_numpy(np.array(img["depth"])),
-            "depth_scale": torch.tensor(r.depth_scale, dtype=torch.float32),
-            "K": torch.from_numpy(r.K.astype(np.float32)),
-            "T_base_camera": torch.from_numpy(r.T_base_camera.astype(np.float32)),
-            "dist_coeffs": torch.from_numpy(r.D.astype(np.float32)),
-            "path_xy": torch.from_numpy(path_xy.astype(np.float32)),
-            "path_yaw": torch.from_numpy(path_yaw.astype(np.float32)),
-            "sample_id": torch.tensor(sid, dtype=torch.int64),
-        }
+        item = batch_item(sid, r, np.array(img["rgb"]), np.array(img["depth"]), path_xy, path_yaw)
         if "depth_mirror" in img:
             item["depth_mirror"] = torch.from_numpy(np.array(img["depth_mirror"]))
             item["image_hw"] = torch.from_numpy(img["image_hw"])

@@ -848,17 +848,25 @@ class DockingDataset(Dataset):
         s = self.reader.sample(sid)
         if self.num_points is not None and self.num_points != len(s.path_xy):
             s.path_xy, s.path_yaw = resample_path(s.traj_xy, s.traj_yaw, self.num_points)
-        return {
-            "rgb": torch.from_numpy(np.ascontiguousarray(s.rgb)),
-            "depth": torch.from_numpy(np.ascontiguousarray(s.depth)),
-            "depth_scale": torch.tensor(s.depth_scale, dtype=torch.float32),
-            "K": torch.from_numpy(s.K.astype(np.float32)),
-            "T_base_camera": torch.from_numpy(s.T_base_camera.astype(np.float32)),
-            "dist_coeffs": torch.from_numpy(s.D.astype(np.float32)),
-            "path_xy": torch.from_numpy(s.path_xy.astype(np.float32)),
-            "path_yaw": torch.from_numpy(s.path_yaw.astype(np.float32)),
-            "sample_id": torch.tensor(sid, dtype=torch.int64),
-        }
+        return batch_item(sid, s, s.rgb, s.depth, s.path_xy, s.path_yaw)
+
+
+def batch_item(
+    sample_id: int, cam: Any, rgb: np.ndarray, depth: np.ndarray, path_xy: np.ndarray, path_yaw: np.ndarray
+) -> dict[str, torch.Tensor]:
+    """One sample's batch fields (see :class:`DockingDataset`); ``cam`` has ``depth_scale``, ``K``,
+    ``T_base_camera`` and ``D`` (a :class:`Sample` or its labels)."""
+    return {
+        "rgb": torch.from_numpy(np.ascontiguousarray(rgb)),
+        "depth": torch.from_numpy(np.ascontiguousarray(depth)),
+        "depth_scale": torch.tensor(cam.depth_scale, dtype=torch.float32),
+        "K": torch.from_numpy(cam.K.astype(np.float32)),
+        "T_base_camera": torch.from_numpy(cam.T_base_camera.astype(np.float32)),
+        "dist_coeffs": torch.from_numpy(cam.D.astype(np.float32)),
+        "path_xy": torch.from_numpy(path_xy.astype(np.float32)),
+        "path_yaw": torch.from_numpy(path_yaw.astype(np.float32)),
+        "sample_id": torch.tensor(sample_id, dtype=torch.int64),
+    }
 
 
 def collate(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import torch
 from dvdp_tiny import TINY, one_torch_thread  # noqa: F401 (autouse fixture)
+from test_dataset import SMALL  # the short episodes and small frames of the generator's tests
 
 from cosim.cli import main as cosim_main
 from cosim.dataset.generate import generate
@@ -33,17 +34,6 @@ from policies.mirror import mirror_batch
 pytestmark = pytest.mark.integration
 
 N = 4
-SMALL = dict(
-    width=160,
-    height=120,
-    distance_m=(1.0, 1.2),
-    bearing_deg=(-10.0, 10.0),
-    heading_deg=(-10.0, 10.0),
-    timeout_s=5.0,
-    chunk_size=1,
-    max_attempts=2,
-    require_success=False,
-)
 SIZE, STRIDE = TINY["input_size"], TINY["depth_stride"]
 
 

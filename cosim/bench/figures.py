@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import statistics
 import sys
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -69,3 +72,27 @@ def load_reference_module(path: str | Path, name: str, bench: str) -> ModuleType
     sys.modules[name] = mod  # dataclasses resolve their module by name
     spec.loader.exec_module(mod)
     return mod
+
+
+def time_interleaved(fns: dict[str, Callable[[], Any]], repeats: int, warmup: int) -> dict[str, dict]:
+    """Median wall / CPU ms of each fn, timed round-robin so load changes hit every mode alike."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    wall: dict[str, list[float]] = {k: [] for k in fns}
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            fn()
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    return {
+        k: {
+            "median_ms": 1e3 * statistics.median(wall[k]),
+            "min_ms": 1e3 * min(wall[k]),
+            "cpu_ms": 1e3 * statistics.median(cpu[k]),
+            "repeats": repeats,
+        }
+        for k in fns
+    }

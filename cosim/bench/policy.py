@@ -28,7 +28,6 @@ from __future__ import annotations
 import importlib
 import logging
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -41,7 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from cosim.bench.figures import figure
+from cosim.bench.figures import figure, time_interleaved
 from policies.dvdp import build_model, get_config
 from policies.dvdp.layers import DLASeg
 from policies.dvdp.modeling_dvdp import inference_copy, synthetic_batch
@@ -51,30 +50,6 @@ log = logging.getLogger(__name__)
 GOALS_S = {"dvdp": 0.5, "dvdp_compact": 0.05}
 MODES = ("eager_fp32", "channels_last", "optimized", "onnxruntime", "onnxruntime_split")
 _DVDP_FILES = ("__init__.py", "configuration_dvdp.py", "layers.py", "modeling_dvdp.py")
-
-
-def _time_interleaved(fns: dict[str, Callable[[], Any]], repeats: int, warmup: int) -> dict[str, dict]:
-    """Median wall / CPU ms of each fn, timed round-robin so load changes hit every mode alike."""
-    for fn in fns.values():
-        for _ in range(warmup):
-            fn()
-    wall: dict[str, list[float]] = {k: [] for k in fns}
-    cpu: dict[str, list[float]] = {k: [] for k in fns}
-    for _ in range(repeats):
-        for k, fn in fns.items():
-            c0, t0 = time.process_time(), time.perf_counter()
-            fn()
-            wall[k].append(time.perf_counter() - t0)
-            cpu[k].append(time.process_time() - c0)
-    return {
-        k: {
-            "median_ms": 1e3 * statistics.median(wall[k]),
-            "min_ms": 1e3 * min(wall[k]),
-            "cpu_ms": 1e3 * statistics.median(cpu[k]),
-            "repeats": repeats,
-        }
-        for k in fns
-    }
 
 
 def count_flops(fn: Callable[[], Any]) -> int:
@@ -210,7 +185,7 @@ def bench_policy(
             try:
                 with torch.inference_mode():
                     agree = {k: _max_diff(fn(), ref) for k, fn in fns.items() if k != "trunk"}
-                    timings = _time_interleaved(fns, repeats, warmup)
+                    timings = time_interleaved(fns, repeats, warmup)
             finally:
                 tmp.cleanup()
             out["trunks"].setdefault(

@@ -20,16 +20,14 @@ the bench needs no generated dataset and renders nothing.
 from __future__ import annotations
 
 import logging
-import statistics
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from cosim.bench.figures import figure
+from cosim.bench.figures import figure, time_interleaved
 
 log = logging.getLogger(__name__)
 
@@ -120,25 +118,13 @@ def bench_train(repeats: int = 5, samples: int = 48) -> dict[str, Any]:
             "bare_all_threads": lambda: step(fixed),
             "bare_channels_last": one_thread(lambda: step_nhwc(fixed)),
         }
-        for fn in fns.values():  # warm-up: allocator, taps, ray caches
-            fn()
-        wall: dict[str, list[float]] = {k: [] for k in fns}
-        cpu: dict[str, list[float]] = {k: [] for k in fns}
-        for _ in range(repeats):
-            for k, fn in fns.items():
-                c0, t0 = time.process_time(), time.perf_counter()
-                fn()
-                wall[k].append(time.perf_counter() - t0)
-                cpu[k].append(time.process_time() - c0)
+        modes = time_interleaved(fns, repeats, warmup=1)  # warm-up: allocator, taps, ray caches
     return {
         "model": "dvdp_compact",
         "batch": BATCH,
         "threads": threads,
         "repeats": repeats,
-        "modes": {
-            k: {"median_ms": 1e3 * statistics.median(wall[k]), "cpu_ms": 1e3 * statistics.median(cpu[k])}
-            for k in wall
-        },
+        "modes": {k: {"median_ms": v["median_ms"], "cpu_ms": v["cpu_ms"]} for k, v in modes.items()},
     }
 
 
