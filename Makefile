@@ -83,7 +83,7 @@ test: lint pytest suite
 DATA ?= $(HOME)/.cache/scout-dock-cosim/datasets/dvdp-v1
 LABELS ?= datasets/dvdp-v1
 CACHE ?= $(HOME)/.cache/scout-dock-cosim/render/dvdp-v1-128
-TRAIN_OUT ?= $(HOME)/.cache/scout-dock-cosim/train/dvdp_compact-v2
+TRAIN_OUT ?= $(HOME)/.cache/scout-dock-cosim/train/$(POLICY)-v2
 INIT ?= models/dvdp_compact.safetensors
 POLICY ?= dvdp_compact_kinematic
 # the eval split first, then the train split; 500 ids a chunk
@@ -109,8 +109,8 @@ render: setup
 # From the shipped weights (a lost machine never restarts from scratch), until validation stops
 # improving; one torch thread (docs/learning.md, "Threads").
 train: setup
-	$(BIN)/cosim train --data $(CACHE) --policy $(POLICY) --init $(INIT) --out $(TRAIN_OUT) --epochs 40 \
-		--patience 4 --lr 3e-4 --batch-size 16 --seed 0 --rollout-mix 1.0 --rollout-ramp-fraction 0.5 \
+	$(BIN)/cosim train --data $(CACHE) --policy $(POLICY) --init $(INIT) --out $(TRAIN_OUT) --epochs 30 \
+		--patience 5 --lr 3e-4 --batch-size 16 --seed 0 --rollout-mix 1.0 --rollout-ramp-fraction 0.5 \
 		--mirror-prob 0.5 --threads 1 --channels-last --no-progress
 
 # Tables I/II: every comparison variant at the compact size, from scratch, the same epochs each,
