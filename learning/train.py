@@ -749,7 +749,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--channels-last",
         action="store_true",
-        help="NHWC convolutions (about 10 %% faster steps on CPU; cosim bench train)",
+        help="NHWC convolutions (faster CPU steps: cosim bench train, train_step_bare_channels_last)",
     )
     p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
     p.add_argument("--checkpoint-every", type=int, default=200, help="steps between resume checkpoints")
