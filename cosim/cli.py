@@ -331,6 +331,14 @@ def cmd_robot(args: argparse.Namespace) -> int:
     if args.robot_command == "up":
         from runtime.launcher import LaunchError, load_launch
 
+        if args.prefix:
+            print(
+                f"error: --prefix: robot up starts its nodes on the plain keys ({args.namespace}/...); "
+                "a bridge's key prefix applies to preflight, dock and record, which listen through it",
+                file=sys.stderr,
+            )
+            return 2
+
         try:
             robot_cmd.bench_base(load_launch(args.launch), args.fake_base, args.can_log)
         except LaunchError as err:
@@ -348,7 +356,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         print(f"error: --duration: expected seconds > 0, got {args.duration}", file=sys.stderr)
         return 2
-    robot_cmd.record(args.out, connect, args.duration, args.namespace)
+    robot_cmd.record(args.out, connect, args.duration, args.namespace, args.prefix)
     return 0
 
 

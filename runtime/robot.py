@@ -450,9 +450,16 @@ def dock(
 
 
 def record(
-    out_dir: str | Path, connect: list[str], duration_s: float | None, namespace: str = "scout"
+    out_dir: str | Path,
+    connect: list[str],
+    duration_s: float | None,
+    namespace: str = "scout",
+    prefix: str = "",
 ) -> Path:
-    """One MCAP of every robot topic (the recorder's type table) until Ctrl-C or ``duration_s``."""
+    """One MCAP of every robot topic (the recorder's type table) until Ctrl-C or ``duration_s``.
+
+    ``prefix``: the key prefix a bridge puts in front of every topic (``--prefix``); it is taken
+    off again, so the recording names the topics as the simulator's recordings do."""
     import zenoh
 
     from bridge.record import McapRecorder
@@ -466,8 +473,14 @@ def record(
     lock = threading.Lock()
     counts: dict[str, int] = defaultdict(int)
 
+    strip = prefix.strip("/") + "/" if prefix.strip("/") else ""
+
     def on_sample(sample) -> None:
         key = str(sample.key_expr)
+        if strip:
+            if not key.startswith(strip):
+                return
+            key = key[len(strip) :]
         msgtype = types.get(key)
         if msgtype is None:
             return

@@ -119,3 +119,34 @@ def test_fake_base_changes_only_the_base_nodes_bus(tmp_path):
         assert b.params["frame_log"] == str((tmp_path / "can0.log").resolve())
     with pytest.raises(LaunchError, match="ScoutBaseNode"):
         bench_base([s for s in real if s.name != "base"], fake_base=True)
+
+
+def test_record_takes_a_bridges_key_prefix_off_and_up_refuses_one(zenoh_router, tmp_path, capsys):
+    from bridge.record import read_mcap
+    from runtime.robot import record
+
+    endpoint, session = zenoh_router
+    stop = threading.Event()
+
+    def publish() -> None:
+        plain = session.declare_publisher("scout/odom")
+        prefixed = session.declare_publisher("robot7/scout/odom")
+        while not stop.is_set():
+            prefixed.put(msgs.serialize(msgs.odometry(time.time(), 1.0, 0, 0, 0, 0)))
+            plain.put(msgs.serialize(msgs.odometry(time.time(), 2.0, 0, 0, 0, 0)))
+            stop.wait(0.02)
+
+    th = threading.Thread(target=publish, daemon=True)
+    th.start()
+    try:
+        path = record(tmp_path, [endpoint], 1.5, prefix="robot7")
+    finally:
+        stop.set()
+        th.join(timeout=2)
+    got = [m for m in read_mcap(path)]
+    assert got and {m.topic.lstrip("/") for m in got} == {"scout/odom"}
+    assert {msgs.decode(m.data, msgs.ODOMETRY).pose.pose.position.x for m in got} == {
+        1.0
+    }  # only the prefixed
+    assert main(["robot", "up", "--prefix", "robot7"]) == 2
+    assert "--prefix: robot up starts its nodes on the plain keys" in capsys.readouterr().err
