@@ -19,7 +19,10 @@ Batch dict (tensors, batch first):
 * optional ``T_base_camera`` (B,4,4) camera optical -> base_link, optional ``dist_coeffs`` (B,5)
   plumb_bob (baked into the cached ray matrix);
 * training: ``path_xy`` (B,Q,2) metres in the start base_link frame, ``path_yaw`` (B,Q) radians,
-  Q = ``cfg.num_points`` (32 for every variant).
+  Q = ``cfg.num_points`` (32 for every variant);
+* a batch from a render cache (``learning.cache``): ``rgb`` already at ``cfg.input_size``,
+  ``depth`` (B,h,w) the pixels of the stride-``cfg.depth_stride`` sub-sampling, ``depth_mirror``
+  the same of the flipped frame, ``image_hw`` (B,2) the full frame's size that K belongs to.
 
 Model: ``model.loss(batch) -> (loss, {"loss", "pos_l1", "ori_l1"})`` (teacher forcing);
 ``model.predict(batch)`` == ``model(batch)`` -> ``{"xy": (B,Q,2), "cs": (B,Q,2) unit norm}``
