@@ -531,14 +531,20 @@ POWER_SUPPLY_STATUS_DISCHARGING = 2
 
 
 def battery_state(
-    t_s: float, charging: bool, voltage: float = 25.2, percentage: float = 0.8, frame_id: str = "base_link"
+    t_s: float,
+    charging: bool,
+    voltage: float = 25.2,
+    percentage: float = 0.8,
+    frame_id: str = "base_link",
+    current: float = float("nan"),
 ):
-    """sensor_msgs/BatteryState; ``power_supply_status`` CHARGING while the dock's contacts conduct."""
+    """sensor_msgs/BatteryState; ``power_supply_status`` CHARGING while the dock's contacts conduct.
+    Unknown quantities are NaN, as the message definition says."""
     return msg_class(BATTERY_STATE)(
         header=header(t_s, frame_id),
         voltage=float(voltage),
         temperature=float("nan"),
-        current=float("nan"),
+        current=float(current),
         charge=float("nan"),
         capacity=float("nan"),
         design_capacity=float("nan"),

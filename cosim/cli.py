@@ -339,13 +339,25 @@ def cmd_robot(args: argparse.Namespace) -> int:
             )
             return 2
 
+        from policies.on_robot import robot_policy_params
+
         try:
-            robot_cmd.bench_base(load_launch(args.launch), args.fake_base, args.can_log)
+            specs = load_launch(args.launch)
+            robot_cmd.bench_base(specs, args.fake_base, args.can_log)
+            policy_params = robot_policy_params(robot_cmd.policy_node(specs).params, args.policy, args.ckpt)
         except LaunchError as err:
             print(f"error: {args.launch}: {err}", file=sys.stderr)
             return 2
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
         return robot_cmd.up(
-            args.launch, connect, args.namespace, fake_base=args.fake_base, can_log=args.can_log
+            args.launch,
+            connect,
+            args.namespace,
+            fake_base=args.fake_base,
+            can_log=args.can_log,
+            policy_params=policy_params,
         )
     if args.robot_command == "dock":
         if not args.timeout > 0 or not args.silence_s > 0:
@@ -829,6 +841,17 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="bench without a robot: the base node's bus becomes a python-can virtual bus with a simulated "
         "SCOUT firmware on it, in the base node's process (feed the sensors with `cosim replay --retime`)",
+    )
+    rup.add_argument(
+        "--policy",
+        default=None,
+        help="the policy node's policy (default: the launch file's, dvdp with the shipped checkpoint)",
+    )
+    rup.add_argument(
+        "--ckpt",
+        metavar="PATH",
+        default=None,
+        help="checkpoint file or training folder of a learned policy (default: the shipped one)",
     )
     rup.add_argument(
         "--can-log",

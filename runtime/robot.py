@@ -304,6 +304,16 @@ def bench_base(specs, fake_base: bool = False, can_log: str | Path | None = None
         base.params = {**base.params, "frame_log": str(Path(can_log).resolve())}
 
 
+def policy_node(specs):
+    """The launch description's ``policy`` node (LaunchError when it has none)."""
+    from runtime.launcher import LaunchError
+
+    node = next((s for s in specs if s.name == "policy"), None)
+    if node is None:
+        raise LaunchError("no node named 'policy'")
+    return node
+
+
 def up(
     launch: str | Path,
     connect: list[str],
@@ -311,15 +321,21 @@ def up(
     ready: threading.Event | None = None,
     fake_base: bool = False,
     can_log: str | Path | None = None,
+    policy_params: dict | None = None,
 ) -> int:
     """Run the launch description until Ctrl-C/SIGTERM, the base stopped first; 0, or 1 after failures.
 
-    ``fake_base``/``can_log``: see :func:`bench_base`.
+    ``fake_base``/``can_log``: see :func:`bench_base`. ``policy_params``: the policy node's
+    parameters in place of the launch file's (``cosim robot up --policy/--ckpt``, checked by
+    :func:`policies.on_robot.robot_policy_params` before this is called).
     """
     from runtime.launcher import Launcher, load_launch
 
     specs = load_launch(launch)
     bench_base(specs, fake_base, can_log)
+    if policy_params is not None:
+        policy_node(specs).params = dict(policy_params)
+    print(f"policy: {policy_node(specs).params.get('policy')}", flush=True)
     if fake_base:
         print(
             "bench: the base node talks to a simulated SCOUT firmware (--fake-base), not a robot", flush=True

@@ -19,6 +19,7 @@ from bridge.hardware.can_carrier import carrier_topics, frame_to_msg, msg_to_fra
 from bridge.hardware.fake_scout import FakeScout, FakeScoutNode, ScoutFirmware
 from bridge.hardware.scout_can import (
     CONTROL_MODE_CAN,
+    BmsBasic,
     MotionCommand,
     ScoutBaseNode,
     ScoutCanProtocol,
@@ -225,7 +226,11 @@ def test_world_virtual_scout_maps_frames_onto_ticks():
         assert stamp == pytest.approx(tick * 0.02, abs=1e-9)
         per_tick.setdefault(tick, []).append(type(item))
     kinds = [SystemState, type(P.decode(P.motion_state(0, 0))), WheelOdometry]
-    assert all(v == kinds for v in per_tick.values())
+    # ... and the BMS summary (0x361) every fifth tick (the profile's 0.1 s), last.
+    bms_every = round(world.virtual_base.firmware.periods_s["bms_basic"] / 0.02)
+    assert bms_every == 5
+    with_bms = [*kinds, BmsBasic]
+    assert all(v == (with_bms if tick % bms_every == 0 else kinds) for tick, v in per_tick.items())
     assert sorted(per_tick) == list(range(60))
     counts = [item.count for _, _, item in feedback if isinstance(item, SystemState)]
     assert counts == list(range(60))

@@ -150,3 +150,34 @@ def test_record_takes_a_bridges_key_prefix_off_and_up_refuses_one(zenoh_router, 
     }  # only the prefixed
     assert main(["robot", "up", "--prefix", "robot7"]) == 2
     assert "--prefix: robot up starts its nodes on the plain keys" in capsys.readouterr().err
+
+
+def test_robot_up_runs_dvdp_by_default_and_checks_a_chosen_policy_before_starting(tmp_path, capsys):
+    from cosim.cli import main
+    from policies.learned import SHIPPED_CHECKPOINT
+    from policies.on_robot import robot_policy_params
+    from runtime.launcher import load_launch
+    from runtime.robot import policy_node
+
+    launch = policy_node(load_launch(LAUNCH_PATH)).params
+    assert launch["policy"] == "dvdp" and "policy_args" not in launch  # the shipped checkpoint
+    assert SHIPPED_CHECKPOINT.is_file() and robot_policy_params(launch)["policy"] == "dvdp"
+    chosen = robot_policy_params(launch, "dvdp", str(SHIPPED_CHECKPOINT))
+    assert chosen["policy_args"]["ckpt"] == str(SHIPPED_CHECKPOINT)
+    assert robot_policy_params(launch, "marker")["policy"] == "marker"
+    assert {k: v for k, v in chosen.items() if k not in ("policy", "policy_args")} == {
+        k: v for k, v in launch.items() if k != "policy"
+    }  # nothing else of the node changes
+    broken = tmp_path / "broken.safetensors"
+    broken.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}garbage")
+    for argv, named in (
+        (["--policy", "nope"], "unknown policy 'nope'"),
+        (["--policy", "expert"], "oracle"),
+        (["--ckpt", str(tmp_path / "missing.safetensors")], "--ckpt"),
+        (["--ckpt", str(broken)], "--ckpt"),
+        (["--policy", "marker", "--ckpt", str(broken)], "takes no checkpoint"),
+    ):
+        # Refused before any process starts: no router is running here, so a start would hang or fail.
+        assert main(["robot", "up", *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert named in err and "Traceback" not in err, (argv, err)

@@ -309,7 +309,7 @@ def _bench_run(sim_recording: Path, router, procs: Procs, tmp_path: Path) -> Non
         procs.start(
             "up",
             _cosim("robot", "up", "--launch", str(LAUNCH_PATH), "--connect", endpoint, "--fake-base",
-                   "--can-log", str(can_log)),
+                   "--policy", "marker", "--can-log", str(can_log)),
         )  # fmt: skip
         procs.wait_line("up", "robot stack up", timeout_s=180)
         # The CAN-mode handshake happened and feedback flows: the base node says so on base/state.

@@ -28,6 +28,7 @@ from typing import Any
 import can
 
 from bridge.geometry import wrap_angle_exact
+from bridge.hardware.charging import ChargingConfig, charger_current_a
 from bridge.hardware.scout_can import (
     CONTROL_MODE_CAN,
     CONTROL_MODE_RC,
@@ -47,7 +48,7 @@ log = logging.getLogger(__name__)
 SUBSTEP_S = 0.002  # integration step: the watchdog trip time is resolved to 2 ms
 
 
-FEEDBACK_FRAMES = ("system_state", "motion_state", "odometry")
+FEEDBACK_FRAMES = ("system_state", "motion_state", "odometry", "bms_basic")
 
 
 def feedback_periods(hw: dict[str, Any]) -> dict[str, float]:
@@ -85,6 +86,7 @@ class ScoutFirmware:
         periods_s: dict[str, float] | None = None,
         battery_voltage_v: float = 26.4,
         start_in_can_mode: bool = False,
+        charging: ChargingConfig | None = None,
     ):
         self.protocol = protocol or ScoutCanProtocol()
         self.watchdog_s = float(watchdog_s)
@@ -95,6 +97,11 @@ class ScoutFirmware:
         self.control_mode = CONTROL_MODE_CAN if start_in_can_mode else CONTROL_MODE_RC
         self.vehicle_state = VEHICLE_NORMAL
         self.error_code = 0
+        # The dock: ``charging`` is set by whoever owns the body (the world: both plates touching).
+        # The BMS reports the charger's current then; with an owner's ``can_input`` contact, that
+        # frame is sent too, on the BMS frame's grid.
+        self.charging_config = charging or ChargingConfig()
+        self.charging = False
         # command bookkeeping
         self.cmd: tuple[float, float] = (0.0, 0.0)
         self.last_cmd_t: float | None = None
@@ -118,6 +125,7 @@ class ScoutFirmware:
             "max_linear_mps": float(limits["max_linear_speed_mps"]),
             "max_angular_radps": float(limits["max_angular_speed_radps"]),
             "periods_s": feedback_periods(hw),
+            "charging": ChargingConfig.from_dict(hw.get("charging")),
         }
         kwargs.update(overrides)
         return cls(**kwargs)
@@ -170,6 +178,8 @@ class ScoutFirmware:
         p = self.protocol
         out = []
         for name in FEEDBACK_FRAMES:
+            if name not in self.periods_s:
+                continue  # a frame this firmware does not send (a base without a BMS)
             due = self._next_due.setdefault(name, now)
             if now + 1e-9 < due:
                 continue
@@ -188,8 +198,21 @@ class ScoutFirmware:
                 self.count = (self.count + 1) & 0xFF
             elif name == "motion_state":
                 out.append(p.motion_state(v, w))
+            elif name == "bms_basic":
+                out.extend(self._charging_frames())
             else:
                 out.append(p.odometry(round(left_m / ODOMETER_UNIT_M), round(right_m / ODOMETER_UNIT_M)))
+        return out
+
+    def _charging_frames(self) -> list[can.Message]:
+        """The BMS summary (and the owner's contact frame, ``can_input``) for the dock's state now."""
+        cfg = self.charging_config
+        amps = charger_current_a(cfg, self.charging)
+        out = [self.protocol.bms_basic(80, 100, self.battery_voltage_v, amps, 25.0)]
+        if cfg.source == "can_input" and cfg.input_id is not None:
+            data = bytearray(max(cfg.input_byte + 1, 1))
+            data[cfg.input_byte] = cfg.input_mask if self.charging else 0
+            out.append(can.Message(arbitration_id=cfg.input_id, data=bytes(data), is_extended_id=False))
         return out
 
     def set_estop(self, on: bool) -> None:

@@ -143,6 +143,10 @@ class GraphSpec:
         }
         if self.base == "can":
             params["base"] = sim_base_params()
+            # The robot's contact path: the charging signal is the base node's (from the BMS frame
+            # the virtual SCOUT sends), and docked needs it, as in the robot's launch description.
+            ctrl = params["controller"]
+            ctrl["docking"] = {**ctrl.get("docking", {}), "require_contact": True}
         return params
 
 

@@ -3,7 +3,8 @@
 The world process normally obeys ``cmd_vel`` and publishes ``odom`` itself (the *direct* base).
 With the CAN base it instead behaves like the base's firmware on a CAN bus
 (:class:`bridge.hardware.fake_scout.ScoutFirmware`: CAN-mode request, command acceptance, 0.5 s
-watchdog, 0x211/0x221/0x311 feedback at their rates) with the motion of the MuJoCo body, and the
+watchdog, 0x211/0x221/0x311 feedback at their rates, the BMS frame 0x361 with the charger's
+current while both charging plates touch) with the motion of the MuJoCo body, and the
 robot's own base node (:class:`bridge.hardware.scout_can.ScoutBaseNode`, the process that runs on
 the robot) turns ``cmd_vel`` into 0x111 frames and the feedback into ``odom``. The frames travel
 between the two processes as ``can_msgs/Frame`` (:mod:`bridge.hardware.can_carrier`).
@@ -79,6 +80,9 @@ class VirtualScoutBase:
             return []
         odo = self.world.odometry()
         left, right = self.world.wheel_travel()
+        # The dock's charger: the BMS reports its current once both plates conduct (the robot's base
+        # node turns that into battery_state, as on the robot).
+        self.firmware.charging = all(self.world.docking_state().plates_touching.values())
         frames = self.firmware.feedback(
             now, odo.v, odo.w, self._travel_offset[0] + left, self._travel_offset[1] + right
         )

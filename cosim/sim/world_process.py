@@ -220,7 +220,9 @@ class WorldNode(Node):
             tx, rx = carrier_ports(can_channel, end="device")
             self.can_tx, self.can_rx = tx.name, rx.name
             self.inputs = [rx, *(i for i in type(self).inputs if i.name != "cmd_vel")]  # type: ignore[misc]
-            self.outputs = [*(o for o in type(self).outputs if o.name != "odom"), tx]  # type: ignore[misc]
+            # The base node also publishes battery_state, from the BMS frame the virtual base sends.
+            robot_side = ("odom", "battery_state")
+            self.outputs = [*(o for o in type(self).outputs if o.name not in robot_side), tx]  # type: ignore[misc]
         self.queue = [e if isinstance(e, EpisodeSpec) else EpisodeSpec(**e) for e in (episodes or [])]
         self.fault_list = tuple(faults)
         self.tick_dt_s = tick_dt_s
@@ -496,8 +498,10 @@ class WorldNode(Node):
                     collisions=[c.geom for c in w.collisions()],
                 ),
             )
-        # The base's BMS reports charging once both charging plates conduct (as the real dock does).
-        io.publish("battery_state", msgs.battery_state(now, all(ds.plates_touching.values())))
+        if self.virtual_base is None:
+            # The base's BMS reports charging once both charging plates conduct (as the real dock
+            # does); with the CAN base that report is its BMS frame, and the base node publishes it.
+            io.publish("battery_state", msgs.battery_state(now, all(ds.plates_touching.values())))
         if t_ep + 1e-9 >= self._next_oracle:
             self._next_oracle += ORACLE_PERIOD_S
             rel = se2_relative((gt.x, gt.y, gt.yaw), w.build.dock_pose, wrap=wrap_angle_atan2)

@@ -26,6 +26,7 @@ can:
     actuator_hs_state: {ids: [0x251, 0x252, 0x253, 0x254], verified: true}   # [HDR] rpm, current, pulse count
     actuator_ls_state: {ids: [0x261, 0x262, 0x263, 0x264], verified: true}   # [HDR] voltages, temperatures
     odometry: {id: 0x311, verified: true}                           # [HDR] int32 left/right wheel odometer
+    bms_basic: {id: 0x361, verified: true}                          # [HDR] CAN_MSG_BMS_BASIC_ID (bases with a BMS)
     error_clear: {id: 0x441, verified: true}                        # [HDR] STATE_RESET_CONFIG, byte0 = error clear code
   # Byte layouts (b0..b7), as encoded/decoded by bridge/hardware/scout_can.py.
   frames:
@@ -53,6 +54,10 @@ can:
       unit_m: 0.001
       notes: "layout verified; the unit (mm, cumulative since power-on) is from the manual's v2 table as recalled and NOT verified: ugv_sdk passes the raw integer through. Check with a 1 m tape drive (docs/hardware.md)."
       verified: false
+    bms_basic:          # [HDR] BmsBasicFrame, [PAR] DecodeCanFrameV2
+      layout: "b0 uint8 SOC % | b1 uint8 SOH % | b2-3 int16 voltage 0.1 V | b4-5 int16 current 0.1 A | b6-7 int16 temperature 0.1 degC"
+      notes: "layout and scales as the SDK decodes them; the sign of a charging current is not in the SDK (charging.charging_current_sign), and a field report says some SCOUT Mini units send no valid BMS data: check on the dock (docs/hardware.md, 'Charging contact')"
+      verified: false
     error_clear:        # [HDR] StateResetConfigFrame
       layout: "b0 uint8 error clear code (0x00 clear all, per manual; unverified) | b1-7 reserved 0"
       verified: false
@@ -62,3 +67,13 @@ limits:
   watchdog_s: 0.5                 # motion command receive timeout: the base stops if 0x111 is silent for 500 ms
 feedback:
   period_s: 0.02                  # 0x211/0x221 at 50 Hz [MAN]; 0x311 rate not documented (assumed 50 Hz, unverified)
+  bms_basic_period_s: 0.1         # 0x361 rate not documented (assumed 10 Hz, unverified)
+# Where the base node reads the dock's charging contact (bridge/hardware/charging.py): docking on the
+# robot ends `docked` only on it. source: bms_current (0x361's current), can_input (an owner's contact
+# frame on the bus: input_id, input_byte, input_mask), none. The launch file's base `charging:`
+# parameter overrides any key here.
+charging:
+  source: bms_current
+  charging_current_sign: 1        # UNVERIFIED: +1 = the BMS reports a charging current as positive
+  min_current_a: 0.5              # below this, a trickle or noise, not a dock that conducts
+  timeout_s: 1.0                  # no BMS frame for this long: contact unknown, nothing published

@@ -43,6 +43,9 @@ nodes:
       zero_hold_s: 0.2
       feedback_timeout_s: 0.25   # no CAN feedback -> zero
       estop_release_hold_s: 1.0  # zero for 1 s after an e-stop (the base's or scout/estop) clears
+      # The dock's charging contact (docked needs it): hardware.yaml's `charging` section, any key
+      # here overriding it, e.g. an owner's contact switch on the bus instead of the BMS current:
+      #   charging: {source: can_input, input_id: 0x5A0, input_byte: 0, input_mask: 0x01}
     restart: on_failure          # a CAN error that kills the process: the base watchdog stops the
     max_restarts: 3              # robot within 0.5 s, the restart re-enables CAN control
   - name: controller
@@ -69,10 +72,10 @@ nodes:
   - name: policy
     node: policies.nodes:PolicyNode
     params:
-      # marker (AprilTag on the dock) needs no checkpoint; for the learned policy use
-      #   policy: dvdp
-      #   policy_args: {ckpt: /path/on/robot/dvdp.safetensors}
-      # (its step must stay under policy_timeout_s: dvdp_compact, ~30 ms a plan, does)
-      policy: marker
+      # DVDP with the shipped checkpoint (models/dvdp_compact.safetensors); another checkpoint:
+      #   policy_args: {ckpt: /path/on/robot/dvdp.safetensors}   (or `cosim robot up --ckpt PATH`)
+      # (its step must stay under policy_timeout_s: dvdp_compact, ~30 ms a plan, does). The AprilTag
+      # baseline needs no checkpoint: policy: marker (or `cosim robot up --policy marker`).
+      policy: dvdp
       heartbeat_period_s: 0.1
     restart: never
