@@ -43,7 +43,7 @@ import torch
 from torch.utils.data import Dataset
 
 from learning.data import SHARD_DIR, DockingDataset, atomic_write_bytes, batch_item, load_index, resample_path
-from learning.labels import LabelError, Labels, LabelStore
+from learning.labels import LABEL_DIR, LabelError, Labels, LabelStore
 from policies.dvdp.layers import ImagePreprocessor, omega_sample
 
 FORMAT = "scout-dock-render-cache"
@@ -258,6 +258,41 @@ class RenderCache:
         return out
 
 
+def _files_state(folder: Path) -> tuple[tuple[str, int, int], ...]:
+    """Name, size and modification time of every file in ``folder`` (none when it is absent)."""
+    if not folder.is_dir():
+        return ()
+    return tuple(sorted((p.name, (st := p.stat()).st_size, st.st_mtime_ns) for p in folder.iterdir()))
+
+
+_OPEN_CACHES: dict[tuple, RenderCache] = {}
+
+
+def open_render_cache(root: str | Path, labels_root: str | Path | None = None) -> RenderCache:
+    """One :class:`RenderCache` per cache, labels and state of their files, in this process.
+
+    Training opens a cache four times (train and validation ids, two datasets) and evaluation
+    once a row: each :class:`RenderCache` decodes the whole label store (about 4 s for 10,000
+    samples) and holds the chunks it read. Sharing one decodes once and holds each chunk once.
+    A file written since (a re-rendered chunk, a new label chunk) changes the key: a fresh one.
+    """
+    root = Path(root).resolve()
+    labels = Path(labels_root or read_cache_info(root)["labels"]).resolve()
+    key = (
+        root,
+        labels,
+        _files_state(root),
+        _files_state(root / CHUNK_DIR),
+        _files_state(labels / LABEL_DIR),
+    )
+    cache = _OPEN_CACHES.get(key)
+    if cache is None:
+        for old in [k for k in _OPEN_CACHES if k[:2] == (root, labels)]:
+            del _OPEN_CACHES[old]  # an older state of the same cache: never read again
+        cache = _OPEN_CACHES[key] = RenderCache(root, labels)
+    return cache
+
+
 class CachedDockingDataset(Dataset):
     """:class:`learning.data.DockingDataset`'s batch fields from a render cache and its labels.
 
@@ -276,7 +311,7 @@ class CachedDockingDataset(Dataset):
         labels_root: str | Path | None = None,
     ) -> None:
         self.root = Path(root)
-        self.cache = RenderCache(self.root, labels_root)
+        self.cache = open_render_cache(self.root, labels_root)
         self.labels = self.cache.labels
         have = set(self.cache.ids())
         if ids is None:
@@ -351,7 +386,7 @@ def split_ids(root: str | Path, split: str) -> list[int]:
     """Ids of ``split`` in an image dataset or in a render cache (rendered ones only)."""
     _not_a_label_store(root)
     if is_cache(root):
-        cache = RenderCache(root)
+        cache = open_render_cache(root)
         have = set(cache.ids())
         return [i for i in cache.labels.ids(split) if i in have]
     return load_index(root).ids(split)
@@ -360,7 +395,7 @@ def split_ids(root: str | Path, split: str) -> list[int]:
 def splits_present(root: str | Path) -> list[str]:
     _not_a_label_store(root)
     if is_cache(root):
-        return sorted({r.split for r in RenderCache(root).labels})
+        return sorted({r.split for r in open_render_cache(root).labels})
     return sorted({e["split"] for e in load_index(root).entries})
 
 

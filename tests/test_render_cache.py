@@ -11,6 +11,7 @@ named before any work.
 from __future__ import annotations
 
 import json
+import shutil
 import zipfile
 from pathlib import Path
 
@@ -296,3 +297,27 @@ def test_render_and_labels_never_write_into_a_folder_of_something_else(dataset, 
     a_file.write_text("x")
     assert cosim_main(["dataset", "render", str(store), "--out", str(a_file), "--no-progress"]) == 2
     assert "is not a folder" in capsys.readouterr().err and a_file.read_text() == "x"
+
+
+def test_one_render_cache_is_shared_until_its_files_change(cache, tmp_path, monkeypatch):
+    """Training's four opens (train and validation ids, two datasets) decode the labels once and
+    hold each chunk once; a file written since gives a fresh reader, never a stale one."""
+    import os
+
+    copy = tmp_path / "cache"
+    shutil.copytree(cache, copy)
+    decoded: list[Path] = []
+    real = lab.decode_chunk
+    monkeypatch.setattr(lab, "decode_chunk", lambda p: decoded.append(Path(p)) or real(p))
+    train = rc.open_dataset(copy, "train")
+    everything = rc.open_dataset(copy, None, ids=rc.split_ids(copy, "train") + rc.split_ids(copy, "eval"))
+    assert rc.splits_present(copy) == ["eval", "train"]
+    assert train.cache is everything.cache
+    assert torch.equal(train[0]["rgb"], everything[0]["rgb"])
+    assert len(decoded) == len(train.labels.chunks)  # once for all of them
+    chunk = sorted((copy / rc.CHUNK_DIR).iterdir())[0]
+    st = chunk.stat()
+    os.utime(chunk, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # as a re-render would
+    fresh = rc.open_render_cache(copy)
+    assert fresh is not train.cache and fresh is rc.open_render_cache(copy)
+    assert len(fresh.labels) == N and len(decoded) == 2 * len(train.labels.chunks)  # decoded again
