@@ -209,9 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         remap = json.loads(args.remap)
         if not isinstance(remap, dict) or not all(isinstance(v, str) for v in remap.values()):
             raise ValueError(f"--remap must be a JSON object of topic names, got {args.remap!r}")
-        overlay = overlay_from_arg(args.zenoh_config)
+        overlay = overlay_from_arg(args.zenoh_config, args.connect)
     except ZenohConfigError as err:
-        log.error("cannot start node %s: --zenoh-config %s", args.node, err)
+        log.error("cannot start node %s: %s", args.node, err)
         return 2
     except (ValueError, TypeError, ImportError, json.JSONDecodeError) as err:
         log.error("cannot start node %s: %s", args.node, err)

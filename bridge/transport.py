@@ -89,6 +89,7 @@ def zenoh_config(
     shm_optimization_bytes: int = 0,
     overlay: ZenohOverlay | None = None,
     adminspace: bool = False,
+    check: bool = True,
 ):
     """The one place that builds a Zenoh config.
 
@@ -101,6 +102,9 @@ def zenoh_config(
     (a ``--zenoh-config`` file, :mod:`bridge.zenoh_config_file`) is merged over all of this
     last, so a file may change anything, endpoints included. ``adminspace``: lets the session
     read its own listening locators back (:func:`listening_endpoints`, a router on port 0).
+    ``check``: refuse, as :class:`bridge.exposure.ExposureError`, a plain listener or connection
+    beyond loopback and multicast scouting unless allowed (``cosim_allow`` in the overlay file,
+    ``COSIM_ZENOH_ALLOW``); off only to validate a file's keys on their own.
     """
     import zenoh
 
@@ -109,8 +113,9 @@ def zenoh_config(
     conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    # Always set: Zenoh's default has a router listen on tcp/[::]:7447 and a peer on tcp/[::]:0,
+    # every interface of the host; here nothing listens that was not asked for.
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("transport/shared_memory/enabled", "true")
     optimization = "transport/shared_memory/transport_optimization"
     conf.insert_json5(f"{optimization}/enabled", json.dumps(shm_optimization_bytes > 0))
@@ -120,6 +125,11 @@ def zenoh_config(
         conf.insert_json5("adminspace/enabled", "true")
     if overlay is not None:
         apply_overlay(conf, overlay)
+    if check:
+        from bridge.exposure import allowances_from_env, check_exposure
+
+        allow = allowances_from_env() | (overlay.allow if overlay is not None else frozenset())
+        check_exposure(conf, allow, str(overlay.path) if overlay is not None else f"zenoh {mode} session")
     return conf
 
 

@@ -54,6 +54,8 @@ class ZenohOverlay:
 
     path: Path
     values: dict[str, Any] = field(default_factory=dict)
+    allow: frozenset[str] = frozenset()
+    """What the file allows beyond loopback (its ``cosim_allow`` list, :mod:`bridge.exposure`)."""
 
     def leaves(self) -> list[tuple[str, Any]]:
         return list(_leaves(self.values, ""))
@@ -341,11 +343,20 @@ def load_zenoh_overlay(path: str | Path) -> ZenohOverlay:
             raise ZenohConfigError(path, key, f"no such file: {target}")
         _set(values, key, str(target))
     _check_access_control(path, values.get("access_control"))
-    overlay = ZenohOverlay(path=path, values=values)
-    # Every key and value against Zenoh's schema now, not when a process opens its session.
+    from bridge.exposure import ALLOW_KEY, allowances_from_env, check_exposure, parse_allowances
+
+    allow_list = values.pop(ALLOW_KEY, [])
+    if not isinstance(allow_list, list):
+        raise ZenohConfigError(path, ALLOW_KEY, "expected a list of allowance names")
+    allow = parse_allowances(allow_list, f"{path}: {ALLOW_KEY}")
+    overlay = ZenohOverlay(path=path, values=values, allow=allow)
+    # Every key and value against Zenoh's schema now, not when a process opens its session; and
+    # what the file alone exposes (its own listen and connect endpoints, scouting).
     from bridge.transport import zenoh_config
 
-    apply_overlay(zenoh_config(), overlay)
+    conf = zenoh_config(check=False)
+    apply_overlay(conf, overlay)
+    check_exposure(conf, allow | allowances_from_env(), str(path))
     return overlay
 
 
@@ -355,6 +366,15 @@ ZENOH_CONFIG_HELP = (
 )
 
 
-def overlay_from_arg(path: str | None) -> ZenohOverlay | None:
-    """``--zenoh-config`` of a process: None when not given; raises :class:`ZenohConfigError`."""
-    return load_zenoh_overlay(path) if path else None
+def overlay_from_arg(path: str | None, connect: list[str] | tuple[str, ...] = ()) -> ZenohOverlay | None:
+    """``--zenoh-config`` of a process: None when not given; raises :class:`ZenohConfigError`.
+
+    ``connect``: the process's ``--connect`` endpoints, checked with the file as its session will
+    open (:mod:`bridge.exposure`): a plain connection beyond loopback is refused here, at start-up.
+    """
+    overlay = load_zenoh_overlay(path) if path else None
+    if connect:
+        from bridge.transport import zenoh_config
+
+        zenoh_config(mode="client", connect=list(connect), overlay=overlay)
+    return overlay

@@ -315,6 +315,13 @@ def cmd_robot(args: argparse.Namespace) -> int:
     from runtime import robot as robot_cmd
 
     connect = args.connect or ([] if args.robot_command == "up" else [robot_cmd.DEFAULT_ROUTER])
+    from bridge.zenoh_config_file import ZenohConfigError, overlay_from_arg
+
+    try:
+        overlay_from_arg(None, connect)  # nothing beyond loopback without TLS, unasked
+    except ZenohConfigError as err:
+        print(f"error: --connect: {err}", file=sys.stderr)
+        return 2
     if args.robot_command in ("preflight", "up"):
         err = _robot_launch_ok(args.launch)
         if err:

@@ -306,7 +306,7 @@ def run_master_process(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level="INFO", format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
-        overlay = overlay_from_arg(args.zenoh_config)
+        overlay = overlay_from_arg(args.zenoh_config, args.connect)
     except ZenohConfigError as err:
         log.error("--zenoh-config %s", err)
         return 2

@@ -622,7 +622,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
         scenario = load_scenario(args.scenario).with_overrides(episodes=args.episodes, seed=args.seed)
-        overlay = overlay_from_arg(args.zenoh_config)
+        overlay = overlay_from_arg(args.zenoh_config, args.connect)
     except (ScenarioError, ZenohConfigError) as err:
         log.error("%s", err)
         return 2
