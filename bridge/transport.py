@@ -133,6 +133,27 @@ def zenoh_config(
     return conf
 
 
+class NoRouterError(ValueError):
+    """Nothing answers at the endpoints a client session was told to connect to."""
+
+
+def open_client(connect: list[str] | tuple[str, ...], what: str, overlay: ZenohOverlay | None = None):
+    """A client session joined to ``connect``; :class:`NoRouterError` naming ``what`` and the
+    endpoints when no router answers there (Zenoh's own error is a traceback-shaped ZError)."""
+    import zenoh
+
+    from bridge.zenoh_config_file import zenoh_reason
+
+    conf = zenoh_config(mode="client", connect=list(connect), overlay=overlay)
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as err:
+        raise NoRouterError(
+            f"{what}: no Zenoh router answers at {', '.join(connect)} ({zenoh_reason(err)}); start the "
+            "robot's zenoh-bridge-ros2dds (or `cosim robot up`), or give the router with --connect"
+        ) from None
+
+
 def listening_endpoints(session, timeout_s: float = 5.0) -> list[str]:
     """The locators a session listens on, as bound (a ``:0`` port resolved), from its admin space.
 

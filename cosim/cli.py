@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import sys
 import time
@@ -275,9 +276,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from bridge.transport import NoRouterError
     from bridge.zenoh_config_file import ZenohConfigError
     from runtime.replay import replay
 
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        print(f"error: --speed: expected a finite factor > 0, got {args.speed}", file=sys.stderr)
+        return 2
     try:
         n = replay(
             args.file,
@@ -289,7 +294,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             retime=args.retime,
             zenoh_config_file=args.zenoh_config,
         )
-    except (FileNotFoundError, ZenohConfigError) as err:
+    except (FileNotFoundError, ZenohConfigError, NoRouterError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"replayed {n} messages from {args.file}")
@@ -366,16 +371,26 @@ def cmd_robot(args: argparse.Namespace) -> int:
             can_log=args.can_log,
             policy_params=policy_params,
         )
+    from bridge.transport import NoRouterError
+
     if args.robot_command == "dock":
         if not args.timeout > 0 or not args.silence_s > 0:
             print("error: --timeout and --silence-s: expected seconds > 0", file=sys.stderr)
             return 2
-        _, status = robot_cmd.dock(connect, args.timeout, args.silence_s, args.namespace, args.prefix)
+        try:
+            _, status = robot_cmd.dock(connect, args.timeout, args.silence_s, args.namespace, args.prefix)
+        except NoRouterError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
         return status
     if args.duration is not None and not args.duration > 0:
         print(f"error: --duration: expected seconds > 0, got {args.duration}", file=sys.stderr)
         return 2
-    robot_cmd.record(args.out, connect, args.duration, args.namespace, args.prefix)
+    try:
+        robot_cmd.record(args.out, connect, args.duration, args.namespace, args.prefix)
+    except NoRouterError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -36,7 +36,7 @@ import numpy as np
 from bridge import messages as msgs
 from bridge.image_transport import COMPRESSED_IMAGE, TRANSPORTS, decompress_image, split_transport_topic
 from bridge.record import RecordedMessage, normalize_topic, read_mcap
-from bridge.transport import listening_endpoints, local_endpoint, zenoh_config
+from bridge.transport import listening_endpoints, local_endpoint, open_client, zenoh_config
 from bridge.zenoh_config_file import load_zenoh_overlay
 
 log = logging.getLogger(__name__)
@@ -163,7 +163,7 @@ def replay(
     own = session is None
     if own:
         if connect:
-            session = zenoh.open(zenoh_config(mode="client", connect=connect, overlay=overlay))
+            session = open_client(connect, "replay", overlay)
             log.info("replay: client of %s", ", ".join(connect))
         else:
             # Port 0, read back once bound: no other process can take the port in between.

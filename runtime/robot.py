@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge import messages as msgs
-from bridge.transport import resolve_key, zenoh_config
+from bridge.transport import open_client, resolve_key, zenoh_config
 
 log = logging.getLogger(__name__)
 
@@ -381,10 +381,9 @@ def dock(
     request_id: int | None = None,
 ) -> tuple[str, int]:
     """Send ``dock/start`` and follow the status to a typed result; returns (result, exit status)."""
-    import zenoh
 
     rid = request_id or (int(time.time() * 1000) & 0x7FFFFFFF)
-    session = zenoh.open(zenoh_config(mode="client", connect=connect))
+    session = open_client(connect, "robot dock")
     state: dict[str, Any] = {"phase": None, "heard": None, "result": None}
     cond = threading.Condition()
 
@@ -476,16 +475,21 @@ def record(
 
     ``prefix``: the key prefix a bridge puts in front of every topic (``--prefix``); it is taken
     off again, so the recording names the topics as the simulator's recordings do."""
-    import zenoh
 
     from bridge.record import McapRecorder
     from runtime.recorder import topic_types
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"robot_{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+    # The router first: with none, nothing is created (no empty folder, no stub MCAP).
+    session = open_client(connect, "robot record")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / f"robot_{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+        rec = McapRecorder(path)
+    except BaseException:
+        session.close()
+        raise
     types = topic_types(namespace)
-    rec = McapRecorder(path)
     lock = threading.Lock()
     counts: dict[str, int] = defaultdict(int)
 
@@ -505,7 +509,6 @@ def record(
             rec.write(key, msgtype, sample.payload.to_bytes(), log_time_ns=now_ns, publish_time_ns=now_ns)
             counts[key] += 1
 
-    session = zenoh.open(zenoh_config(mode="client", connect=connect))
     sub = session.declare_subscriber("**", on_sample)
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())

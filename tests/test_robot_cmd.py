@@ -181,3 +181,41 @@ def test_robot_up_runs_dvdp_by_default_and_checks_a_chosen_policy_before_startin
         assert main(["robot", "up", *argv]) == 2, argv
         err = capsys.readouterr().err
         assert named in err and "Traceback" not in err, (argv, err)
+
+
+def _silent_endpoint() -> str:
+    """A loopback port nothing listens on."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+@pytest.mark.process
+def test_with_no_router_the_robot_commands_exit_2_naming_it_and_leave_nothing(tmp_path, capsys):
+    from cosim.cli import main
+
+    endpoint = _silent_endpoint()
+    out = tmp_path / "rec"
+    for argv in (
+        ["robot", "record", "--connect", endpoint, "--out", str(out), "--duration", "1"],
+        ["robot", "dock", "--connect", endpoint, "--timeout", "1"],
+        ["replay", str(tmp_path / "x.mcap"), "--connect", endpoint],
+    ):
+        if argv[0] == "replay":
+            (tmp_path / "x.mcap").write_bytes(b"\x89MCAP0\r\n")
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert f"no Zenoh router answers at {endpoint}" in err and "Traceback" not in err, err
+    assert not out.exists()  # no folder, no stub MCAP
+
+
+@pytest.mark.parametrize("speed", ["0", "-1", "nan", "inf"])
+def test_replay_refuses_a_speed_that_is_not_a_finite_factor(tmp_path, capsys, speed):
+    from cosim.cli import main
+
+    rec = tmp_path / "x.mcap"
+    rec.write_bytes(b"\x89MCAP0\r\n")
+    assert main(["replay", str(rec), f"--speed={speed}"]) == 2
+    assert "--speed: expected a finite factor > 0" in capsys.readouterr().err
