@@ -353,6 +353,9 @@ def up(
                 f"robot stack up: {', '.join(s.name for s in specs)} (Ctrl-C stops the base first)",
                 flush=True,
             )
+            # Where the other robot commands join: our own router (a free loopback port) or --connect.
+            how = "its own router" if router is None else "the router"
+            print(f"zenoh: {how} at {launcher.endpoint} (cosim robot dock --connect {launcher.endpoint})")
             if ready is not None:
                 ready.set()
             try:
