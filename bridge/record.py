@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 log = logging.getLogger(__name__)
@@ -336,6 +336,64 @@ class _ExactReader:
         return data
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+MAX_RECORD_BYTES = 256 << 20
+"""No record is read past this size, nor past the bytes the file has left (a length field cannot
+make a 7 KB file allocate 500 MB)."""
+CHUNK_BUDGET_BYTES = 16 << 20
+CHUNK_MAX_EXPANSION = 200
+"""A chunk may decompress to at most max(CHUNK_BUDGET_BYTES, CHUNK_MAX_EXPANSION x its compressed
+size), capped at MAX_RECORD_BYTES: this project's chunks are about 1 MB of messages (images
+compress 2-10x, zeros of an empty LiDAR frame a few hundred times at most)."""
+
+
+class NotMcapError(McapError):
+    """The file is not an MCAP recording at all (empty, or no MCAP magic at its start)."""
+
+
+def _check_magic(fh: Any, path: str | Path) -> int:
+    """The file's size; :class:`NotMcapError` for an empty file or one without the MCAP magic."""
+    size = os.fstat(fh.fileno()).st_size
+    head = fh.read(len(MCAP_MAGIC))
+    fh.seek(0)
+    if size == 0:
+        raise NotMcapError(f"{path}: an empty file, not an MCAP recording")
+    if head != MCAP_MAGIC:
+        raise NotMcapError(f"{path}: not an MCAP recording (it does not start with the MCAP magic)")
+    return size
+
+
+def check_mcap(path: str | Path) -> None:
+    """:class:`NotMcapError` unless ``path`` starts as an MCAP recording (before any work on it)."""
+    with open(path, "rb") as fh:
+        _check_magic(fh, path)
+
+
+def _bounded_records(fh: Any, size: int, validate_crcs: bool, emit_chunks: bool = False) -> Iterator[Any]:
+    """The file's records, no record longer than the file's remaining bytes or MAX_RECORD_BYTES and
+    no chunk decompressed beyond its budget; ``emit_chunks``: chunks as they are, checked."""
+    reader = StreamReader(
+        _ExactReader(fh),
+        emit_chunks=True,
+        validate_crcs=validate_crcs,
+        record_size_limit=min(size, MAX_RECORD_BYTES),
+    )
+    for record in reader.records:
+        if not isinstance(record, Chunk):
+            yield record
+            continue
+        budget = min(MAX_RECORD_BYTES, max(CHUNK_BUDGET_BYTES, CHUNK_MAX_EXPANSION * len(record.data)))
+        if record.uncompressed_size > budget:
+            raise McapError(
+                f"a chunk of {len(record.data)} bytes claims {record.uncompressed_size} bytes "
+                f"uncompressed, more than the {budget} allowed"
+            )
+        if emit_chunks:
+            yield record
+        else:
+            yield from breakup_chunk(record, validate_crc=validate_crcs)
+
+
 def read_mcap(
     path: str | Path, topics: Iterable[str] | None = None, strict: bool = False
 ) -> Iterator[RecordedMessage]:
@@ -345,7 +403,9 @@ def read_mcap(
     was killed: every complete chunk is returned, and a warning says where the file ends.
     ``strict``: a file cut short or damaged anywhere raises :class:`McapError` instead (after
     yielding what came before), for readers that need the whole recording.
-    ``topics`` filters by topic (Zenoh keys or ROS names).
+    ``topics`` filters by topic (Zenoh keys or ROS names). A file that is no MCAP at all (empty, or
+    no MCAP magic) raises :class:`NotMcapError` either way. Reading is bounded
+    (:data:`MAX_RECORD_BYTES`, :data:`CHUNK_MAX_EXPANSION`).
     """
     wanted = None if topics is None else {normalize_topic(t) for t in topics}
     schemas: dict[int, Schema] = {}
@@ -353,9 +413,9 @@ def read_mcap(
     count = 0
     finished = False
     with open(path, "rb") as fh:
-        reader = StreamReader(_ExactReader(fh), validate_crcs=True)
+        size = _check_magic(fh, path)
         try:
-            for record in reader.records:
+            for record in _bounded_records(fh, size, validate_crcs=True):
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
@@ -407,8 +467,9 @@ def mcap_info(path: str | Path) -> dict[str, Any]:
     channels: dict[int, Channel] = {}
     counts: dict[str, int] = {}
     with open(path, "rb") as fh:
+        size = _check_magic(fh, path)
         try:
-            for record in StreamReader(_ExactReader(fh)).records:
+            for record in _bounded_records(fh, size, validate_crcs=False):
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
@@ -447,9 +508,6 @@ def channel_sizes(path: str | Path) -> tuple[list[ChannelSize], dict[str, int]]:
     estimate; compressible and incompressible topics in one chunk get the chunk's mean ratio).
     Totals: ``file``, ``chunks``, ``chunk_bytes`` (compressed), ``chunk_uncompressed_bytes``.
     """
-    from mcap.records import Chunk
-    from mcap.stream_reader import breakup_chunk
-
     topics: dict[int, str] = {}
     count: dict[str, int] = {}
     raw: dict[str, int] = {}
@@ -466,8 +524,9 @@ def channel_sizes(path: str | Path) -> tuple[list[ChannelSize], dict[str, int]]:
             disk[topic] = disk.get(topic, 0.0) + len(record.data) * ratio
 
     with open(path, "rb") as fh:
+        size = _check_magic(fh, path)
         try:
-            for record in StreamReader(_ExactReader(fh), emit_chunks=True).records:
+            for record in _bounded_records(fh, size, validate_crcs=False, emit_chunks=True):
                 if isinstance(record, Chunk):
                     totals["chunks"] += 1
                     totals["chunk_bytes"] += len(record.data)

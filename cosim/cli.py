@@ -276,6 +276,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from mcap.exceptions import McapError
+
     from bridge.transport import NoRouterError
     from bridge.zenoh_config_file import ZenohConfigError
     from runtime.replay import replay
@@ -294,8 +296,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
             retime=args.retime,
             zenoh_config_file=args.zenoh_config,
         )
-    except (FileNotFoundError, ZenohConfigError, NoRouterError) as err:
+    except (FileNotFoundError, ZenohConfigError, NoRouterError, McapError) as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    if n == 0:
+        on = f" on {', '.join(args.keys)}" if args.keys else ""
+        print(f"error: {args.file}: no messages{on}: nothing replayed", file=sys.stderr)
         return 2
     print(f"replayed {n} messages from {args.file}")
     return 0

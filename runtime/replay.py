@@ -35,7 +35,7 @@ import numpy as np
 
 from bridge import messages as msgs
 from bridge.image_transport import COMPRESSED_IMAGE, TRANSPORTS, decompress_image, split_transport_topic
-from bridge.record import RecordedMessage, normalize_topic, read_mcap
+from bridge.record import RecordedMessage, check_mcap, normalize_topic, read_mcap
 from bridge.transport import listening_endpoints, local_endpoint, open_client, zenoh_config
 from bridge.zenoh_config_file import load_zenoh_overlay
 
@@ -156,6 +156,7 @@ def replay(
         raise FileNotFoundError(f"replay: no such recording: {path}")
     if not speed > 0:
         raise ValueError(f"replay: speed must be > 0, got {speed}")
+    check_mcap(path)  # an empty or foreign file: refused before a session opens
     wanted = None if not keys else list(keys)
     selected = wanted if wanted is None or as_recorded else _with_transports(wanted)
     connect = list(connect)

@@ -353,7 +353,7 @@ BAD_INPUT = {
     "not an mcap": (
         lambda p: (p / "notes.mcap", (p / "notes.mcap").write_text("not a recording"))[0],
         ["--policy", "offset_stand_in"],
-        ["notes.mcap", "not a readable MCAP"],
+        ["notes.mcap", "not an MCAP recording"],
     ),
     "no camera frames": (
         lambda p: write_recording(p / "blind.mcap", camera=False),

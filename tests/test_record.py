@@ -285,3 +285,80 @@ def test_default_typestore_records_the_project_messages(tmp_path):
             ln.split("#")[0].strip() for ln in f.read_text().splitlines() if ln.split("#")[0].strip()
         )
         assert first_field.split()[-1] in text, (f, text)
+
+
+def _records(data: bytes) -> list[tuple[int, int, int]]:
+    """(offset, opcode, length) of each top-level record after the magic."""
+    import struct
+
+    out, at = [], 8
+    while at + 9 <= len(data):
+        opcode, length = data[at], struct.unpack_from("<Q", data, at + 1)[0]
+        out.append((at, opcode, length))
+        at += 9 + length
+    return out
+
+
+def _small_recording(tmp_path, store) -> bytes:
+    out = tmp_path / "small.mcap"
+    with McapRecorder(out, typestore=store, chunk_size=2000, chunk_span_ns=None) as rec:
+        for i in range(20):
+            rec.write("scout/test", "std_msgs/msg/UInt8MultiArray", b"\x00\x01\x00\x00" + bytes([i]) * 300, i)
+    return out.read_bytes()
+
+
+def test_empty_and_foreign_files_are_no_recording_either_way(tmp_path):
+    from bridge.record import NotMcapError, check_mcap, mcap_info
+
+    for name, data in (("empty.mcap", b""), ("text.mcap", b"hello\n" * 100), ("short.mcap", b"\x89MC")):
+        path = tmp_path / name
+        path.write_bytes(data)
+        for strict in (False, True):
+            with pytest.raises(NotMcapError, match=rf"{name}: (an empty file|not an MCAP recording)"):
+                list(read_mcap(path, strict=strict))
+        with pytest.raises(NotMcapError):
+            check_mcap(path)
+        with pytest.raises(NotMcapError):
+            mcap_info(path)
+
+
+def test_a_length_field_cannot_make_a_small_file_allocate(tmp_path, store):
+    """A 7 KB file whose record claims 500 MB, or whose chunk claims to inflate to 500 MB, is read
+    with bounded memory and refused, naming what it claims."""
+    import struct
+    import tracemalloc
+
+    data = bytearray(_small_recording(tmp_path, store))
+    chunk_at = next(at for at, op, _ in _records(bytes(data)) if op == 0x06)
+    huge = 500_000_000
+    lying_record = bytes(data[: chunk_at + 1]) + struct.pack("<Q", huge) + bytes(data[chunk_at + 9 :])
+    lying_chunk = bytearray(data)
+    struct.pack_into("<Q", lying_chunk, chunk_at + 9 + 16, huge)  # after the two message times
+    for name, blob, named in (
+        ("record.mcap", lying_record, "RecordLengthLimitExceeded|length|limit"),
+        ("chunk.mcap", bytes(lying_chunk), f"claims {huge} bytes uncompressed"),
+    ):
+        path = tmp_path / name
+        path.write_bytes(blob)
+        assert len(blob) < 16_000
+        tracemalloc.start()
+        try:
+            with pytest.raises(McapError, match=named):
+                list(read_mcap(path, strict=True))
+            list(read_mcap(path))  # lenient: what came before, then a warning; still bounded
+            _, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+        assert peak < 20_000_000, f"{name}: reading took {peak} bytes"
+
+
+def test_replay_and_check_plans_refuse_a_file_that_is_no_recording(tmp_path, capsys):
+    from cosim.cli import main
+
+    for data in (b"", b"not an mcap at all"):
+        path = tmp_path / "x.mcap"
+        path.write_bytes(data)
+        assert main(["replay", str(path)]) == 2
+        assert main(["check-plans", str(path), "--policy", "expert", "--out", str(tmp_path / "cp")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("x.mcap") >= 2 and "Traceback" not in err, err

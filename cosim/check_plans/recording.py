@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from bridge import messages as msgs
-from bridge.record import McapError, RecordedMessage, normalize_topic, read_mcap
+from bridge.record import McapError, NotMcapError, RecordedMessage, normalize_topic, read_mcap
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +49,8 @@ def read_recording(path: Path, topics: set[str] | None = None) -> Iterator[Recor
         raise CheckPlansError(f"{path}: no such recording")
     try:
         yield from read_mcap(path, topics, strict=True)
+    except NotMcapError as err:
+        raise CheckPlansError(str(err)) from None
     except McapError as err:
         raise CheckPlansError(f"{err}: a plan check needs the whole recording") from None
     except OSError as err:
