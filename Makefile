@@ -24,7 +24,7 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 demo: setup
-	$(BIN)/cosim run scenarios/nominal.yaml --out runs/nominal
+	$(BIN)/cosim run scenarios/nominal.yaml
 
 lint: setup
 	$(BIN)/ruff check .
@@ -68,14 +68,15 @@ test-slow: setup $(VENV)/.installed-ray
 	$(BIN)/pytest -q -m slow $(PYTEST_ARGS)
 
 # Scenarios side by side on SUITE_WORKERS processes, each its own run (a lockstep run is a
-# function of scenario and seed, so the verdicts are those of one at a time).
+# function of scenario and seed, so the verdicts are those of one at a time). Each suite writes a
+# new runs/suite-... folder (an earlier one is never overwritten); the JUnit file is the latest.
 SUITE_WORKERS ?= 2
 suite: setup
-	$(BIN)/cosim suite scenarios/ci --workers $(SUITE_WORKERS) --junit runs/ci/junit.xml --out runs/ci
+	$(BIN)/cosim suite scenarios/ci --workers $(SUITE_WORKERS) --junit runs/ci/junit.xml
 
 # The full-size robustness suite: every CI scenario with 20 episodes (about an hour on 2 cores).
 suite-full: setup
-	$(BIN)/cosim suite scenarios/ci --episodes 20 --workers $(SUITE_WORKERS) --junit runs/ci-full/junit.xml --out runs/ci-full
+	$(BIN)/cosim suite scenarios/ci --episodes 20 --workers $(SUITE_WORKERS) --junit runs/ci-full/junit.xml
 
 test: lint pytest suite
 

@@ -1108,6 +1108,54 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: How each command's ``--out`` is checked before it runs (:mod:`bridge.outputs`): ``dir`` a folder
+#: that must be new or empty, or hold the named file of this command's own earlier run (it
+#: resumes); ``file`` a file it (re)writes; ``root`` a folder collecting outputs under names of
+#: their own. Every subcommand with an ``--out`` option is here (a test walks the parser).
+OUT_RULES: dict[str, tuple[str, str | None]] = {
+    "cmd_run": ("dir", None),
+    "cmd_suite": ("dir", None),
+    "cmd_dataset": ("dir", "dataset.json"),
+    "cmd_dataset_manifest": ("file", None),
+    "cmd_dataset_labels": ("dir", "labels"),
+    "cmd_dataset_render": ("dir", "cache.json"),
+    "cmd_tables": ("file", None),
+    "cmd_compare_experts": ("dir", None),
+    "cmd_compare": ("dir", "episodes"),
+    "cmd_sweep": ("root", None),
+    "cmd_robot": ("root", None),
+    "command": ("dir", None),  # check-plans
+    "cmd_bench": ("dir", None),  # soak and chaos run folders
+}
+
+
+def check_out(args: argparse.Namespace) -> str | None:
+    """Why this command may not write its ``--out``, or None (nothing is created here)."""
+    from bridge.outputs import OutputError, output_dir, output_file, output_root
+
+    out = getattr(args, "out", None)
+    rule = OUT_RULES.get(getattr(args.func, "__name__", ""))
+    try:
+        for option in ("junit", "markdown"):  # report files beside a run's folder
+            if getattr(args, option, None):
+                output_file(getattr(args, option), f"--{option}")
+    except OutputError as err:
+        return str(err)
+    if not out or rule is None:
+        return None
+    kind, marker = rule
+    try:
+        if kind == "dir":
+            output_dir(out, resume_marker=marker)
+        elif kind == "file":
+            output_file(out)
+        else:
+            output_root(out)
+    except OutputError as err:
+        return str(err)
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -1119,6 +1167,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = list(argv)  # generated tables say which command made them
     _setup_logging(args.verbose)
+    problem = check_out(args)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     return args.func(args)
 
 

@@ -411,6 +411,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.out:
+        from bridge.outputs import OutputError, output_dir
+
+        try:
+            output_dir(args.out)  # a previous evaluation's tables are never overwritten
+        except OutputError as err:
+            print(f"cosim eval: error: {err}", file=sys.stderr)
+            return 2
     try:
         res = evaluate(
             args.data,

@@ -105,6 +105,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"cosim ship: error: --note {item!r}: expected KEY=VALUE", file=sys.stderr)
             return 2
         notes[key] = value
+    from bridge.outputs import OutputError, output_file
+
+    try:
+        output_file(args.out)
+    except OutputError as err:
+        print(f"cosim ship: error: {err}", file=sys.stderr)
+        return 2
     try:
         record = ship_checkpoint(args.src, args.out, args.dtype, notes)
     except (FileNotFoundError, CheckpointError, ValueError) as e:

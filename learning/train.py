@@ -45,6 +45,7 @@ import torch
 from safetensors.torch import save as st_save
 from tqdm import tqdm
 
+from bridge.outputs import OutputError, output_dir
 from learning import metrics as M
 from learning.cache import open_dataset, split_ids, splits_present
 from learning.data import atomic_write_bytes, make_loader
@@ -753,7 +754,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--max-steps", type=int, default=None, help="stop (resumably) after this many steps")
     p.add_argument("--checkpoint-every", type=int, default=200, help="steps between resume checkpoints")
-    p.add_argument("--no-resume", action="store_true", help="start over even if OUT holds a resumable run")
+    p.add_argument("--no-resume", action="store_true", help="do not resume: OUT must be new or empty")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as the last line of stdout")
     return p
@@ -763,6 +764,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.threads < 0:
         print(f"cosim train: error: --threads must be >= 0, got {args.threads}", file=sys.stderr)
+        return 2
+    try:
+        # A folder of an earlier run is continued (its resume file), never overwritten.
+        output_dir(args.out, resume_marker=None if args.no_resume else RESUME_FILE)
+    except OutputError as e:
+        print(f"cosim train: error: {e}", file=sys.stderr)
         return 2
     try:
         summary = train(

@@ -156,11 +156,11 @@ def replay(
         raise FileNotFoundError(f"replay: no such recording: {path}")
     if not speed > 0:
         raise ValueError(f"replay: speed must be > 0, got {speed}")
-    check_mcap(path)  # an empty or foreign file: refused before a session opens
     wanted = None if not keys else list(keys)
     selected = wanted if wanted is None or as_recorded else _with_transports(wanted)
     connect = list(connect)
     overlay = load_zenoh_overlay(zenoh_config_file) if zenoh_config_file else None
+    check_mcap(path)  # an empty or foreign file: refused before a session opens
     own = session is None
     if own:
         if connect:

@@ -289,14 +289,17 @@ def test_render_and_labels_never_write_into_a_folder_of_something_else(dataset, 
     (other / "report.json").write_text("{}")
     argv = ["dataset", "render", str(store), "--out", str(other), "--no-progress"]
     assert cosim_main(argv) == 2
-    assert "not a cache; use another --out" in capsys.readouterr().err
+    assert (
+        "already holds files (report.json): not this command's (cache.json missing)"
+        in capsys.readouterr().err
+    )
     assert sorted(p.name for p in other.iterdir()) == ["report.json"]
     assert cosim_main(["dataset", "labels", str(dataset), "--out", str(other), "--no-progress"]) == 2
-    assert "not a label store" in capsys.readouterr().err
+    assert "not this command's (labels missing)" in capsys.readouterr().err
     a_file = tmp_path / "file"
     a_file.write_text("x")
     assert cosim_main(["dataset", "render", str(store), "--out", str(a_file), "--no-progress"]) == 2
-    assert "is not a folder" in capsys.readouterr().err and a_file.read_text() == "x"
+    assert "is a file, not a folder" in capsys.readouterr().err and a_file.read_text() == "x"
 
 
 def test_one_render_cache_is_shared_until_its_files_change(cache, tmp_path, monkeypatch):
