@@ -107,6 +107,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     except (run_cmd.RunDirBusy, ZenohConfigError, LaunchError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except run_cmd.RunInterrupted as stop:
+        done = sum(1 for e in stop.report.episodes if e.failure != "interrupted")
+        print(
+            f"interrupted after {done} of {len(stop.report.episodes)} episode(s); "
+            f"report of the finished ones: {stop.out_dir / 'report.md'}",
+            file=sys.stderr,
+        )
+        return 130
     d = report.to_dict()
     print(
         f"{sc.name} [base {args.base}]: {'PASS' if d['passed'] else 'FAIL'}  success {d['success_rate']:.0%} "
@@ -178,7 +186,27 @@ def cmd_suite(args: argparse.Namespace) -> int:
                 verdict = "PASS" if case.passed else "FAIL"
                 progress.echo(f"{case.name}: {verdict} ({case.time_s:.0f} s) {'; '.join(case.reasons)}")
 
-        cases += run_suite(loaded, options, workers=args.workers, progress=progress, on_case=report_case)
+        finished: list[SuiteCase] = []
+
+        def on_case(case: SuiteCase) -> None:
+            finished.append(case)
+            report_case(case)
+
+        try:
+            cases += run_suite(loaded, options, workers=args.workers, progress=progress, on_case=on_case)
+        except KeyboardInterrupt:
+            # Each scenario's run folder holds the report of its finished episodes; the JUnit file
+            # says which scenarios finished and which were cut off.
+            names = {c.name for c in finished}
+            cut = [
+                SuiteCase(name=sc.name, passed=False, error="interrupted (Ctrl-C)", file=str(f))
+                for f, sc in loaded
+                if sc.name not in names
+            ]
+            if args.junit:
+                write_junit(args.junit, [*cases, *finished, *cut])
+            print(f"interrupted: {len(finished)} of {len(loaded)} scenario(s) finished", file=sys.stderr)
+            return 130
     if args.junit:
         write_junit(args.junit, cases)
     bad_input = any(c.error for c in cases)

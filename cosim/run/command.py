@@ -40,6 +40,27 @@ class RunDirBusy(RuntimeError):
     """Another run is writing into the same run folder."""
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a run: its report (finished episodes, the rest ``interrupted``) is written."""
+
+    def __init__(self, report: RunReport, out_dir: Path):
+        super().__init__(f"interrupted: report of the finished episodes in {out_dir}")
+        self.report, self.out_dir = report, out_dir
+
+
+def _finished_results(path: Path) -> list[dict]:
+    """The episodes a run finished before it was stopped (complete JSON lines only)."""
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:  # the line being written when the run stopped
+            break
+    return out
+
+
 def new_run_dir(root: Path, name: str) -> Path:
     """``root/NAME-YYYYmmdd-HHMMSS-xxxxxx``, created exclusively: two runs started in the same
     second (same scenario, same machine) never share a folder."""
@@ -501,26 +522,33 @@ def _run_scenario(
     graph = GraphSpec(sc, policy, str(Path(sc.source).resolve()) if sc.source else None, base=base)
     t0 = time.perf_counter()
     failures: list[NodeFailure] = []
-    if in_process:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        results_path = out_dir / "episodes.jsonl"
-        results_path.unlink(missing_ok=True)
-        on_tick = None if progress is None else (lambda _master, world: progress.update_from(world.results))
-        results = run_in_process(sc, policy, results_path=results_path, on_tick=on_tick, base=base)
-        kills = []
-    else:
-        results, failures, kills = run_processes(
-            graph,
-            out_dir,
-            record,
-            echo_logs,
-            live_port=live_port,
-            progress=progress,
-            live_any_port=live_any_port,
-            zenoh_config=zenoh_config,
-            node_zenoh_config=node_zenoh_config,
-            monitor=monitor,
-        )
+    kills: list[dict] = []
+    interrupted = False
+    try:
+        if in_process:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            results_path = out_dir / "episodes.jsonl"
+            results_path.unlink(missing_ok=True)
+            on_tick = None if progress is None else (lambda _m, world: progress.update_from(world.results))
+            results = run_in_process(sc, policy, results_path=results_path, on_tick=on_tick, base=base)
+        else:
+            results, failures, kills = run_processes(
+                graph,
+                out_dir,
+                record,
+                echo_logs,
+                live_port=live_port,
+                progress=progress,
+                live_any_port=live_any_port,
+                zenoh_config=zenoh_config,
+                node_zenoh_config=node_zenoh_config,
+                monitor=monitor,
+            )
+    except KeyboardInterrupt:
+        # The launcher has stopped the processes on its way out; what the world finished is on disk.
+        interrupted = True
+        results = _finished_results(out_dir / "episodes.jsonl")
+        log.warning("interrupted after %d of %d episodes; writing their report", len(results), sc.episodes)
     wall = time.perf_counter() - t0
     mcap_dir = out_dir / "mcap" if record and not in_process else None
     episodes, traces = _episode_objects(sc, results, kills, mcap_dir)
@@ -537,7 +565,7 @@ def _run_scenario(
                 sim_time_s=0.0,
                 path_length_m=0.0,
                 collisions=0,
-                failure=died.code() if died else "not_run",
+                failure="interrupted" if interrupted else (died.code() if died else "not_run"),
             )
         )
     sim_total = sum(e.sim_time_s for e in episodes)
@@ -556,7 +584,10 @@ def _run_scenario(
             "episodes_missing": missing,
             "in_process": in_process,
             "base": base,
+            "interrupted": interrupted,
         },
     )
     write_report(out_dir, report, traces, sc.pass_)
+    if interrupted:
+        raise RunInterrupted(report, out_dir)
     return report

@@ -282,6 +282,10 @@ def evaluate_pass(criteria: Any, episodes: Sequence[EpisodeResult]) -> tuple[boo
     passed = rate >= rate_min - 1e-12
     if not passed:
         reasons.insert(0, f"success rate {rate:.3f} < required {rate_min:g}")
+    cut = sum(1 for ep in episodes if ep.failure == "interrupted")
+    if cut:  # a run that did not finish never passes, whatever the required rate
+        passed = False
+        reasons.insert(0, f"interrupted: {cut} of {len(episodes)} episode(s) never ran to the end")
     return passed, reasons
 
 
@@ -577,6 +581,14 @@ def render_markdown(
         f" timeout {c['timeout_s']:g} s",
         f"- wall time {report.wall_time_s:.1f} s, realtime factor {_fmt(report.realtime_factor, '.2f')}",
     ]
+    if report.extra.get("interrupted"):
+        done = sum(1 for e in eps if e.failure != "interrupted")
+        lines.insert(1, "")
+        lines.insert(
+            2,
+            f"**Interrupted** (Ctrl-C) after {done} of {len(eps)} episode(s): the rest are marked "
+            "`interrupted`, and the verdict counts them as failed.",
+        )
     pe = np.array(
         [e.final_position_error_m for e in eps if _finite_or_none(e.final_position_error_m) is not None]
     )
