@@ -81,6 +81,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         except RuntimeError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
+        taken = _port_taken(args.live) if args.live != LIVE_AUTO else None
+        if taken:
+            print(f"error: --live {args.live}: {taken}; another port, or --live alone", file=sys.stderr)
+            return 2
     from bridge.zenoh_config_file import ZenohConfigError
     from runtime.launcher import LaunchError
 
@@ -215,6 +219,20 @@ def cmd_suite(args: argparse.Namespace) -> int:
 
 LIVE_AUTO = -1  # --live without a PORT: 8765, or any free port when another run holds it
 DEFAULT_LIVE_PORT = 8765
+
+
+def _port_taken(port: int) -> str | None:
+    """Why the live view could not listen on 127.0.0.1:``port`` (found before the run), or None."""
+    import socket
+
+    if not 0 < port < 65536:
+        return f"{port} is not a TCP port"
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as err:
+            return f"127.0.0.1:{port} is taken ({err.strerror})"
+    return None
 
 
 def _path_or_none(value: str | None) -> Path | None:

@@ -93,3 +93,19 @@ def test_live_view_without_the_extra_names_the_install_command(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_foxglove)
     with pytest.raises(RuntimeError, match=r"pip install -e '\.\[live\]'"):
         live.FoxgloveLive(port=0)
+
+
+def test_a_live_port_that_is_taken_is_refused_before_the_run(tmp_path, capsys):
+    import socket
+
+    from cosim.cli import main
+
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        out = tmp_path / "run"
+        assert main(["run", "scenarios/nominal.yaml", "--live", str(port), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--live {port}: 127.0.0.1:{port} is taken" in err and "Traceback" not in err
+    assert not out.exists()  # refused before anything was made
