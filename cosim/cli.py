@@ -56,6 +56,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if err_text:
         print(f"error: {err_text}", file=sys.stderr)
         return 2
+    if args.in_process:
+        from cosim.run.graph import in_process_problem
+
+        problem = in_process_problem(sc)
+        if problem is not None:
+            print(f"error: --in-process: {problem}", file=sys.stderr)
+            return 2
     if args.base == "can":
         from cosim.sim.virtual_base import unsupported_faults
 

@@ -124,7 +124,13 @@ def expand_scenarios(paths: list[str]) -> list[Path]:
 
 
 def policy_start_problem(scenario: Scenario, policy: str) -> str | None:
-    """Why ``policy`` cannot start on ``scenario`` (its arguments, a learned policy's checkpoint)."""
+    """Why ``policy`` cannot start on ``scenario`` (its arguments, a learned policy's checkpoint), or
+    why the scenario cannot run in-process as compare and sweep run their episodes (a node fault)."""
+    from cosim.run.graph import in_process_problem
+
+    in_process = in_process_problem(scenario)
+    if in_process is not None:
+        return in_process
     problem = policy_args_problem(policy, scenario.policy_args)
     if problem is not None:
         key, message = problem

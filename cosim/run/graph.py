@@ -171,6 +171,26 @@ def link_faults(scenario: Scenario) -> list:
     return out
 
 
+class InProcessUnsupported(ValueError):
+    """A scenario an in-process run cannot run as its processes would (bad input: exit 2)."""
+
+
+def in_process_problem(scenario: Scenario) -> str | None:
+    """Why ``scenario`` cannot run in one process as it runs as processes, or None.
+
+    Link faults are applied in-process by the same sender-side shaper; a node fault kills a
+    process, and in one process there is none to kill: such a scenario is refused, never run
+    without its fault (a silent pass the multi-process run would fail)."""
+    for i, f in enumerate(scenario.faults):
+        if f.kind == "node":
+            return (
+                f"{scenario.source or scenario.name}: faults[{i}] (node, kill {f.params.kill}) kills a "
+                "process, and an in-process run has none: run it as processes (cosim run without "
+                "--in-process, cosim suite)"
+            )
+    return None
+
+
 def run_in_process(
     scenario: Scenario,
     policy: str | None = None,
@@ -183,7 +203,7 @@ def run_in_process(
     with_lidar: bool = True,
     controller_factory: Callable[..., Node] | None = None,
     base: str = "direct",
-    with_link_faults: bool = False,
+    with_link_faults: bool = True,
     step_times: dict[str, float] | None = None,
 ) -> list[dict[str, Any]]:
     """Run episodes of ``scenario`` with every node in this process on the in-memory bus.
@@ -196,10 +216,14 @@ def run_in_process(
     ``base="can"``: the world answers on CAN and the robot's base node runs beside it
     (:mod:`cosim.sim.virtual_base`).
     ``with_link_faults``: apply the scenario's ``link`` faults (latency, loss) on the in-memory bus
-    with the sender-side shaper a process uses; off by default.
+    with the sender-side shaper a process uses (on by default, as in a multi-process run).
+    A scenario with a node fault raises :class:`InProcessUnsupported` (:func:`in_process_problem`).
     ``step_times`` (profiling): accumulates each node's wall seconds on its ticks under its name,
     and the named parts a node measures (:meth:`bridge.node.Node.timings`) as ``name.part``.
     """
+    problem = in_process_problem(scenario)
+    if problem is not None:
+        raise InProcessUnsupported(problem)
     from cosim.sim.sensor_nodes import CameraNode, LidarNode
     from policies.nodes import ControllerNode, PolicyNode
 

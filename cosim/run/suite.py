@@ -26,6 +26,7 @@ from pathlib import Path
 
 from bridge.zenoh_config_file import ZenohConfigError
 from cosim.run import command as run_cmd
+from cosim.run.graph import InProcessUnsupported
 from cosim.run.progress import EpisodeProgress
 from cosim.run.report import SuiteCase
 from cosim.scenario import Scenario, load_scenario
@@ -71,7 +72,7 @@ def run_case(
             zenoh_config=options.zenoh_config,
             node_zenoh_config=options.node_zenoh_config,
         )
-    except (run_cmd.RunDirBusy, ZenohConfigError, LaunchError) as err:
+    except (run_cmd.RunDirBusy, ZenohConfigError, LaunchError, InProcessUnsupported) as err:
         return CaseOutcome(SuiteCase(name=sc.name, passed=False, error=str(err), file=str(file)), [])
     case = SuiteCase.from_report(report, file=str(file))
     case.time_s = time.perf_counter() - t0
