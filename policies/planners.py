@@ -43,6 +43,15 @@ class Planner:
     def step(self, io: NodeIO, status: Any, wanted: tuple[int, int]) -> None:
         raise NotImplementedError
 
+    def live_skip(self, io: NodeIO) -> str | None:
+        """Why the live node would not plan from the newest frame (None: it would). A recording's
+        plan check (``cosim check-plans``) scores the frames it would use apart from the others."""
+        return None
+
+    def live_min_remaining_m(self) -> float:
+        """No re-plan once the current plan ends closer than this (0: no such limit)."""
+        return 0.0
+
 
 class ExpertPlanner(Planner):
     """VPG on the privileged dock pose (``oracle/dock_pose``), re-planned from the true pose."""
@@ -189,6 +198,21 @@ class LearnedPlanner(Planner):
             # a frame without the dock is skipped, the next one is tried.
             node._last_replan = io.now
             self._plan(io)
+
+    def live_skip(self, io: NodeIO) -> str | None:
+        """A frame without the dock's plates, or with them off axis, is never planned from live
+        (``replan_needs_dock_in_view``, ``plan_max_bearing_deg``)."""
+        if not self.config.replan_needs_dock_in_view:
+            return None
+        seen = self._newest_sighting(io)
+        if seen is None:
+            return "no colour frame"
+        if self._on_axis(seen):
+            return None
+        return "dock_off_axis" if seen.visible else "dock_plates_not_seen"
+
+    def live_min_remaining_m(self) -> float:
+        return float(self.config.replan_min_remaining_m) if self.config.replan_period_s > 0 else 0.0
 
     def _receding_due(self, io: NodeIO, status: Any) -> bool:
         cfg, node = self.config, self.node

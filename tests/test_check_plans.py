@@ -503,3 +503,37 @@ def test_the_expert_drives_its_own_plans(expert_recording, tmp_path):
     # Wheel odometry alone drifts on a skid-steer base (heading from wheel speeds): reported, larger.
     assert s["errors"]["odom"]["fdoe_deg"]["median"] > s["errors"]["ground_truth"]["fdoe_deg"]["median"]
     assert not report["missing"]
+
+
+@pytest.mark.integration
+def test_the_frames_the_live_policy_would_skip_are_scored_apart(expert_recording, tmp_path):
+    """DVDP on a docked expert episode: the frames its live node would never plan from (the dock's
+    plates not seen or off axis, or within replan_min_remaining_m of the end, where it drives on
+    odometry) are reported apart, and the headline errors are over the others only."""
+    import math
+
+    from cosim.check_plans import check_plans
+    from cosim.check_plans.recording import scan_recording
+
+    result = check_plans(expert_recording, "dvdp", {}, every=4)
+    s = result.report["summary"]
+    planned = [r for r in result.report["frames"] if r["status"] == "planned"]
+    live = [r for r in planned if r["live"]]
+    other = [r for r in planned if not r["live"]]
+    assert live and other and s["not_live"] == len(other)
+    assert s["errors"]["odom"]["frames"] == len(live)
+    assert s["errors_not_live"]["odom"]["frames"] == len(other)
+    assert sum(s["not_live_reasons"].values()) == len(other)
+    scan = scan_recording(Path(expert_recording), "scout")
+    end = scan.odom.pose_at(scan.odom.motion_end())
+    first = live[0]  # the request's plan: made wherever the request finds the robot
+    for row in planned:
+        if row is first:
+            continue
+        here = scan.odom.pose_at(row["stamp_s"])
+        close = math.hypot(end[0] - here[0], end[1] - here[1]) <= 1.3
+        if close:
+            assert not row["live"], row
+        if row["live"]:
+            assert row["live_skip"] is None
+    assert any("within 1.3 m of the end" in why for why in s["not_live_reasons"])

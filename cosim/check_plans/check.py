@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -156,8 +157,17 @@ def _plan_frames(
     results: dict[int, FrameResult] = {}
     bar = _progress_bar(len(selected), progress)
     try:
+        planner = getattr(node, "planner", None)
+        min_remaining = planner.live_min_remaining_m() if planner is not None else 0.0
+        first_live: int | None = None
         for stamp, images in frames_with_images(scan, pairing, image_inputs):
-            fr = _frame_result(scan, stamp, feeder.plan(stamp, images), offset)
+            attempt = feeder.plan(stamp, images)
+            fr = _frame_result(scan, stamp, attempt, offset)
+            if fr.row["status"] == "planned":
+                why = attempt.live_skip or _too_close(scan, stamp, min_remaining, first_live is None)
+                fr.row["live"], fr.row["live_skip"] = why is None, why
+                if why is None and first_live is None:
+                    first_live = stamp
             fr.row["image_offsets_s"] = {
                 n: (t - stamp) / 1e9 for n, t in pairing[stamp].items() if t != stamp
             }
@@ -171,6 +181,20 @@ def _plan_frames(
         bar.close()
         feeder.close()
     return results
+
+
+def _too_close(scan: Scan, stamp: int, min_remaining_m: float, first: bool) -> str | None:
+    """The live policy re-plans only while its plan ends farther than ``min_remaining_m``; its
+    first plan is made wherever the request finds it. The plan's end is where the robot stopped."""
+    if first or min_remaining_m <= 0:
+        return None
+    here, end = scan.odom.pose_at(stamp / 1e9), scan.odom.pose_at(scan.odom.motion_end())
+    if here is None or end is None:
+        return None
+    left = math.hypot(end[0] - here[0], end[1] - here[1])
+    if left > min_remaining_m:
+        return None
+    return f"within {min_remaining_m:g} m of the end (driven on odometry, never re-planned live)"
 
 
 def _references(scan: Scan, namespace: str, odom_topic: str) -> dict[str, Any]:

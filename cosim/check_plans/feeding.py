@@ -140,6 +140,8 @@ class PlanAttempt:
     stamp_s: float | None = None
     failure: str | None = None
     missing: list[str] = dataclasses.field(default_factory=list)
+    live_skip: str | None = None
+    """Why the live node would not have planned from this frame (None: it would)."""
 
 
 class NodeFeeder:
@@ -232,7 +234,9 @@ class NodeFeeder:
         if self._plans:
             plan = self._plans[-1]
             xy, yaw = msgs.path_to_arrays(plan)
-            return PlanAttempt(xy, yaw, msgs.stamp_s(plan.header), missing=missing)
+            planner = getattr(self.node, "planner", None)
+            live = planner.live_skip(self.runtime.io) if planner is not None else None
+            return PlanAttempt(xy, yaw, msgs.stamp_s(plan.header), missing=missing, live_skip=live)
         failures = [e["failure"] for e in self._events if e.get("failure")]
         stale = [
             self.topics[n]

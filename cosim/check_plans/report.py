@@ -88,7 +88,7 @@ def markdown(report: dict[str, Any], plots: dict[str, Path]) -> str:
         "frame at that stamp, and in simulation against the expert's plan from the true poses; every "
         "path resampled to the plan's poses as dataset labels are (`learning.data.resample_path`).",
         "",
-        "## Errors per reference (median / mean / max over the planned frames)",
+        "## Errors per reference (median / mean / max over the frames the live policy would plan from)",
         "",
         "| reference | frames | "
         + " | ".join(f"{label} ({unit})" for _, label, unit in METRICS)
@@ -106,6 +106,21 @@ def markdown(report: dict[str, Any], plots: dict[str, Path]) -> str:
             + " | ".join(cells)
             + f" | {st['final_ok_pct']:.0f} % |"
         )
+    if s.get("not_live"):
+        reasons = ", ".join(f"{why} {n}" for why, n in s["not_live_reasons"].items())
+        lines += [
+            "",
+            f"## The other {s['not_live']} planned frames (the live policy would not plan from them: "
+            f"{reasons})",
+            "",
+            "| reference | frames | " + " | ".join(f"{label} ({unit})" for _, label, unit in METRICS) + " |",
+            "|---|---:|" + "---:|" * len(METRICS),
+        ]
+        for ref in REFERENCES:
+            st = s["errors_not_live"].get(ref)
+            if st is not None:
+                cells = [_cell(st[key], 3 if unit == "m" else 2) for key, _, unit in METRICS]
+                lines.append(f"| {REFERENCE_LABELS[ref]} | {st['frames']} | " + " | ".join(cells) + " |")
     if report["missing"]:
         lines += ["", "Not compared:", ""]
         lines += [f"- {REFERENCE_LABELS[ref]}: {why}" for ref, why in report["missing"].items()]

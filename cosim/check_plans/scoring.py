@@ -127,7 +127,8 @@ def _stats(values: list[float]) -> dict[str, float] | None:
 
 
 def reference_stats(rows: list[dict[str, Any]], ref: str) -> dict[str, Any] | None:
-    """Median / mean / max of every error over the planned rows that have ``ref``."""
+    """Median / mean / max of every error over the planned rows that have ``ref`` (callers pass the
+    frames the live policy would use, or the others)."""
     have = [r[ref] for r in rows if r["status"] == "planned" and r.get(ref) is not None]
     if not have:
         return None
@@ -141,10 +142,14 @@ def reference_stats(rows: list[dict[str, Any]], ref: str) -> dict[str, Any] | No
 def summarise(rows: list[dict[str, Any]], frames_in_recording: int) -> dict[str, Any]:
     """Counts, failure and skip reasons, error statistics per reference and per docking phase."""
     status = Counter(r["status"] for r in rows)
-    phases = list(dict.fromkeys(r["phase"] for r in rows if r["status"] == "planned" and r["phase"]))
+    # The frames the live policy would plan from are what it is judged on; the rest (the dock not
+    # in view or off axis, or too close to the end for a re-plan) are reported apart.
+    live = [r for r in rows if r["status"] != "planned" or r.get("live", True)]
+    other = [r for r in rows if r["status"] == "planned" and not r.get("live", True)]
+    phases = list(dict.fromkeys(r["phase"] for r in live if r["status"] == "planned" and r["phase"]))
     by_phase = {}
     for phase in phases:
-        sub = [r for r in rows if r["phase"] == phase]
+        sub = [r for r in live if r["phase"] == phase]
         by_phase[str(phase)] = {
             "frames": sum(r["status"] == "planned" for r in sub),
             **{
@@ -162,6 +167,9 @@ def summarise(rows: list[dict[str, Any]], frames_in_recording: int) -> dict[str,
         "skipped": status["skipped"],
         "failures": dict(Counter(r["reason"] for r in rows if r["status"] == "failed").most_common()),
         "skips": dict(Counter(r["reason"] for r in rows if r["status"] == "skipped").most_common()),
-        "errors": {ref: reference_stats(rows, ref) for ref in REFERENCES},
+        "errors": {ref: reference_stats(live, ref) for ref in REFERENCES},
+        "not_live": len(other),
+        "not_live_reasons": dict(Counter(r["live_skip"] for r in other).most_common()),
+        "errors_not_live": {ref: reference_stats(other, ref) for ref in REFERENCES},
         "by_phase": by_phase,
     }
