@@ -1208,7 +1208,49 @@ def parse_scenario(text: str, source_name: str = "<string>") -> Scenario:
             top_key = re.split(r"[.\[]", key, maxsplit=1)[0]
             at = next((v for k, v in args_node.value if top_key and _scalar(k) == top_key), args_node)
             _Fail(source_name, at, _join("policy_args", key))("", message)
-    return Scenario(**top, faults=tuple(faults), pass_=criteria, source=source_name)
+    scenario = Scenario(**top, faults=tuple(faults), pass_=criteria, source=source_name)
+    _check_runnable(scenario, source_name, key_nodes)
+    return scenario
+
+
+def _node_at(node: yaml.Node | None, keys: tuple[str, ...]) -> yaml.Node | None:
+    """The YAML node under ``keys`` of a mapping node (the deepest one found: for its line)."""
+    for key in keys:
+        if not isinstance(node, yaml.MappingNode):
+            return node
+        node = next((v for k, v in node.value if _scalar(k) == key), node)
+    return node
+
+
+def _check_runnable(sc: Scenario, source: str, key_nodes: dict[str, yaml.Node]) -> None:
+    """What each field allows alone can still not run together: refused here, file and line named.
+
+    A fault timed at or after the episode's end would never act (a silent no-op that looks like a
+    robustness pass); a start no room of the scene can hold would fail when the episode begins.
+    """
+    for i, f in enumerate(sc.faults):
+        if f.at_s >= sc.pass_.timeout_s:
+            raise ScenarioError(
+                source,
+                f.line,
+                f"faults[{i}].at_s",
+                f"{f.at_s:g} s is at or after the episode's end (pass.timeout_s {sc.pass_.timeout_s:g} s): "
+                "the fault would never act",
+            )
+    from cosim.sim.scenes import max_start_distance_m
+
+    dist = sc.robot.start.distance_m
+    nearest = float(dist if isinstance(dist, int | float) else dist[0])
+    reach = max_start_distance_m(sc.world.scene)
+    if nearest > reach:
+        node = _node_at(key_nodes.get("robot"), ("start", "distance_m"))
+        raise ScenarioError(
+            source,
+            node.start_mark.line + 1 if node is not None else None,
+            "robot.start.distance_m",
+            f"the nearest start, {nearest:g} m from the dock, is farther than any room of scene "
+            f"{sc.world.scene} allows ({reach:.1f} m, its largest room's diagonal)",
+        )
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -145,6 +145,18 @@ def test_unknown_key_inside_a_fault_and_at_top_level():
         ("name: x\npolicy: random\n", "policy", 2, "expert | marker | dvdp"),
         ("name: x\nrobot:\n  start:\n    distance_m: [4, 1.5]\n", "robot.start.distance_m", 4, "min <= max"),
         ("name: x\nrobot:\n  start:\n    distance_m: [0, 2]\n", "robot.start.distance_m[0]", 4, "(0, 50]"),
+        (  # no bedroom is 30 m across: the start could never be placed
+            "name: x\nworld: {scene: bedroom}\nrobot:\n  start:\n    distance_m: [30, 31]\n",
+            "robot.start.distance_m",
+            5,
+            "farther than any room of scene bedroom allows (6.7 m",
+        ),
+        (  # a fault after the episode's end would never act
+            "name: x\npass: {timeout_s: 60}\nfaults:\n  - {at_s: 60, odometry: {wheel_scale_error: 0.01}}\n",
+            "faults[0].at_s",
+            4,
+            "at or after the episode's end (pass.timeout_s 60 s)",
+        ),
         (
             "name: x\nrobot:\n  start:\n    bearing_deg: [-200, 0]\n",
             "robot.start.bearing_deg[0]",

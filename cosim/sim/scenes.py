@@ -298,6 +298,14 @@ _ROOM_SIZE: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "empty": ((14.0, 14.0), (14.0, 14.0)),
 }
 
+
+def max_start_distance_m(scene: str) -> float:
+    """The farthest any start can be from the dock in a room of this scene type: the diagonal of
+    its largest room (the dock stands at a wall). A scenario asking for more is refused."""
+    (_, lx), (_, ly) = _ROOM_SIZE[scene]
+    return math.hypot(lx, ly)
+
+
 _DEFAULT_COLOURS: dict[str, dict[str, list[float]]] = {
     "bedroom": {"floor1": [0.55, 0.42, 0.3], "floor2": [0.5, 0.38, 0.27], "wall": [0.85, 0.82, 0.78]},
     "living_room": {"floor1": [0.6, 0.5, 0.38], "floor2": [0.55, 0.45, 0.34], "wall": [0.9, 0.88, 0.84]},
