@@ -49,6 +49,16 @@ EPISODE_CONTROL = "cosim_msgs/msg/EpisodeControl"
 EVENT = "cosim_msgs/msg/Event"
 CAN_FRAME = "can_msgs/msg/Frame"
 BOOL = "std_msgs/msg/Bool"
+# Nav2's docking action (nav2_msgs/action/DockRobot) as its service and topic parts, and the
+# action cancel service; rosbags names a service part "pkg/srv/msg/Name".
+DOCK_ROBOT_SEND_GOAL_REQUEST = "nav2_msgs/action/DockRobot_SendGoal_Request"
+DOCK_ROBOT_SEND_GOAL_RESPONSE = "nav2_msgs/action/DockRobot_SendGoal_Response"
+DOCK_ROBOT_GET_RESULT_REQUEST = "nav2_msgs/action/DockRobot_GetResult_Request"
+DOCK_ROBOT_GET_RESULT_RESPONSE = "nav2_msgs/action/DockRobot_GetResult_Response"
+DOCK_ROBOT_FEEDBACK = "nav2_msgs/action/DockRobot_FeedbackMessage"
+CANCEL_GOAL_REQUEST = "action_msgs/srv/msg/CancelGoal_Request"
+CANCEL_GOAL_RESPONSE = "action_msgs/srv/msg/CancelGoal_Response"
+GOAL_STATUS_ARRAY = "action_msgs/msg/GoalStatusArray"
 
 # Image encodings we produce and accept: encoding -> (channels, numpy dtype).
 IMAGE_ENCODINGS: dict[str, tuple[int, np.dtype]] = {
@@ -86,9 +96,10 @@ def typestore():
     """The process-wide typestore: ROS 2 Humble types plus ``bridge/msg/*/msg/*.msg``."""
     store = get_typestore(Stores.ROS2_HUMBLE)
     add: dict[str, Any] = {}
-    for path in sorted(MSG_DIR.glob("*/msg/*.msg")):
-        name = f"{path.parent.parent.name}/msg/{path.stem}"
-        add.update(get_types_from_msg(path.read_text(), name))
+    for kind in ("msg", "srv", "action"):  # actions and services as their message parts
+        for path in sorted(MSG_DIR.glob(f"*/{kind}/*.msg")):
+            name = f"{path.parent.parent.name}/{kind}/{path.stem}"
+            add.update(get_types_from_msg(path.read_text(), name))
     store.register(add)
     return store
 

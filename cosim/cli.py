@@ -375,6 +375,22 @@ def _robot_launch_ok(path: str) -> str | None:
     return None
 
 
+def _dock_robot_server(endpoint: str, namespace: str):
+    """Nav2's DockRobot action for the stack ``robot up`` runs; returns what stops it."""
+    from bridge.transport import open_client
+    from policies.control.docking_action import DockingActionServer
+
+    session = open_client([endpoint], "robot up: DockRobot server")
+    server = DockingActionServer(session, namespace)
+    print(f"DockRobot action server: /{namespace}/dock_robot", flush=True)
+
+    def stop() -> None:
+        server.close()
+        session.close()
+
+    return stop
+
+
 def cmd_robot(args: argparse.Namespace) -> int:
     from runtime import robot as robot_cmd
 
@@ -429,6 +445,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
             fake_base=args.fake_base,
             can_log=args.can_log,
             policy_params=policy_params,
+            services=lambda endpoint: _dock_robot_server(endpoint, args.namespace),
         )
     from bridge.transport import NoRouterError
 

@@ -26,11 +26,13 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -322,12 +324,15 @@ def up(
     fake_base: bool = False,
     can_log: str | Path | None = None,
     policy_params: dict | None = None,
+    services: Callable[[str], Callable[[], None]] | None = None,
 ) -> int:
     """Run the launch description until Ctrl-C/SIGTERM, the base stopped first; 0, or 1 after failures.
 
     ``fake_base``/``can_log``: see :func:`bench_base`. ``policy_params``: the policy node's
     parameters in place of the launch file's (``cosim robot up --policy/--ckpt``, checked by
-    :func:`policies.on_robot.robot_policy_params` before this is called).
+    :func:`policies.on_robot.robot_policy_params` before this is called). ``services``: started
+    with the router's endpoint once the stack is up (the DockRobot action server, ``cosim robot
+    up``), returns what stops them.
     """
     from runtime.launcher import Launcher, load_launch
 
@@ -356,6 +361,7 @@ def up(
             # Where the other robot commands join: our own router (a free loopback port) or --connect.
             how = "its own router" if router is None else "the router"
             print(f"zenoh: {how} at {launcher.endpoint} (cosim robot dock --connect {launcher.endpoint})")
+            stop_services = services(launcher.endpoint) if services is not None else None
             if ready is not None:
                 ready.set()
             try:
@@ -364,6 +370,8 @@ def up(
             except (KeyboardInterrupt, SystemExit):
                 pass
             finally:
+                if stop_services is not None:
+                    stop_services()
                 if "base" in launcher.procs:
                     # The base first: its stop() sends a zero frame before the controller can vanish.
                     launcher.stop_node("base", timeout_s=2.0)
@@ -381,14 +389,24 @@ def dock(
     silence_s: float = 0.5,
     namespace: str = "scout",
     prefix: str = "",
-    request_id: int | None = None,
+    goal_id: bytes | None = None,
 ) -> tuple[str, int]:
-    """Send ``dock/start`` and follow the status to a typed result; returns (result, exit status)."""
+    """Dock as Nav2 clients do: a ``DockRobot`` goal to the robot's action server
+    (:mod:`bridge.dock_action`), its feedback, its result; returns (result, exit status).
 
-    rid = request_id or (int(time.time() * 1000) & 0x7FFFFFFF)
+    The result is ``docked`` or ``failed:<code>``: the controller's typed failure, which this
+    client also follows on ``dock/status`` for its request, ``controller_lost`` when the server
+    aborted a goal the controller stopped answering, or Nav2's error name otherwise. Ctrl-C and
+    ``timeout_s`` cancel the goal, so the robot never docks on unsupervised. ``silence_s`` is the
+    server's (``cosim robot up``); the client reports it only.
+    """
+    from bridge import dock_action as da
+
     session = open_client(connect, "robot dock")
-    state: dict[str, Any] = {"phase": None, "heard": None, "result": None}
-    cond = threading.Condition()
+    goal_id = goal_id or os.urandom(16)
+    rid = da.request_id_of(goal_id)
+    state: dict[str, Any] = {"phase": None, "code": None, "feedback": None}
+    lock = threading.Lock()
 
     def on_status(sample) -> None:
         try:
@@ -397,74 +415,116 @@ def dock(
             return
         if st.request_id != rid:
             return
-        with cond:
-            state["heard"] = time.monotonic()
+        with lock:
             if st.phase != state["phase"]:
                 state["phase"] = st.phase
                 print(f"dock: {st.phase} {st.message}", flush=True)
-            if st.phase == "docked":
-                state["result"] = "docked"
-            elif st.phase == "failed":
-                state["result"] = f"failed:{st.result_code or 'unknown'}"
-            cond.notify_all()
+            if st.phase in ("docked", "failed"):
+                state["code"] = "docked" if st.phase == "docked" else (st.result_code or "unknown")
 
-    def on_base(sample) -> None:
+    def on_feedback(sample) -> None:
         try:
-            info = json.loads(msgs.decode(sample.payload.to_bytes(), msgs.STRING).data)
-        except (msgs.MessageError, ValueError):
+            fb = msgs.deserialize(sample.payload.to_bytes(), msgs.DOCK_ROBOT_FEEDBACK)
+        except msgs.MessageError:
             return
-        with cond:
-            if (
-                state["heard"] is not None
-                and state["result"] is None
-                and info.get("reason") == "cmd_vel stale"
-            ):
-                state["result"] = "failed:controller_lost"
-                cond.notify_all()
+        if bytes(fb.goal_id.uuid) != goal_id:
+            return
+        seen = (int(fb.feedback.state), int(fb.feedback.num_retries))
+        with lock:
+            if seen != state["feedback"]:
+                state["feedback"] = seen
+                name = da.FEEDBACK_NAMES.get(seen[0], str(seen[0]))
+                print(f"dock: feedback {name}, retries {seen[1]}", flush=True)
 
     subs = [
         session.declare_subscriber(resolve_key("dock/status", namespace, prefix), on_status),
-        session.declare_subscriber(resolve_key("base/state", namespace, prefix), on_base),
+        session.declare_subscriber(da.action_key("feedback", namespace, prefix), on_feedback),
     ]
-    pub = session.declare_publisher(resolve_key("dock/start", namespace, prefix))
-    time.sleep(0.3)  # let the subscriptions reach the router before the request goes out
-    pub.put(msgs.serialize(msgs.make(msgs.DOCK_COMMAND, header=time.time(), command="start", request_id=rid)))
-    print(f"dock: request {rid} sent", flush=True)
-    deadline = time.monotonic() + timeout_s
+
+    def ask(part: str, msgtype: str, request: Any, reply_type: str, wait_s: float) -> Any | None:
+        payload = msgs.serialize(request, msgtype)
+        for reply in session.get(da.action_key(part, namespace, prefix), payload=payload, timeout=wait_s):
+            if reply.ok is not None:
+                return msgs.deserialize(reply.ok.payload.to_bytes(), reply_type)
+        return None
 
     def cancel() -> None:
-        pub.put(
-            msgs.serialize(msgs.make(msgs.DOCK_COMMAND, header=time.time(), command="cancel", request_id=rid))
-        )
+        info = msgs.make("action_msgs/msg/GoalInfo", goal_id=da.uuid_msg(goal_id), stamp=da.time_msg(0.0))
+        req = msgs.make(msgs.CANCEL_GOAL_REQUEST, goal_info=info)
+        ask("cancel_goal", msgs.CANCEL_GOAL_REQUEST, req, msgs.CANCEL_GOAL_RESPONSE, 2.0)
 
+    result, error_code, retries = "failed:controller_lost", da.UNKNOWN_ERROR, 0
     try:
-        with cond:
-            while state["result"] is None:
-                now = time.monotonic()
-                if now > deadline:
-                    state["result"] = "failed:timeout"
-                    cancel()  # giving up must not leave the robot docking unsupervised
-                    break
-                if state["heard"] is None and now > deadline - timeout_s + 5.0:
-                    state["result"] = "failed:controller_lost"  # nobody answered the request
-                    break
-                if state["heard"] is not None and now - state["heard"] > silence_s:
-                    state["result"] = "failed:controller_lost"
-                    break
-                cond.wait(0.05)
+        time.sleep(0.3)  # the subscriptions reach the router before the goal goes out
+        # The stack docks to the dock its policy sees: no dock id or pose to give.
+        goal = msgs.make(
+            "nav2_msgs/action/DockRobot_Goal",
+            use_dock_id=False,
+            dock_id="",
+            dock_pose=msgs.pose_stamped(0.0, 0.0, 0.0, 0.0, ""),
+            dock_type="",
+            max_staging_time=0.0,
+            navigate_to_staging_pose=False,
+        )
+        sent = ask(
+            "send_goal",
+            msgs.DOCK_ROBOT_SEND_GOAL_REQUEST,
+            msgs.make(msgs.DOCK_ROBOT_SEND_GOAL_REQUEST, goal_id=da.uuid_msg(goal_id), goal=goal),
+            msgs.DOCK_ROBOT_SEND_GOAL_RESPONSE,
+            5.0,
+        )
+        if sent is None:
+            print("dock: no DockRobot server answered (is `cosim robot up` running?)", flush=True)
+        elif not sent.accepted:
+            result = "failed:rejected"
+            print("dock: goal rejected (another docking goal is running)", flush=True)
+        else:
+            print(f"dock: goal accepted (docking request {rid})", flush=True)
+            box: dict[str, Any] = {}
+            req = msgs.make(msgs.DOCK_ROBOT_GET_RESULT_REQUEST, goal_id=da.uuid_msg(goal_id))
+            waiter = threading.Thread(
+                target=lambda: box.update(
+                    r=ask(
+                        "get_result",
+                        msgs.DOCK_ROBOT_GET_RESULT_REQUEST,
+                        req,
+                        msgs.DOCK_ROBOT_GET_RESULT_RESPONSE,
+                        timeout_s,
+                    )
+                ),
+                daemon=True,
+            )
+            waiter.start()
+            waiter.join(timeout_s + 1.0)
+            got = box.get("r")
+            if got is None:
+                cancel()  # giving up must not leave the robot docking unsupervised
+                result = "failed:timeout"
+            else:
+                error_code, retries = int(got.result.error_code), int(got.result.num_retries)
+                time.sleep(0.1)  # the last dock/status, sent before the result, may still be in flight
+                with lock:
+                    code = state["code"]
+                if got.result.success:
+                    result = "docked"
+                elif code is not None:
+                    result = f"failed:{code}"
+                elif got.status == da.STATUS_ABORTED and error_code == da.UNKNOWN_ERROR:
+                    result = "failed:controller_lost"
+                else:
+                    result = f"failed:{da.ERROR_NAMES.get(error_code, error_code)}"
     except KeyboardInterrupt:
         cancel()
-        state["result"] = "failed:cancelled"
+        result = "failed:cancelled"
     finally:
-        for s in subs:
-            s.undeclare()
+        for sub in subs:
+            sub.undeclare()
         session.close()
-    result = state["result"]
-    print(f"dock: {result}", flush=True)
+    print(
+        f"dock: {result} (Nav2 error {error_code} {da.ERROR_NAMES.get(error_code, '')}, retries {retries})",
+        flush=True,
+    )
     return result, 0 if result == "docked" else 1
-
-
-# --- record -----------------------------------------------------------------------------------
 
 
 def record(
