@@ -396,16 +396,16 @@ def dock(
 
     The result is ``docked`` or ``failed:<code>``: the controller's typed failure, which this
     client also follows on ``dock/status`` for its request, ``controller_lost`` when the server
-    aborted a goal the controller stopped answering, or Nav2's error name otherwise. Ctrl-C and
-    ``timeout_s`` cancel the goal, so the robot never docks on unsupervised. ``silence_s`` is the
-    server's (``cosim robot up``); the client reports it only.
+    aborted a goal the controller stopped answering (or the goal's status and feedback stopped for
+    ``silence_s`` plus a second: a dead server), or Nav2's error name otherwise. Ctrl-C and
+    ``timeout_s`` cancel the goal, so the robot never docks on unsupervised.
     """
     from bridge import dock_action as da
 
     session = open_client(connect, "robot dock")
     goal_id = goal_id or os.urandom(16)
     rid = da.request_id_of(goal_id)
-    state: dict[str, Any] = {"phase": None, "code": None, "feedback": None}
+    state: dict[str, Any] = {"phase": None, "code": None, "feedback": None, "heard": None}
     lock = threading.Lock()
 
     def on_status(sample) -> None:
@@ -416,6 +416,7 @@ def dock(
         if st.request_id != rid:
             return
         with lock:
+            state["heard"] = time.monotonic()
             if st.phase != state["phase"]:
                 state["phase"] = st.phase
                 print(f"dock: {st.phase} {st.message}", flush=True)
@@ -431,6 +432,7 @@ def dock(
             return
         seen = (int(fb.feedback.state), int(fb.feedback.num_retries))
         with lock:
+            state["heard"] = time.monotonic()
             if seen != state["feedback"]:
                 state["feedback"] = seen
                 name = da.FEEDBACK_NAMES.get(seen[0], str(seen[0]))
@@ -495,11 +497,20 @@ def dock(
                 daemon=True,
             )
             waiter.start()
-            waiter.join(timeout_s + 1.0)
+            deadline = time.monotonic() + timeout_s
+            lost = False
+            while waiter.is_alive() and time.monotonic() < deadline:
+                waiter.join(0.05)
+                with lock:
+                    heard = state["heard"]
+                # The server aborts a goal whose controller is silent; this catches a dead server.
+                if heard is not None and time.monotonic() - heard > silence_s + 1.0 and waiter.is_alive():
+                    lost = True
+                    break
             got = box.get("r")
             if got is None:
                 cancel()  # giving up must not leave the robot docking unsupervised
-                result = "failed:timeout"
+                result = "failed:controller_lost" if lost else "failed:timeout"
             else:
                 error_code, retries = int(got.result.error_code), int(got.result.num_retries)
                 time.sleep(0.1)  # the last dock/status, sent before the result, may still be in flight

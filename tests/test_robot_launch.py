@@ -11,11 +11,12 @@ to now, as the drivers stamp with robot time). ``cosim robot dock`` sends the re
 
 The expected outcome, and why it is that one: the replay is a few seconds of a head-on approach from
 2.5 m, and the base is capped at the DWA's 0.35 m/s, so the approach cannot reach the docked pose
-before the recording ends (and without a dock contact it could never end ``docked``: nothing on the
-robot publishes ``battery_state``). When the replay ends, the LiDAR goes silent while the controller
+before the recording ends (and it could not end ``docked``: the bench firmware's BMS reports no
+charger). When the replay ends, the LiDAR goes silent while the controller
 is driving: it commands zero at once (``livox/lidar`` stale after 0.5 s) and after ``stale_fail_s``
-(2 s) fails the request as ``stale_inputs``, which is not retried. So ``cosim robot dock`` must
-print ``dock: failed:stale_inputs`` and exit 1.
+(2 s) fails the request as ``stale_inputs``, which is not retried. ``cosim robot dock`` is a client
+of the DockRobot action server ``robot up`` runs, so it must print
+``dock: failed:stale_inputs (Nav2 error 999 UNKNOWN, retries 0)`` and exit 1.
 """
 
 from __future__ import annotations
@@ -333,7 +334,10 @@ def _bench_run(sim_recording: Path, router, procs: Procs, tmp_path: Path) -> Non
         assert replay.wait(timeout=60) == 0, procs.tail("replay")
         t_result = time.time()
         # The typed result (see the module docstring for why this one).
-        assert result == "dock: failed:stale_inputs", procs.tail("dock")
+        # Through the DockRobot action server of `robot up`: the goal aborted with Nav2's UNKNOWN.
+        assert result == "dock: failed:stale_inputs (Nav2 error 999 UNKNOWN, retries 0)", procs.tail("dock")
+        assert any("dock: goal accepted" in x for x in procs.lines["dock"]), procs.tail("dock")
+        assert any("dock: feedback CONTROLLING" in x for x in procs.lines["dock"]), procs.tail("dock")
         assert dock.returncode == 1
         assert any("dock: approach" in x for x in procs.lines["dock"]), procs.tail("dock")
         # The controller keeps commanding zero after the failure: the base keeps sending zero frames.
