@@ -93,24 +93,33 @@ def _get(conf: Any, key: str) -> Any:
     return json.loads(conf.get_json(key))
 
 
+#: (config key, allowance, what a plain endpoint beyond loopback there means)
+_ENDPOINTS = (
+    (
+        "listen/endpoints",
+        PLAIN_REMOTE_LISTEN,
+        "listening on {ep} without TLS: anyone on that network can put scout/cmd_vel "
+        "(listen on tcp/127.0.0.1, use tls/..., or allow {allowance})",
+    ),
+    (
+        "connect/endpoints",
+        PLAIN_REMOTE_CONNECT,
+        "connecting to {ep} without TLS: the link crosses a network in the clear "
+        "(use tls/..., docs/security.md, or allow {allowance})",
+    ),
+)
+
+
 def exposure_problems(conf: Any, allow: frozenset[str] = frozenset()) -> list[str]:
     """What the configuration would expose without an allowance, each with the allowance that permits it."""
     mode = _get(conf, "mode") or "peer"
     problems = []
-    for ep in _for_mode(_get(conf, "listen/endpoints"), mode):
-        proto, _ = _host(ep)
-        if PLAIN_REMOTE_LISTEN not in allow and proto not in SECURE_PROTOCOLS and not is_loopback(ep):
-            problems.append(
-                f"listening on {ep} without TLS: anyone on that network can put scout/cmd_vel "
-                f"(listen on tcp/127.0.0.1, use tls/..., or allow {PLAIN_REMOTE_LISTEN})"
-            )
-    for ep in _for_mode(_get(conf, "connect/endpoints"), mode):
-        proto, _ = _host(ep)
-        if PLAIN_REMOTE_CONNECT not in allow and proto not in SECURE_PROTOCOLS and not is_loopback(ep):
-            problems.append(
-                f"connecting to {ep} without TLS: the link crosses a network in the clear "
-                f"(use tls/..., docs/security.md, or allow {PLAIN_REMOTE_CONNECT})"
-            )
+    for key, allowance, text in _ENDPOINTS:
+        if allowance in allow:
+            continue
+        for ep in _for_mode(_get(conf, key), mode):
+            if _host(ep)[0] not in SECURE_PROTOCOLS and not is_loopback(ep):
+                problems.append(text.format(ep=ep, allowance=allowance))
     multicast = _get(conf, "scouting/multicast/enabled")
     if MULTICAST_SCOUTING not in allow and multicast is not False:  # Zenoh's default (null) is on
         problems.append(

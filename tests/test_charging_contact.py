@@ -8,6 +8,7 @@ import uuid
 
 import can
 import pytest
+from short_scenarios import short_expert
 
 from bridge import messages as msgs
 from bridge.hardware.charging import ChargingConfig
@@ -158,16 +159,7 @@ def test_an_owners_contact_frame_on_the_bus_is_a_source(rig_factory):
 
 # --- a --base can episode in lockstep --------------------------------------------------------------
 
-SCENARIO = """
-name: can-contact
-seed: 5
-episodes: 1
-world: {scene: bedroom, randomize: {textures: false, lighting: false, clutter: 0}}
-robot: {start: {distance_m: [1.3, 1.3], bearing_deg: [0, 0], heading_deg: [0, 0]}}
-sensors: {camera: {width: 160, height: 120, rate_hz: 5}}
-policy: expert
-pass: {success_rate_min: 1.0, timeout_s: 60}
-"""
+SCENARIO = short_expert("can-contact", timeout_s=60)
 
 
 def _can_episode(tmp_path, monkeypatch, charging: dict | None):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from short_scenarios import short_expert
 
 from cosim.run.compare import policy_start_problem
 from cosim.run.graph import InProcessUnsupported, in_process_problem, run_in_process
@@ -12,18 +13,6 @@ from cosim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 CRASH = ROOT / "scenarios" / "ci" / "controller_crash.yaml"
-
-LINK = """
-name: link_cut
-seed: 5
-episodes: 1
-world: {scene: bedroom, randomize: {textures: false, lighting: false, clutter: 0}}
-robot: {start: {distance_m: [1.3, 1.3], bearing_deg: [0, 0], heading_deg: [0, 0]}}
-sensors: {camera: {width: 160, height: 120, rate_hz: 5}}
-policy: expert
-faults: [FAULTS]
-pass: {success_rate_min: 1.0, timeout_s: 25}
-"""
 
 
 def test_a_node_fault_is_refused_in_process_everywhere_it_would_be_dropped(capsys):
@@ -44,11 +33,12 @@ def test_a_node_fault_is_refused_in_process_everywhere_it_would_be_dropped(capsy
 def test_link_faults_are_applied_in_process_as_across_processes(tmp_path):
     """cmd_vel never arrives: the robot cannot dock. The same episode without the fault docks."""
     path = tmp_path / "link_cut.yaml"
-    path.write_text(LINK.replace("FAULTS", "{at_s: 0.0, link: {key: cmd_vel, drop: 1.0}}"))
+    cut_cmd_vel = "{at_s: 0.0, link: {key: cmd_vel, drop: 1.0}}"
+    path.write_text(short_expert("link_cut", timeout_s=25, faults=cut_cmd_vel))
     cut = load_scenario(path)
     assert in_process_problem(cut) is None
     (res,) = run_in_process(cut, with_camera=False)
     assert not res["success"] and res["path_length_m"] < 0.02, res
-    path.write_text(LINK.replace("FAULTS", ""))
+    path.write_text(short_expert("link_cut", timeout_s=25))
     (res,) = run_in_process(load_scenario(path), with_camera=False)
     assert res["success"] and res["path_length_m"] > 0.5, res

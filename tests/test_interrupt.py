@@ -11,19 +11,11 @@ import time
 from pathlib import Path
 
 import pytest
+from short_scenarios import short_expert
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SCENARIO = """
-name: interrupt
-seed: 3
-episodes: 4
-world: {scene: bedroom, randomize: {textures: false, lighting: false, clutter: 0}}
-robot: {start: {distance_m: [1.3, 1.3], bearing_deg: [0, 0], heading_deg: [0, 0]}}
-sensors: {camera: {width: 160, height: 120, rate_hz: 5}}
-policy: expert
-pass: {success_rate_min: 0.0, timeout_s: 40}
-"""
+SCENARIO = short_expert("interrupt", seed=3, episodes=4)
 
 
 @pytest.mark.process
