@@ -51,9 +51,13 @@ ERROR_NAMES = {
 UNKNOWN_ERROR = 999
 
 
-def action_key(part: str, namespace: str = "scout", prefix: str = "") -> str:
-    """The Zenoh key of one part (``send_goal``, ``feedback``, ...) of the DockRobot action."""
-    return resolve_key(f"{ACTION}/_action/{part}", namespace, prefix)
+UNDOCK_ACTION = "undock_robot"
+
+
+def action_key(part: str, namespace: str = "scout", prefix: str = "", action: str = ACTION) -> str:
+    """The Zenoh key of one part (``send_goal``, ``feedback``, ...) of an action (``dock_robot``
+    or ``undock_robot``)."""
+    return resolve_key(f"{action}/_action/{part}", namespace, prefix)
 
 
 def request_id_of(goal_id: bytes) -> int:

@@ -459,6 +459,16 @@ def cmd_robot(args: argparse.Namespace) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
         return status
+    if args.robot_command == "undock":
+        if not args.timeout > 0:
+            print(f"error: --timeout: expected seconds > 0, got {args.timeout}", file=sys.stderr)
+            return 2
+        try:
+            _, status = robot_cmd.undock(connect, args.timeout, args.namespace, args.prefix)
+        except NoRouterError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        return status
     if args.duration is not None and not args.duration > 0:
         print(f"error: --duration: expected seconds > 0, got {args.duration}", file=sys.stderr)
         return 2
@@ -964,13 +974,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--silence-s",
         type=float,
         default=0.5,
-        help="dock/status silent this long once docking runs: controller_lost (default 0.5)",
+        help="dock/status and feedback silent this long (plus 1 s) once docking runs: controller_lost "
+        "(the DockRobot server aborts a goal its controller leaves silent for 0.5 s first)",
     )
+    ud = rbs.add_parser("undock", help="back out of the dock (Nav2 UndockRobot goal); exit 0 undocked")
+    robot_common(ud, launch=False)
+    ud.add_argument("--timeout", type=float, default=60.0, help="give up (and cancel) after these seconds")
     rec = rbs.add_parser("record", help="MCAP of every robot topic, base state and CAN frames included")
     robot_common(rec, launch=False)
     rec.add_argument("--out", required=True, help="folder for the MCAP file")
     rec.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")
-    for p_ in (pf, rup, dk, rec):
+    for p_ in (pf, rup, dk, ud, rec):
         p_.set_defaults(func=cmd_robot)
 
     d = sub.add_parser("dataset", help="expert rollouts -> docking dataset")

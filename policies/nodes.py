@@ -141,7 +141,7 @@ class PolicyNode(Node):
             return
         status = io.latest("dock/status")
         plan_request = int(status.plan_request) if status is not None else 1
-        if status is not None and status.phase in ("docked", "failed", "idle"):
+        if status is not None and status.phase in ("docked", "failed", "idle", "undocking", "undocked"):
             return
         self.planner.step(io, status, (self.request_id, plan_request))
         self._heartbeat(io)  # after the work: a step that hangs in it sends none
@@ -308,13 +308,16 @@ class ControllerNode(Node):
     def step(self, io: NodeIO) -> None:
         from policies.control.docking import DockingInputs, Plan
 
-        start = cancel = False
+        start = cancel = undock = False
         for cmd in io.take("dock/start"):
             if cmd.command == "start" and cmd.request_id != self.request_id:
                 self._new_episode()
                 self.request_id = int(cmd.request_id)
                 start = True
                 self._policy_heard_t = io.now  # the policy's clock starts with the request
+            elif cmd.command == "undock" and cmd.request_id != self.request_id:
+                self.request_id = int(cmd.request_id)  # its status carries the undock's id
+                undock = True
             elif cmd.command == "cancel":
                 cancel = True
         pose, velocity = self._estimate(io)
@@ -348,6 +351,7 @@ class ControllerNode(Node):
             plan=plan,
             start=start,
             cancel=cancel,
+            undock=undock,
             dock_visible=visible,
             contact=contact,
             policy_alive=None

@@ -383,6 +383,79 @@ def up(
 # --- dock -------------------------------------------------------------------------------------
 
 
+def _action_calls(session: Any, action: str, namespace: str, prefix: str, goal_id: bytes):
+    """``ask(part, request type, request, reply type, wait_s)`` (a reply or None) and ``cancel()``
+    for one goal of a Nav2 action on ``session``."""
+    from bridge import dock_action as da
+
+    def ask(part: str, msgtype: str, request: Any, reply_type: str, wait_s: float) -> Any | None:
+        payload = msgs.serialize(request, msgtype)
+        key = da.action_key(part, namespace, prefix, action)
+        for reply in session.get(key, payload=payload, timeout=wait_s):
+            if reply.ok is not None:
+                return msgs.deserialize(reply.ok.payload.to_bytes(), reply_type)
+        return None
+
+    def cancel() -> None:
+        info = msgs.make("action_msgs/msg/GoalInfo", goal_id=da.uuid_msg(goal_id), stamp=da.time_msg(0.0))
+        req = msgs.make(msgs.CANCEL_GOAL_REQUEST, goal_info=info)
+        ask("cancel_goal", msgs.CANCEL_GOAL_REQUEST, req, msgs.CANCEL_GOAL_RESPONSE, 2.0)
+
+    return ask, cancel
+
+
+def undock(
+    connect: list[str],
+    timeout_s: float = 60.0,
+    namespace: str = "scout",
+    prefix: str = "",
+    goal_id: bytes | None = None,
+) -> tuple[str, int]:
+    """Back out of the dock through Nav2's ``UndockRobot`` action; (``undocked`` or
+    ``failed:<code>``, exit status). Ctrl-C and ``timeout_s`` cancel the goal."""
+    from bridge import dock_action as da
+
+    session = open_client(connect, "robot undock")
+    goal_id = goal_id or os.urandom(16)
+    ask, cancel = _action_calls(session, da.UNDOCK_ACTION, namespace, prefix, goal_id)
+    result, error_code = "failed:controller_lost", da.UNKNOWN_ERROR
+    try:
+        goal = msgs.make(
+            "nav2_msgs/action/UndockRobot_Goal", dock_type="", max_undocking_time=float(timeout_s)
+        )
+        request = msgs.make(msgs.UNDOCK_ROBOT_SEND_GOAL_REQUEST, goal_id=da.uuid_msg(goal_id), goal=goal)
+        types = (msgs.UNDOCK_ROBOT_SEND_GOAL_REQUEST, msgs.UNDOCK_ROBOT_SEND_GOAL_RESPONSE)
+        sent = ask("send_goal", types[0], request, types[1], 5.0)
+        if sent is None:
+            print("undock: no UndockRobot server answered (is `cosim robot up` running?)", flush=True)
+        elif not sent.accepted:
+            result = "failed:rejected"
+        else:
+            print("undock: goal accepted", flush=True)
+            req = msgs.make(msgs.UNDOCK_ROBOT_GET_RESULT_REQUEST, goal_id=da.uuid_msg(goal_id))
+            got = ask(
+                "get_result",
+                msgs.UNDOCK_ROBOT_GET_RESULT_REQUEST,
+                req,
+                msgs.UNDOCK_ROBOT_GET_RESULT_RESPONSE,
+                timeout_s,
+            )
+            if got is None:
+                cancel()
+                result = "failed:timeout"
+            else:
+                error_code = int(got.result.error_code)
+                ok = got.result.success
+                result = "undocked" if ok else f"failed:{da.ERROR_NAMES.get(error_code, error_code)}"
+    except KeyboardInterrupt:
+        cancel()
+        result = "failed:cancelled"
+    finally:
+        session.close()
+    print(f"undock: {result} (Nav2 error {error_code} {da.ERROR_NAMES.get(error_code, '')})", flush=True)
+    return result, 0 if result == "undocked" else 1
+
+
 def dock(
     connect: list[str],
     timeout_s: float = 300.0,
@@ -443,17 +516,7 @@ def dock(
         session.declare_subscriber(da.action_key("feedback", namespace, prefix), on_feedback),
     ]
 
-    def ask(part: str, msgtype: str, request: Any, reply_type: str, wait_s: float) -> Any | None:
-        payload = msgs.serialize(request, msgtype)
-        for reply in session.get(da.action_key(part, namespace, prefix), payload=payload, timeout=wait_s):
-            if reply.ok is not None:
-                return msgs.deserialize(reply.ok.payload.to_bytes(), reply_type)
-        return None
-
-    def cancel() -> None:
-        info = msgs.make("action_msgs/msg/GoalInfo", goal_id=da.uuid_msg(goal_id), stamp=da.time_msg(0.0))
-        req = msgs.make(msgs.CANCEL_GOAL_REQUEST, goal_info=info)
-        ask("cancel_goal", msgs.CANCEL_GOAL_REQUEST, req, msgs.CANCEL_GOAL_RESPONSE, 2.0)
+    ask, cancel = _action_calls(session, da.ACTION, namespace, prefix, goal_id)
 
     result, error_code, retries = "failed:controller_lost", da.UNKNOWN_ERROR, 0
     try:

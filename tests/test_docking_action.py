@@ -194,3 +194,24 @@ def test_no_server_is_named(zenoh_router, capsys):
     result, status, out = _dock(endpoint, capsys, timeout_s=2.0)
     assert (result, status) == ("failed:controller_lost", 1)
     assert "no DockRobot server answered" in out
+
+
+def test_an_undock_goal_backs_out_through_undock_robot(server, capsys):
+    """UndockRobot: the stack gets an ``undock`` request and its ``undocked`` phase ends the goal."""
+    from runtime.robot import undock
+
+    endpoint, srv = server
+    stack = ScriptedStack(endpoint, [("undocking", 0, ""), ("undocking", 0, ""), ("undocked", 0, "")])
+    try:
+        result, status = undock([endpoint], timeout_s=10.0)
+    finally:
+        stack.close()
+    out = capsys.readouterr().out
+    assert (result, status) == ("undocked", 0), out
+    assert [c for c, _ in stack.commands] == ["undock"]
+    assert srv.goal.action.name == "undock_robot" and srv.goal.status == da.STATUS_SUCCEEDED
+    stack = ScriptedStack(endpoint, [("undocking", 0, ""), ("failed", 0, "timeout")])
+    try:
+        assert undock([endpoint], timeout_s=10.0) == ("failed:FAILED_TO_CONTROL", 1)
+    finally:
+        stack.close()

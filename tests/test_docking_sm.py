@@ -611,3 +611,60 @@ def test_after_a_back_off_a_perception_policy_looks_for_the_dock_again_before_th
     after = phases[phases.index("backing_off") + 1 :]
     assert after == (["acquiring", "waiting_for_plan"] if acquire else ["waiting_for_plan"])
     assert facing_dock() is acquire and cmd == (0.0, 0.0)
+
+
+def _dock_then(sm: DockingStateMachine, r: _Robot) -> float:
+    """Dock ``r`` from 2 m (the happy path); the time of the docked status."""
+    t = 0.0
+    sm.update(t, _inputs(r, start=True))
+    cmd, st = sm.update(t, _inputs(r, plan=_plan(r.pose)))
+    while st.phase != "docked":
+        r.apply(cmd)
+        t += DT
+        cmd, st = sm.update(t, _inputs(r))
+        assert t < 200
+    return t
+
+
+def test_undock_backs_straight_out_and_stops() -> None:
+    sm = DockingStateMachine(DockingParams(undock_distance_m=0.5))
+    r = _Robot((2.0, 0.8, 2.0))
+    t = _dock_then(sm, r)
+    docked = r.pose
+    cmd, st = sm.update(t, _inputs(r, undock=True))
+    assert st.phase == "undocking" and st.failure is None
+    speeds = []
+    while st.phase == "undocking":
+        speeds.append(cmd)
+        r.apply(cmd)
+        t += DT
+        cmd, st = sm.update(t, _inputs(r))
+        assert t < 400
+    assert st.phase == "undocked" and cmd == (0.0, 0.0)
+    assert all(v <= 0.0 and w == 0.0 for v, w in speeds) and min(v for v, _ in speeds) >= -0.1 - 1e-9
+    out = math.hypot(r.pose[0] - docked[0], r.pose[1] - docked[1])
+    assert 0.499 <= out <= 0.5 + 0.1 * DT + 1e-9
+    assert abs(r.pose[2] - docked[2]) < 1e-9  # straight back, heading kept
+    # and docking again from there is an ordinary start
+    cmd, st = sm.update(t, _inputs(r, start=True))
+    assert st.phase == "waiting_for_plan"
+
+
+def test_undocking_is_cancelled_or_times_out_with_zero() -> None:
+    sm = DockingStateMachine(DockingParams(timeout_undock_s=2.0))
+    r = _Robot((0.35, 0.0, math.pi))
+    _, st = sm.update(0.0, _inputs(r, undock=True))
+    assert st.phase == "undocking"
+    cmd, st = sm.update(0.1, _inputs(r, cancel=True))
+    assert (st.phase, st.failure, cmd) == ("failed", "cancelled", (0.0, 0.0))
+    sm.update(1.0, _inputs(r, undock=True))
+    stuck = _Robot(r.pose)  # pinned: the wheels turn, the pose does not change
+    cmd, st = sm.update(2.9, _inputs(stuck))
+    assert st.phase == "undocking" and cmd[0] < 0
+    cmd, st = sm.update(3.1, _inputs(stuck))
+    assert (st.phase, st.failure, cmd) == ("failed", "timeout", (0.0, 0.0))
+    assert st.retries == 0 and st.nav2_error_code == 905  # not retried: no plan to retry
+    # an undock request while docking runs is ignored
+    sm.update(4.0, _inputs(r, start=True))
+    _, st = sm.update(4.1, _inputs(r, undock=True))
+    assert st.phase == "waiting_for_plan"

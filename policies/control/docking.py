@@ -1,8 +1,9 @@
 """Docking state machine, shaped like Nav2's docking server (opennav_docking), without transport.
 
 Phases: ``idle -> [acquiring ->] waiting_for_plan -> approach -> final_alignment -> docked | failed``,
-plus ``backing_off`` between a recoverable failure and the re-plan. Each phase has a timeout, and
-following a plan a stall watchdog (``stall_s``: no motion for that long is a ``timeout``);
+plus ``backing_off`` between a recoverable failure and the re-plan, and ``undocking -> undocked``
+(an ``undock`` request: straight back out ``undock_distance_m``, Nav2's UndockRobot). Each phase
+has a timeout, and following a plan a stall watchdog (``stall_s``: no motion for that long is a ``timeout``);
 recoverable failures (``timeout``, ``collision_risk``, ``lost_dock``, ``no_contact``) are
 retried at most ``max_retries`` times by backing straight off to a staging pose
 ``backoff_distance_m`` behind the robot and asking the policy for a new plan (the status'
@@ -62,6 +63,8 @@ class Phase(str, Enum):
     BACKING_OFF = "backing_off"
     DOCKED = "docked"
     FAILED = "failed"
+    UNDOCKING = "undocking"
+    UNDOCKED = "undocked"
 
 
 class Failure(str, Enum):
@@ -101,7 +104,7 @@ ACTIVE = (
     Phase.FINAL_ALIGNMENT,
     Phase.BACKING_OFF,
 )
-DRIVING = (Phase.ACQUIRING, Phase.APPROACH, Phase.FINAL_ALIGNMENT, Phase.BACKING_OFF)
+DRIVING = (Phase.ACQUIRING, Phase.APPROACH, Phase.FINAL_ALIGNMENT, Phase.BACKING_OFF, Phase.UNDOCKING)
 
 
 @dataclass(frozen=True)
@@ -112,6 +115,9 @@ class DockingParams:
     timeout_approach_s: float = 90.0
     timeout_final_s: float = 30.0
     timeout_backoff_s: float = 15.0
+    undock_distance_m: float = 0.5
+    """Undocking (``undock`` request): back straight out of the dock this far, then ``undocked``."""
+    timeout_undock_s: float = 15.0
     max_retries: int = 2
     backoff_distance_m: float = 0.4
     backoff_speed: float = 0.1
@@ -228,6 +234,7 @@ class DockingInputs:
     plan: Plan | None = None
     start: bool = False
     cancel: bool = False
+    undock: bool = False
     dock_visible: bool | None = None
     contact: bool | None = None
     policy_failure: str | None = None
@@ -275,6 +282,7 @@ class DockingStateMachine:
         self._seek_t0 = 0.0
         self._contact_since: float | None = None
         self._backoff_from: tuple[float, float] | None = None
+        self._undock_from: tuple[float, float] | None = None  # where undocking began
         self._pending: Failure | None = None
         self._mode: str | None = None
         self._turned_rad = 0.0
@@ -373,10 +381,42 @@ class DockingStateMachine:
             elapsed = 0.0
         if self.phase == Phase.BACKING_OFF:
             return self._back_off(now, pose, vel, inp.obstacles_xy, elapsed)
+        if self.phase == Phase.UNDOCKING:
+            return self._undock(now, pose, vel, elapsed)
         return self._follow_plan(now, inp, pose, vel, elapsed)  # APPROACH / FINAL_ALIGNMENT
 
+    def _undock(self, now: float, pose, vel, elapsed: float) -> tuple[float, float]:
+        """undocking: straight back out along the robot's heading (it came in forward), then stop."""
+        p = self.params
+        if self._undock_from is None:
+            self._undock_from = (pose[0], pose[1])
+        out = math.hypot(pose[0] - self._undock_from[0], pose[1] - self._undock_from[1])
+        if out >= p.undock_distance_m - 1e-3:
+            self._enter(now, Phase.UNDOCKED, f"undocked ({out:.2f} m out)")
+            return 0.0, 0.0
+        if elapsed > p.timeout_undock_s:
+            self.failure = Failure.TIMEOUT  # not retried: there is no plan to retry
+            why = f"timeout: undocking, {out:.2f} m out in {p.timeout_undock_s:.0f} s"
+            self._enter(now, Phase.FAILED, why)
+            return 0.0, 0.0
+        self._mode = "undocking"
+        dt = p.dwa.control_period_s
+        return max(-p.backoff_speed, vel[0] - p.dwa.acc_lin * dt), 0.0
+
     def _handle_requests(self, now: float, inp: DockingInputs) -> bool:
-        """Start, cancel and a silent policy; True when this step ends with a stop."""
+        """Start, undock, cancel and a silent policy; True when this step ends with a stop."""
+        if inp.undock and self.phase not in (*ACTIVE, Phase.UNDOCKING):
+            self.failure, self.retries, self._undock_from = None, 0, None
+            how = f"undock requested; backing {self.params.undock_distance_m:g} m out"
+            self._enter(now, Phase.UNDOCKING, how)
+        elif inp.undock:
+            log.info("docking: undock ignored, %s", self.phase.value)
+        if self.phase == Phase.UNDOCKING:
+            if inp.cancel:
+                self.failure = Failure.CANCELLED
+                self._enter(now, Phase.FAILED, "cancelled by request")
+                return True
+            return False  # undocking needs no policy
         if inp.start and (inp.cancel is False) and self.phase not in ACTIVE:
             self._start(now)
         elif inp.start and self.phase in ACTIVE:

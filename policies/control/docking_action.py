@@ -72,11 +72,45 @@ PHASE_STATE = {  # the controller's phase -> the DockRobot feedback state
 }
 
 
+@dataclass(frozen=True)
+class ActionSpec:
+    """One of the two actions the server serves: its name, the stack command it sends, its types."""
+
+    name: str
+    command: str
+    send_goal: tuple[str, str]  # request, response types
+    get_result: tuple[str, str]
+    result: str
+    success_phase: str
+    feedback: bool
+
+
+DOCK = ActionSpec(
+    "dock_robot",
+    "start",
+    (msgs.DOCK_ROBOT_SEND_GOAL_REQUEST, msgs.DOCK_ROBOT_SEND_GOAL_RESPONSE),
+    (msgs.DOCK_ROBOT_GET_RESULT_REQUEST, msgs.DOCK_ROBOT_GET_RESULT_RESPONSE),
+    "nav2_msgs/action/DockRobot_Result",
+    "docked",
+    True,
+)
+UNDOCK = ActionSpec(
+    "undock_robot",
+    "undock",
+    (msgs.UNDOCK_ROBOT_SEND_GOAL_REQUEST, msgs.UNDOCK_ROBOT_SEND_GOAL_RESPONSE),
+    (msgs.UNDOCK_ROBOT_GET_RESULT_REQUEST, msgs.UNDOCK_ROBOT_GET_RESULT_RESPONSE),
+    "nav2_msgs/action/UndockRobot_Result",
+    "undocked",
+    False,  # UndockRobot's feedback is empty: none is sent
+)
+
+
 @dataclass
 class Goal:
     goal_id: bytes
     request_id: int
     accepted_t: float
+    action: ActionSpec = DOCK
     status: int = STATUS_ACCEPTED
     error_code: int = 0
     retries: int = 0
@@ -104,58 +138,72 @@ class DockingActionServer:
         self.silence_s, self.answer_s = float(silence_s), float(answer_s)
         self.lock = threading.Lock()
         self.goal: Goal | None = None
-        key = lambda part: action_key(part, namespace, prefix)  # noqa: E731
         self._start = session.declare_publisher(resolve_key("dock/start", namespace, prefix))
-        self._feedback = session.declare_publisher(key("feedback"))
-        self._status = session.declare_publisher(key("status"))
-        self._entities = [
-            session.declare_queryable(key("send_goal"), self._on_send_goal),
-            session.declare_queryable(key("get_result"), self._on_get_result),
-            session.declare_queryable(key("cancel_goal"), self._on_cancel),
-            session.declare_subscriber(resolve_key("dock/status", namespace, prefix), self._on_status),
+        self._entities: list[Any] = [
+            session.declare_subscriber(resolve_key("dock/status", namespace, prefix), self._on_status)
         ]
+        self._publishers: dict[tuple[str, str], Any] = {}
+        for spec in (DOCK, UNDOCK):
+
+            def key(part: str, spec: ActionSpec = spec) -> str:
+                return action_key(part, namespace, prefix, spec.name)
+
+            for part in ("feedback", "status"):
+                self._publishers[(spec.name, part)] = session.declare_publisher(key(part))
+            for part, handler in (
+                ("send_goal", self._on_send_goal),
+                ("get_result", self._on_get_result),
+                ("cancel_goal", self._on_cancel),
+            ):
+                self._entities.append(
+                    session.declare_queryable(key(part), lambda q, h=handler, spec=spec: h(q, spec))
+                )
         self._stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watch, name="dock-robot-watchdog", daemon=True)
         self._watchdog.start()
 
     # --- the action's services ---
 
-    def _on_send_goal(self, query: Any) -> None:
+    def _on_send_goal(self, query: Any, spec: ActionSpec) -> None:
+        request_type, response_type = spec.send_goal
         try:
-            req = msgs.deserialize(query.payload.to_bytes(), msgs.DOCK_ROBOT_SEND_GOAL_REQUEST)
+            req = msgs.deserialize(query.payload.to_bytes(), request_type)
         except (msgs.MessageError, AttributeError):
-            log.warning("DockRobot send_goal: undecodable request ignored")
+            log.warning("%s send_goal: undecodable request ignored", spec.name)
             return
         goal_id = bytes(req.goal_id.uuid)
         now = time.time()
         with self.lock:
+            # One goal at a time, docking or undocking: the robot does one or the other.
             busy = self.goal is not None and self.goal.status not in TERMINAL
             if not busy:
-                self.goal = Goal(goal_id, request_id_of(goal_id), time.monotonic())
+                self.goal = Goal(goal_id, request_id_of(goal_id), time.monotonic(), action=spec)
                 rid = self.goal.request_id
-        reply = msgs.make(msgs.DOCK_ROBOT_SEND_GOAL_RESPONSE, accepted=not busy, stamp=_time(now))
-        query.reply(query.key_expr, msgs.serialize(reply, msgs.DOCK_ROBOT_SEND_GOAL_RESPONSE))
+        reply = msgs.make(response_type, accepted=not busy, stamp=_time(now))
+        query.reply(query.key_expr, msgs.serialize(reply, response_type))
         if busy:
-            log.warning("DockRobot goal rejected: another goal is running")
+            log.warning("%s goal rejected: another goal is running", spec.name)
             return
-        self._command("start", rid)
-        log.info("DockRobot goal accepted: docking request %d", rid)
+        self._command(spec.command, rid)
+        log.info("%s goal accepted: request %d", spec.name, rid)
         self._publish_status()
 
-    def _on_get_result(self, query: Any) -> None:
+    def _on_get_result(self, query: Any, spec: ActionSpec) -> None:
         try:
-            req = msgs.deserialize(query.payload.to_bytes(), msgs.DOCK_ROBOT_GET_RESULT_REQUEST)
+            req = msgs.deserialize(query.payload.to_bytes(), spec.get_result[0])
         except (msgs.MessageError, AttributeError):
             return
         goal_id = bytes(req.goal_id.uuid)
         with self.lock:
-            goal = self.goal if self.goal is not None and self.goal.goal_id == goal_id else None
+            goal = self.goal
+            if goal is None or goal.goal_id != goal_id or goal.action != spec:
+                goal = None
             if goal is not None and goal.status not in TERMINAL:
                 goal.waiting.append(query)  # answered when the goal ends
                 return
-        self._reply_result(query, goal)
+        self._reply_result(query, goal, spec)
 
-    def _on_cancel(self, query: Any) -> None:
+    def _on_cancel(self, query: Any, spec: ActionSpec) -> None:
         try:
             req = msgs.deserialize(query.payload.to_bytes(), msgs.CANCEL_GOAL_REQUEST)
         except (msgs.MessageError, AttributeError):
@@ -163,7 +211,7 @@ class DockingActionServer:
         goal_id = bytes(req.goal_info.goal_id.uuid)
         with self.lock:
             goal = self.goal
-            match = goal is not None and (goal_id == goal.goal_id or not any(goal_id))
+            match = goal is not None and goal.action == spec and (goal_id == goal.goal_id or not any(goal_id))
             code = 2 if not match else (3 if goal.status in TERMINAL else 0)  # type: ignore[union-attr]
             if code == 0:
                 goal.status = STATUS_CANCELING  # type: ignore[union-attr]
@@ -188,16 +236,16 @@ class DockingActionServer:
             goal.heard, goal.retries, goal.phase = time.monotonic(), int(st.retries), st.phase
             if goal.status == STATUS_ACCEPTED:
                 goal.status = STATUS_EXECUTING
-            ended = st.phase in ("docked", "failed")
+            ended = st.phase in (goal.action.success_phase, "failed")
         if ended:
-            if st.phase == "docked":
+            if st.phase == goal.action.success_phase:
                 self._finish(goal, STATUS_SUCCEEDED, 0)
             else:
                 status = STATUS_CANCELED if st.result_code == "cancelled" else STATUS_ABORTED
                 self._finish(goal, status, nav2_error_code(st.result_code))
             return
         state = PHASE_STATE.get(st.phase)
-        if state is not None:
+        if state is not None and goal.action.feedback:
             elapsed = time.monotonic() - goal.accepted_t
             fb = msgs.make(
                 msgs.DOCK_ROBOT_FEEDBACK,
@@ -213,7 +261,7 @@ class DockingActionServer:
                     num_retries=goal.retries,
                 ),
             )
-            self._feedback.put(msgs.serialize(fb, msgs.DOCK_ROBOT_FEEDBACK))
+            self._publishers[(DOCK.name, "feedback")].put(msgs.serialize(fb, msgs.DOCK_ROBOT_FEEDBACK))
         self._publish_status()
 
     def _watch(self) -> None:
@@ -242,20 +290,22 @@ class DockingActionServer:
             waiting, goal.waiting = goal.waiting, []
         self._publish_status()
         for query in waiting:
-            self._reply_result(query, goal)
+            self._reply_result(query, goal, goal.action)
         log.info("DockRobot goal ended: status %d, error %d, retries %d", status, error_code, goal.retries)
 
-    def _reply_result(self, query: Any, goal: Goal | None) -> None:
-        result = msgs.make(
-            "nav2_msgs/action/DockRobot_Result",
-            success=goal is not None and goal.status == STATUS_SUCCEEDED,
-            error_code=UNKNOWN_ERROR if goal is None else goal.error_code,
-            num_retries=0 if goal is None else goal.retries,
-        )
+    def _reply_result(self, query: Any, goal: Goal | None, spec: ActionSpec) -> None:
+        fields = {
+            "success": goal is not None and goal.status == STATUS_SUCCEEDED,
+            "error_code": UNKNOWN_ERROR if goal is None else goal.error_code,
+        }
+        if spec.feedback:  # DockRobot's result counts the retries; UndockRobot's has no such field
+            fields["num_retries"] = 0 if goal is None else goal.retries
+        result = msgs.make(spec.result, **fields)
         status = 0 if goal is None else goal.status  # STATUS_UNKNOWN for a goal never seen
-        reply = msgs.make(msgs.DOCK_ROBOT_GET_RESULT_RESPONSE, status=status, result=result)
+        response_type = spec.get_result[1]
+        reply = msgs.make(response_type, status=status, result=result)
         try:
-            query.reply(query.key_expr, msgs.serialize(reply, msgs.DOCK_ROBOT_GET_RESULT_RESPONSE))
+            query.reply(query.key_expr, msgs.serialize(reply, response_type))
         finally:
             query.drop()
 
@@ -272,12 +322,12 @@ class DockingActionServer:
             msgs.GOAL_STATUS_ARRAY,
             status_list=[msgs.make("action_msgs/msg/GoalStatus", goal_info=info, status=goal.status)],
         )
-        self._status.put(msgs.serialize(arr, msgs.GOAL_STATUS_ARRAY))
+        self._publishers[(goal.action.name, "status")].put(msgs.serialize(arr, msgs.GOAL_STATUS_ARRAY))
 
     def close(self) -> None:
         self._stop.set()
         self._watchdog.join(timeout=2.0)
         for e in self._entities:
             e.undeclare()
-        for p in (self._start, self._feedback, self._status):
+        for p in (self._start, *self._publishers.values()):
             p.undeclare()

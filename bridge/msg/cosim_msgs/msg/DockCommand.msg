@@ -1,4 +1,4 @@
-# Request to the docking stack: command is "start" or "cancel".
+# Request to the docking stack: command is "start", "undock" (back out of the dock) or "cancel".
 std_msgs/Header header
 string command
 uint32 request_id

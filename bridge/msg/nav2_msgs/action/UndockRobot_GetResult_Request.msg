@@ -1,0 +1,1 @@
+unique_identifier_msgs/UUID goal_id

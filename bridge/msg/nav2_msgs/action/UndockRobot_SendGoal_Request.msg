@@ -1,0 +1,2 @@
+unique_identifier_msgs/UUID goal_id
+nav2_msgs/action/UndockRobot_Goal goal

@@ -1,0 +1,2 @@
+bool accepted
+builtin_interfaces/Time stamp
