@@ -1240,6 +1240,24 @@ def check_out(args: argparse.Namespace) -> str | None:
     return None
 
 
+#: Commands that run the simulation (MuJoCo); the robot computer installs without it (`.[robot]`).
+SIMULATION_COMMANDS = frozenset({"run", "suite", "dataset", "compare", "sweep", "bench", "check-plans"})
+
+
+def _simulation_missing(command: str) -> str | None:
+    """Why ``command`` cannot run here (no MuJoCo installed), or None."""
+    if command not in SIMULATION_COMMANDS:
+        return None
+    try:
+        import mujoco  # noqa: F401
+    except ImportError as err:
+        return (
+            f"cosim {command} runs the simulation, which needs MuJoCo ({err}): pip install '.[sim]' "
+            "(the robot commands, cosim robot ..., need none)"
+        )
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -1251,7 +1269,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = list(argv)  # generated tables say which command made them
     _setup_logging(args.verbose)
-    problem = check_out(args)
+    problem = check_out(args) or _simulation_missing(argv[0] if argv else "")
     if problem is not None:
         print(f"error: {problem}", file=sys.stderr)
         return 2

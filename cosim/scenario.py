@@ -1237,7 +1237,7 @@ def _check_runnable(sc: Scenario, source: str, key_nodes: dict[str, yaml.Node]) 
                 f"{f.at_s:g} s is at or after the episode's end (pass.timeout_s {sc.pass_.timeout_s:g} s): "
                 "the fault would never act",
             )
-    from cosim.sim.scenes import max_start_distance_m
+    from cosim.sim.rooms import max_start_distance_m
 
     dist = sc.robot.start.distance_m
     nearest = float(dist if isinstance(dist, int | float) else dist[0])

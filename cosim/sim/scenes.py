@@ -25,6 +25,7 @@ from scipy import ndimage
 
 from bridge.geometry import wrap_angle_atan2
 from cosim.scenario import Randomize
+from cosim.sim.rooms import ROOM_SIZE as _ROOM_SIZE
 from robots.scout_mini import ScoutMiniParams, load_params
 from robots.scout_mini.model import COL_GROUND, COL_PLATE, COL_WORLD, add_robot, configure_options
 
@@ -287,23 +288,6 @@ _FURNITURE: dict[
     ],
     "empty": [],
 }
-
-_ROOM_SIZE: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
-    "bedroom": ((4.0, 5.0), (3.5, 4.5)),
-    "living_room": ((5.5, 7.0), (4.5, 6.0)),
-    "dining_room": ((4.5, 6.0), (4.0, 5.0)),
-    "study": ((4.0, 4.8), (3.6, 4.2)),
-    "balcony": ((5.0, 6.5), (2.6, 3.0)),
-    "yard": ((10.0, 12.0), (9.0, 11.0)),
-    "empty": ((14.0, 14.0), (14.0, 14.0)),
-}
-
-
-def max_start_distance_m(scene: str) -> float:
-    """The farthest any start can be from the dock in a room of this scene type: the diagonal of
-    its largest room (the dock stands at a wall). A scenario asking for more is refused."""
-    (_, lx), (_, ly) = _ROOM_SIZE[scene]
-    return math.hypot(lx, ly)
 
 
 _DEFAULT_COLOURS: dict[str, dict[str, list[float]]] = {
