@@ -81,19 +81,15 @@ class TrainError(ValueError):
 
 
 def _read_config_file(path: str | Path) -> dict:
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"config file {p} does not exist")
-    text = p.read_text()
-    try:
-        if p.suffix in (".yaml", ".yml"):
-            import yaml
+    from bridge.config_files import ConfigFileError, load_config
 
-            d = yaml.safe_load(text)
-        else:
-            d = json.loads(text)
-    except Exception as e:
-        raise TrainError(f"config file {p}: cannot parse ({e})") from e
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"config file {p} does not exist")
+    try:  # bounded (size, regular file, nesting); JSON unless the suffix says YAML
+        d = load_config(p if p.suffix in (".yaml", ".yml", ".json") else p, "training config")
+    except ConfigFileError as e:
+        raise TrainError(f"config file {e}") from None
     if not isinstance(d, dict):
         raise TrainError(f"config file {p}: expected a mapping of config fields, got {type(d).__name__}")
     return d

@@ -47,8 +47,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from bridge import messages as msgs
 from bridge.process import SHUTDOWN_KEY, control_key
 from bridge.transport import listening_endpoints, local_endpoint, zenoh_config
@@ -95,7 +93,13 @@ class NodeSpec:
 
 
 def load_launch(source: str | Path | dict) -> list[NodeSpec]:
-    data = source if isinstance(source, dict) else yaml.safe_load(Path(source).read_text())
+    """Node specs of a launch description (a YAML file, bounded: :mod:`bridge.config_files`)."""
+    from bridge.config_files import ConfigFileError, load_config
+
+    try:
+        data = source if isinstance(source, dict) else load_config(source, "launch description")
+    except ConfigFileError as err:
+        raise LaunchError(str(err)) from None
     if not isinstance(data, dict) or not isinstance(data.get("nodes"), list):
         raise LaunchError(f"{source}: a launch description needs a 'nodes' list")
     specs = []
