@@ -411,7 +411,9 @@ def cmd_robot(args: argparse.Namespace) -> int:
         if not args.timeout > 0:
             print(f"error: --timeout: expected seconds > 0, got {args.timeout}", file=sys.stderr)
             return 2
-        rows, status = robot_cmd.preflight(args.launch, args.timeout, connect, args.namespace, args.prefix)
+        rows, status = robot_cmd.preflight(
+            args.launch, args.timeout, connect, args.namespace, args.prefix, camera_topics=args.camera_topics
+        )
         robot_cmd.print_rows(rows)
         print("preflight: " + ("OK" if status == 0 else f"FAIL ({sum(not r.ok for r in rows)} checks)"))
         return status
@@ -446,6 +448,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
             can_log=args.can_log,
             policy_params=policy_params,
             services=lambda endpoint: _dock_robot_server(endpoint, args.namespace),
+            camera_topics=args.camera_topics,
         )
     from bridge.transport import NoRouterError
 
@@ -937,6 +940,13 @@ def build_parser() -> argparse.ArgumentParser:
         if launch:
             p.add_argument(
                 "--launch", default=str(LAUNCH_PATH), help="launch description (default: the SCOUT Mini's)"
+            )
+            p.add_argument(
+                "--camera-topics",
+                default="scout",
+                choices=["scout", "realsense-default"],
+                help="the D455 driver's topic names: scout (camera_namespace:=scout, the launch file's) "
+                "or realsense-default (realsense-ros without camera_namespace: /camera/camera/...)",
             )
 
     pf = rbs.add_parser("preflight", help="check every topic, clocks, CAN and the extrinsic; OK/FAIL table")

@@ -86,7 +86,48 @@ class Row:
     reason: str
 
 
-def _collect(session, namespace: str, prefix: str, timeout_s: float) -> dict[str, _Seen]:
+#: The camera topics a D455 driver publishes, as ROS names the policy node reads remapped to:
+#: ``scout`` is realsense-ros started with camera_namespace:=scout camera_name:=camera (the launch
+#: file's default, no remap); ``realsense-default`` its defaults (no camera_namespace argument).
+CAMERA_TOPICS: dict[str, dict[str, str]] = {
+    "scout": {},
+    "realsense-default": {
+        "camera/color/image_raw": "/camera/camera/color/image_raw",
+        "camera/color/camera_info": "/camera/camera/color/camera_info",
+        "camera/aligned_depth_to_color/image_raw": "/camera/camera/aligned_depth_to_color/image_raw",
+        "camera/aligned_depth_to_color/camera_info": "/camera/camera/aligned_depth_to_color/camera_info",
+    },
+}
+
+
+def apply_camera_topics(specs, profile: str) -> None:
+    """Remap the policy node's camera inputs to the topic names of a driver setup (CAMERA_TOPICS)."""
+    from runtime.launcher import LaunchError
+
+    if profile not in CAMERA_TOPICS:
+        raise LaunchError(f"--camera-topics: {profile!r} is not one of {', '.join(CAMERA_TOPICS)}")
+    if CAMERA_TOPICS[profile]:
+        node = policy_node(specs)
+        node.remap = {**node.remap, **CAMERA_TOPICS[profile]}
+
+
+def wire_names(specs) -> dict[str, str]:
+    """Each topic a launch's nodes remap -> the name it has on the wire (what preflight checks)."""
+    out: dict[str, str] = {}
+    for spec in specs:
+        for name, target in spec.remap.items():
+            out.setdefault(name, target)
+    return out
+
+
+def _label(name: str, namespace: str) -> str:
+    return name if name.startswith("/") else f"/{namespace}/{name}"
+
+
+def _collect(
+    session, namespace: str, prefix: str, timeout_s: float, wire: dict[str, str] | None = None
+) -> dict[str, _Seen]:
+    wire = wire or {}
     seen: dict[str, _Seen] = defaultdict(_Seen)
     lock = threading.Lock()
     subs = []
@@ -107,7 +148,8 @@ def _collect(session, namespace: str, prefix: str, timeout_s: float) -> dict[str
                 if check.stamped:
                     entry.offsets.append(now - msgs.stamp_s(msg.header))
 
-        subs.append(session.declare_subscriber(resolve_key(check.name, namespace, prefix), on_sample))
+        key = resolve_key(wire.get(check.name, check.name), namespace, prefix)
+        subs.append(session.declare_subscriber(key, on_sample))
     time.sleep(timeout_s)
     for s in subs:
         s.undeclare()
@@ -115,10 +157,13 @@ def _collect(session, namespace: str, prefix: str, timeout_s: float) -> dict[str
         return {k: v for k, v in seen.items()}
 
 
-def _topic_rows(seen: dict[str, _Seen], timeout_s: float, namespace: str) -> list[Row]:
+def _topic_rows(
+    seen: dict[str, _Seen], timeout_s: float, namespace: str, wire: dict[str, str] | None = None
+) -> list[Row]:
+    wire = wire or {}
     rows = []
     for c in ROBOT_TOPICS:
-        topic = f"/{namespace}/{c.name}"
+        topic = _label(wire.get(c.name, c.name), namespace)
         e = seen.get(c.name)
         if e is None or not e.wall:
             why = (
@@ -238,14 +283,24 @@ def _extrinsic_row(launch_specs) -> Row:
 
 
 def preflight(
-    launch: str | Path, timeout_s: float, connect: list[str], namespace: str = "scout", prefix: str = ""
+    launch: str | Path,
+    timeout_s: float,
+    connect: list[str],
+    namespace: str = "scout",
+    prefix: str = "",
+    camera_topics: str = "scout",
 ) -> tuple[list[Row], int]:
-    """The checks' rows and the exit status (0 all OK, 1 any FAIL). Raises ``LaunchError``/``OSError``."""
+    """The checks' rows and the exit status (0 all OK, 1 any FAIL). Raises ``LaunchError``/``OSError``.
+
+    Each topic is checked under the name the launch description's remaps give it (and
+    ``camera_topics``, :data:`CAMERA_TOPICS`): what the nodes will read."""
     import zenoh
 
     from runtime.launcher import load_launch
 
     specs = load_launch(launch)
+    apply_camera_topics(specs, camera_topics)
+    wire = wire_names(specs)
     try:
         session = zenoh.open(zenoh_config(mode="client", connect=connect))
     except Exception as err:  # zenoh.ZError: nothing listens there
@@ -256,13 +311,13 @@ def preflight(
                 f"cannot reach {', '.join(connect)}: is zenoh-bridge-ros2dds up? ({err})",
             )
         ]
-        return rows + _topic_rows({}, 0.0, namespace) + [_extrinsic_row(specs)], 1
+        return rows + _topic_rows({}, 0.0, namespace, wire) + [_extrinsic_row(specs)], 1
     try:
-        seen = _collect(session, namespace, prefix, timeout_s)
+        seen = _collect(session, namespace, prefix, timeout_s, wire)
     finally:
         session.close()
     rows = (
-        _topic_rows(seen, timeout_s, namespace)
+        _topic_rows(seen, timeout_s, namespace, wire)
         + _clock_rows(seen)
         + _base_rows(seen)
         + [_extrinsic_row(specs)]
@@ -325,6 +380,7 @@ def up(
     can_log: str | Path | None = None,
     policy_params: dict | None = None,
     services: Callable[[str], Callable[[], None]] | None = None,
+    camera_topics: str = "scout",
 ) -> int:
     """Run the launch description until Ctrl-C/SIGTERM, the base stopped first; 0, or 1 after failures.
 
@@ -338,6 +394,7 @@ def up(
 
     specs = load_launch(launch)
     bench_base(specs, fake_base, can_log)
+    apply_camera_topics(specs, camera_topics)
     if policy_params is not None:
         policy_node(specs).params = dict(policy_params)
     print(f"policy: {policy_node(specs).params.get('policy')}", flush=True)

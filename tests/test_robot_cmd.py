@@ -38,8 +38,12 @@ def test_bad_input_exits_2_naming_what(tmp_path, capsys):
     assert "--timeout" in capsys.readouterr().err
 
 
-def _publish_robot_topics(session, stop: threading.Event, depth_encoding: str, skew_s: float) -> None:
-    pubs = {c.name: session.declare_publisher(f"scout/{c.name}") for c in ROBOT_TOPICS}
+def _publish_robot_topics(
+    session, stop: threading.Event, depth_encoding: str, skew_s: float, keys: dict[str, str] | None = None
+) -> None:
+    """Every robot topic on ``scout/<name>``, or on ``keys[name]`` (a driver with other names)."""
+    keys = keys or {}
+    pubs = {c.name: session.declare_publisher(keys.get(c.name, f"scout/{c.name}")) for c in ROBOT_TOPICS}
     rgb = np.zeros((48, 64, 3), np.uint8)
     # 100 Hz on absolute deadlines, as a driver paced by its sensor: a late wake-up on a loaded
     # host is caught up, not carried into every later period (the IMU's rate check is 50 Hz).
@@ -282,3 +286,34 @@ def test_robot_up_prints_its_routers_endpoint_and_the_other_commands_join_it():
     finally:
         os.killpg(up.pid, signal.SIGINT)
         assert up.wait(timeout=60) == 0
+
+
+@pytest.mark.process
+def test_preflight_checks_the_names_the_remaps_give_the_camera_topics(zenoh_router):
+    """realsense-ros started without camera_namespace publishes /camera/camera/...: with
+    --camera-topics realsense-default preflight checks those names (and robot up remaps the policy's
+    inputs to them); with the launch file's names the same robot's camera rows are missing."""
+    from runtime.launcher import load_launch
+    from runtime.robot import CAMERA_TOPICS, apply_camera_topics, policy_node
+
+    endpoint, session = zenoh_router
+    remap = CAMERA_TOPICS["realsense-default"]
+    keys = {name: target.lstrip("/") for name, target in remap.items()}
+    stop = threading.Event()
+    th = threading.Thread(target=_publish_robot_topics, args=(session, stop, "16UC1", 0.0, keys), daemon=True)
+    th.start()
+    try:
+        rows, status = preflight(LAUNCH_PATH, 1.5, [endpoint], camera_topics="realsense-default")
+        plain_rows, plain_status = preflight(LAUNCH_PATH, 1.5, [endpoint])
+    finally:
+        stop.set()
+        th.join()
+    by_check = {r.check: r for r in rows}
+    assert status == 0, [r for r in rows if not r.ok]
+    assert by_check["/camera/camera/color/image_raw"].ok
+    plain = {r.check: r for r in plain_rows}
+    assert plain_status == 1 and not plain["/scout/camera/color/image_raw"].ok
+    assert plain["/scout/odom"].ok
+    specs = load_launch(LAUNCH_PATH)
+    apply_camera_topics(specs, "realsense-default")
+    assert policy_node(specs).remap == remap
