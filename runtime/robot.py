@@ -231,6 +231,26 @@ def _clock_rows(seen: dict[str, _Seen]) -> list[Row]:
     return rows
 
 
+G = 9.80665
+
+
+def _imu_rows(seen: dict[str, _Seen]) -> list[Row]:
+    """The IMU's acceleration unit, from its magnitude at rest: livox_ros_driver2 reports the
+    MID-360's in g, sensor_msgs/Imu asks for m/s^2. Nothing in the stack reads it (the EKF fuses the
+    gyro), but a recording or another consumer must know which; anything else is a fault."""
+    e = seen.get("livox/imu")
+    if e is None or e.last is None:
+        return []
+    a = e.last.linear_acceleration
+    norm = math.sqrt(a.x * a.x + a.y * a.y + a.z * a.z)
+    what = "IMU acceleration unit"
+    if abs(norm - G) <= 0.15 * G:
+        return [Row(what, True, f"|a| {norm:.2f}: m/s^2 (sensor_msgs/Imu's unit)")]
+    if abs(norm - 1.0) <= 0.15:
+        return [Row(what, True, f"|a| {norm:.3f}: g (livox_ros_driver2's; x {G} for m/s^2)")]
+    return [Row(what, False, f"|a| {norm:.2f} is neither 1 g nor {G} m/s^2: moving, or faulty?")]
+
+
 def _base_rows(seen: dict[str, _Seen]) -> list[Row]:
     e = seen.get("base/state")
     if e is None or e.last is None:
@@ -319,6 +339,7 @@ def preflight(
     rows = (
         _topic_rows(seen, timeout_s, namespace, wire)
         + _clock_rows(seen)
+        + _imu_rows(seen)
         + _base_rows(seen)
         + [_extrinsic_row(specs)]
     )

@@ -39,9 +39,15 @@ def test_bad_input_exits_2_naming_what(tmp_path, capsys):
 
 
 def _publish_robot_topics(
-    session, stop: threading.Event, depth_encoding: str, skew_s: float, keys: dict[str, str] | None = None
+    session,
+    stop: threading.Event,
+    depth_encoding: str,
+    skew_s: float,
+    keys: dict[str, str] | None = None,
+    accel: float = 9.81,
 ) -> None:
-    """Every robot topic on ``scout/<name>``, or on ``keys[name]`` (a driver with other names)."""
+    """Every robot topic on ``scout/<name>``, or on ``keys[name]`` (a driver with other names);
+    the IMU at rest reads ``accel`` (9.81: m/s^2; 1.0: livox_ros_driver2's g)."""
     keys = keys or {}
     pubs = {c.name: session.declare_publisher(keys.get(c.name, f"scout/{c.name}")) for c in ROBOT_TOPICS}
     rgb = np.zeros((48, 64, 3), np.uint8)
@@ -52,7 +58,7 @@ def _publish_robot_topics(
     k = 0
     while not stop.is_set():
         t = time.time() + skew_s
-        pubs["livox/imu"].put(msgs.serialize(msgs.imu(t, np.zeros(3), np.array([0, 0, 9.81]))))
+        pubs["livox/imu"].put(msgs.serialize(msgs.imu(t, np.zeros(3), np.array([0, 0, accel]))))
         pubs["odom"].put(msgs.serialize(msgs.odometry(t, 0, 0, 0, 0, 0)))
         if k % 5 == 0:
             frame = "camera_color_optical_frame"
@@ -317,3 +323,23 @@ def test_preflight_checks_the_names_the_remaps_give_the_camera_topics(zenoh_rout
     specs = load_launch(LAUNCH_PATH)
     apply_camera_topics(specs, "realsense-default")
     assert policy_node(specs).remap == remap
+
+
+@pytest.mark.process
+@pytest.mark.parametrize(
+    "accel, ok, unit", [(9.81, True, "m/s^2"), (1.0, True, "g (livox"), (4.0, False, "neither")]
+)
+def test_preflight_names_the_imus_acceleration_unit(zenoh_router, accel, ok, unit):
+    endpoint, session = zenoh_router
+    stop = threading.Event()
+    th = threading.Thread(
+        target=_publish_robot_topics, args=(session, stop, "16UC1", 0.0), kwargs={"accel": accel}, daemon=True
+    )
+    th.start()
+    try:
+        rows, _ = preflight(LAUNCH_PATH, 1.0, [endpoint])
+    finally:
+        stop.set()
+        th.join()
+    row = next(r for r in rows if r.check == "IMU acceleration unit")
+    assert row.ok is ok and unit in row.reason, row
