@@ -391,6 +391,60 @@ def _dock_robot_server(endpoint: str, namespace: str):
     return stop
 
 
+CALIBRATION_TOPICS = {
+    "camera/color/image_raw": "sensor_msgs/msg/Image",
+    "camera/aligned_depth_to_color/image_raw": "sensor_msgs/msg/Image",
+    "camera/color/camera_info": "sensor_msgs/msg/CameraInfo",
+    "livox/lidar": "sensor_msgs/msg/PointCloud2",
+}
+
+
+def _robot_calibrate(args: argparse.Namespace, connect: list[str]) -> int:
+    """``cosim robot calibrate``: the dock as the camera and as the LiDAR see it (policies.calibration)."""
+    import numpy as np
+
+    from bridge import messages as msgs
+    from bridge.transport import NoRouterError
+    from policies.calibration import camera_lidar_agreement
+    from robots.scout_mini import T_base_camera, lidar_mount_xyz
+    from runtime import robot as robot_cmd
+    from runtime.launcher import LaunchError, load_launch
+
+    if not (args.timeout > 0 and args.bearing_tol > 0 and args.range_tol > 0):
+        print("error: --timeout, --bearing-tol and --range-tol: expected numbers > 0", file=sys.stderr)
+        return 2
+    try:
+        specs = load_launch(args.launch)
+        robot_cmd.apply_camera_topics(specs, args.camera_topics)
+        wire = robot_cmd.wire_names(specs)
+        got = robot_cmd.latest_messages(
+            connect, CALIBRATION_TOPICS, args.timeout, args.namespace, args.prefix, wire
+        )
+    except (LaunchError, NoRouterError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    missing = [f"/{args.namespace}/{n}" for n in CALIBRATION_TOPICS if n not in got]
+    if missing:
+        print(f"calibrate: FAIL: nothing within {args.timeout:g} s on {', '.join(missing)}")
+        return 1
+    depth = msgs.image_to_array(got["camera/aligned_depth_to_color/image_raw"])
+    depth_m = depth.astype(np.float32) / 1000.0 if depth.dtype == np.uint16 else depth.astype(np.float32)
+    K = np.asarray(got["camera/color/camera_info"].k, dtype=np.float64).reshape(3, 3)
+    cloud = msgs.pointcloud_to_array(got["livox/lidar"])[:, :3].astype(np.float64) + lidar_mount_xyz()
+    res = camera_lidar_agreement(
+        msgs.image_to_array(got["camera/color/image_raw"]),
+        depth_m,
+        K,
+        np.asarray(T_base_camera(), dtype=np.float64),
+        cloud,
+        bearing_tol_deg=args.bearing_tol,
+        range_tol_m=args.range_tol,
+    )
+    verdict = {True: "OK", False: "FAIL", None: "FAIL (not judged)"}[res.ok]
+    print(f"calibrate: {verdict}: {res.detail}")
+    return 0 if res.ok else 1
+
+
 def cmd_robot(args: argparse.Namespace) -> int:
     from runtime import robot as robot_cmd
 
@@ -462,6 +516,8 @@ def cmd_robot(args: argparse.Namespace) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
         return status
+    if args.robot_command == "calibrate":
+        return _robot_calibrate(args, connect)
     if args.robot_command == "undock":
         if not args.timeout > 0:
             print(f"error: --timeout: expected seconds > 0, got {args.timeout}", file=sys.stderr)
@@ -987,6 +1043,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="dock/status and feedback silent this long (plus 1 s) once docking runs: controller_lost "
         "(the DockRobot server aborts a goal its controller leaves silent for 0.5 s first)",
     )
+    cal = rbs.add_parser(
+        "calibrate", help="the dock as the camera and as the LiDAR see it: exit 0 agree, 1 not (extrinsics?)"
+    )
+    robot_common(cal, launch=True)
+    cal.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for a frame and a scan")
+    cal.add_argument("--bearing-tol", type=float, default=2.0, help="largest bearing difference, degrees")
+    cal.add_argument("--range-tol", type=float, default=0.10, help="largest range difference, metres")
     ud = rbs.add_parser("undock", help="back out of the dock (Nav2 UndockRobot goal); exit 0 undocked")
     robot_common(ud, launch=False)
     ud.add_argument("--timeout", type=float, default=60.0, help="give up (and cancel) after these seconds")
@@ -994,7 +1057,7 @@ def build_parser() -> argparse.ArgumentParser:
     robot_common(rec, launch=False)
     rec.add_argument("--out", required=True, help="folder for the MCAP file")
     rec.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")
-    for p_ in (pf, rup, dk, ud, rec):
+    for p_ in (pf, rup, dk, cal, ud, rec):
         p_.set_defaults(func=cmd_robot)
 
     d = sub.add_parser("dataset", help="expert rollouts -> docking dataset")

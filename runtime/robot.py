@@ -346,6 +346,47 @@ def preflight(
     return rows, 0 if all(r.ok for r in rows) else 1
 
 
+def latest_messages(
+    connect: list[str],
+    topics: dict[str, str],
+    timeout_s: float,
+    namespace: str = "scout",
+    prefix: str = "",
+    wire: dict[str, str] | None = None,
+) -> dict[str, Any]:
+    """The newest decoded message of each topic (name -> ROS type), once all arrived or after
+    ``timeout_s``; topics under the names ``wire`` (the launch's remaps) gives them."""
+    wire = wire or {}
+    session = open_client(connect, "robot calibrate")
+    got: dict[str, Any] = {}
+    lock = threading.Condition()
+
+    def keep(name: str, msgtype: str):
+        def on_sample(sample) -> None:
+            try:
+                msg = msgs.decode(sample.payload.to_bytes(), msgtype)
+            except msgs.MessageError:
+                return
+            with lock:
+                got[name] = msg
+                lock.notify_all()
+
+        return on_sample
+
+    subs = [
+        session.declare_subscriber(resolve_key(wire.get(n, n), namespace, prefix), keep(n, t))
+        for n, t in topics.items()
+    ]
+    try:
+        with lock:
+            lock.wait_for(lambda: len(got) == len(topics), timeout=timeout_s)
+            return dict(got)
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+
+
 def print_rows(rows: list[Row], out=None) -> None:
     out = out or sys.stdout  # looked up at call time (a redirected stdout)
     width = max(len(r.check) for r in rows)
