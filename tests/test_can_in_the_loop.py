@@ -75,19 +75,24 @@ def test_frame_conversion_round_trips_every_field():
     bad.id = 0x800  # not an 11-bit id
     with pytest.raises(msgs.MessageError, match="11-bit"):
         msgs.decode(msgs.serialize(bad), msgs.CAN_FRAME)
-    with pytest.raises(ValueError, match="relative"):
-        carrier_topics("/can0")
+    # ros2_socketcan's own names (its nodes without a namespace), and an absolute channel
+    assert carrier_topics("/") == ("/to_can_bus", "/from_can_bus")
+    assert carrier_topics("/can0", "device") == ("/can0/from_can_bus", "/can0/to_can_bus")
+    assert carrier_topics("can0") == ("can0/to_can_bus", "can0/from_can_bus")
+    for bad in ("", "can 0", "can0/", "//can0"):
+        with pytest.raises(ValueError, match="carrier channel"):
+            carrier_topics(bad)
 
 
 class _Drive:
     """Base node + simulated firmware on one simulated clock, either on a virtual bus or on the carrier."""
 
-    def __init__(self, carrier: bool):
+    def __init__(self, carrier: bool, channel: str = "can0"):
         self.bus = LocalBus()
         self.nodes: list[NodeRuntime] = []
         if carrier:
-            base = ScoutBaseNode(interface="can_msgs", channel="can0")
-            self.firmware_node = FakeScoutNode("can0")
+            base = ScoutBaseNode(interface="can_msgs", channel=channel)
+            self.firmware_node = FakeScoutNode(channel)
             self.nodes.append(NodeRuntime(self.firmware_node, self.bus.transport(), lockstep=False))
             self.fake = None
         else:
@@ -126,19 +131,19 @@ class _Drive:
 
 def test_base_node_drives_the_same_on_the_carrier_as_on_a_virtual_bus():
     runs = {}
-    for carrier in (False, True):
-        d = _Drive(carrier)
+    for carrier, channel in ((False, ""), (True, "can0"), (True, "/")):  # "/": ros2_socketcan's names
+        d = _Drive(carrier, channel) if carrier else _Drive(carrier)
         try:
             d.run(2.0, (0.4, 0.6))
             fw = d.firmware()
-            runs[carrier] = (d.odom, fw.commands_received, fw.control_mode, fw.x, fw.y, fw.yaw)
+            runs[channel] = (d.odom, fw.commands_received, fw.control_mode, fw.x, fw.y, fw.yaw)
         finally:
             d.close()
-    virtual, carried = runs[False], runs[True]
+    virtual, carried = runs[""], runs["can0"]
     assert carried[2] == CONTROL_MODE_CAN and carried[1] > 80  # 50 Hz commands reached the firmware
     assert abs(carried[3]) > 0.5 and abs(carried[5]) > 0.5  # it drove and turned
     # The carrier delivers within the same poll, the virtual bus too: identical to the last bit.
-    assert carried == virtual
+    assert carried == virtual and runs["/"] == virtual
 
 
 def test_firmware_feedback_rates_and_system_state_count():

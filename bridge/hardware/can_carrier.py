@@ -33,13 +33,22 @@ RX_QUEUE = 512  # frames visible per step before the oldest drop (3 feedback fra
 
 
 def carrier_topics(channel: str, end: str = "host") -> tuple[str, str]:
-    """(tx topic, rx topic) of one end: ``host`` sends on ``to_can_bus``, ``device`` on ``from_can_bus``."""
+    """(tx topic, rx topic) of one end: ``host`` sends on ``to_can_bus``, ``device`` on ``from_can_bus``.
+
+    ``channel`` ``can0`` gives ``can0/to_can_bus`` in the robot's namespace; an absolute one gives
+    absolute names: ``/`` is ros2_socketcan's own default, ``/to_can_bus`` and ``/from_can_bus``
+    (its nodes started without a namespace), ``/can0`` gives ``/can0/to_can_bus``.
+    """
     if end not in ("host", "device"):
         raise ValueError(f"carrier end must be 'host' or 'device', got {end!r}")
-    if not channel or channel.startswith("/") or " " in channel:
-        raise ValueError(f"carrier channel must be a relative topic name such as 'can0', got {channel!r}")
+    if not channel or " " in channel or "//" in channel or (channel != "/" and channel.endswith("/")):
+        raise ValueError(
+            f"carrier channel must be a topic name such as 'can0', '/can0' or '/' (ros2_socketcan's "
+            f"default names), got {channel!r}"
+        )
     tx, rx = (HOST_TX, HOST_RX) if end == "host" else (HOST_RX, HOST_TX)
-    return f"{channel}/{tx}", f"{channel}/{rx}"
+    base = "" if channel == "/" else channel
+    return f"{base}/{tx}", f"{base}/{rx}"
 
 
 def carrier_ports(channel: str, end: str = "host") -> tuple[Output, Input]:
