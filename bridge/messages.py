@@ -49,6 +49,7 @@ EPISODE_CONTROL = "cosim_msgs/msg/EpisodeControl"
 EVENT = "cosim_msgs/msg/Event"
 CAN_FRAME = "can_msgs/msg/Frame"
 BOOL = "std_msgs/msg/Bool"
+LIVOX_CUSTOM_MSG = "livox_ros_driver2/msg/CustomMsg"  # decoded as bridge.livox.LivoxScan
 # Nav2's docking action (nav2_msgs/action/DockRobot) as its service and topic parts, and the
 # action cancel service; rosbags names a service part "pkg/srv/msg/Name".
 DOCK_ROBOT_SEND_GOAL_REQUEST = "nav2_msgs/action/DockRobot_SendGoal_Request"
@@ -281,6 +282,16 @@ def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
     which copies a ``bytes`` object but not a view, so array fields (Image/PointCloud2 data)
     come out as read-only numpy views onto the received payload instead of copies.
     """
+    if msgtype == LIVOX_CUSTOM_MSG:
+        # 20,000 points a scan as Python objects would cost tens of ms: read into arrays instead.
+        from bridge.livox import custom_msg_arrays
+
+        try:
+            return custom_msg_arrays(data)
+        except MessageError:
+            raise
+        except Exception as exc:  # anything else on garbage is a rejection too
+            raise MessageError(msgtype, f"undecodable CDR ({type(exc).__name__})") from None
     try:
         return typestore().deserialize_cdr(memoryview(data), msgtype)
     except Exception as exc:  # rosbags raises assorted errors on garbage

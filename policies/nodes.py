@@ -232,8 +232,18 @@ class ControllerNode(Node):
         use_ekf: bool = True,
         docking: dict[str, Any] | None = None,
         policy_timeout_s: float | None = None,
+        lidar_format: str = "pointcloud2",
     ):
         from policies.control.docking import DockingParams
+
+        # pointcloud2: sensor_msgs/PointCloud2 (livox_ros_driver2 xfer_format 0, the simulated
+        # MID-360); livox_custom: its CustomMsg (xfer_format 1), each point deskewed by its own time.
+        if lidar_format not in LIDAR_FORMATS:
+            raise ValueError(f"ControllerNode: lidar_format={lidar_format!r}, one of {LIDAR_FORMATS}")
+        self.lidar_format = lidar_format
+        if lidar_format == "livox_custom":
+            custom = Input("livox/lidar", msgs.LIVOX_CUSTOM_MSG, staleness_s=0.5, queue_size=1)
+            self.inputs = [custom if i.name == "livox/lidar" else i for i in type(self).inputs]  # type: ignore[misc]
 
         if policy_timeout_s is not None and not float(policy_timeout_s) > 0:
             raise ValueError(f"ControllerNode: policy_timeout_s={policy_timeout_s!r} must be positive")
@@ -392,7 +402,15 @@ class ControllerNode(Node):
             # A 10 Hz cloud serves 2-3 control cycles: decode and filter it once, and hand the
             # controller the same array (its per-frame cache then hits as well).
             return self._cloud_obstacles
-        pts = msgs.pointcloud_to_array(cloud)
+        if self.lidar_format == "livox_custom":
+            # Each point back to where it was at the scan's end, the base moving as the EKF says.
+            from bridge.livox import deskew
+
+            t = cloud.offset_ns.astype(np.float64) * 1e-9
+            v, w = self.ekf.velocity if self.ekf_initialised else (0.0, 0.0)
+            pts = deskew(cloud.xyz, t, float(t.max()) if len(t) else 0.0, v, w, tuple(self.lidar_mount))
+        else:
+            pts = msgs.pointcloud_to_array(cloud)
         # Points between 5 cm above the floor and the robot's height are obstacles.
         z = pts[:, 2] + self.lidar_mount[2]
         keep = (z > 0.05) & (z < 0.6)
@@ -407,6 +425,9 @@ class ControllerNode(Node):
     def stop(self, io: NodeIO) -> None:
         # Zero velocity on every exit path; the base watchdog stops it anyway after 0.5 s.
         io.publish("cmd_vel", msgs.twist(0.0, 0.0))
+
+
+LIDAR_FORMATS = ("pointcloud2", "livox_custom")
 
 
 def _default_lidar_mount() -> list[float]:

@@ -124,14 +124,32 @@ def _label(name: str, namespace: str) -> str:
     return name if name.startswith("/") else f"/{namespace}/{name}"
 
 
+def robot_checks(specs) -> tuple[TopicCheck, ...]:
+    """:data:`ROBOT_TOPICS` as this launch description's nodes read them: the LiDAR as
+    livox_ros_driver2's CustomMsg when the controller's ``lidar_format`` is ``livox_custom``."""
+    import dataclasses
+
+    ctrl = next((s for s in specs if s.name == "controller"), None)
+    custom = ctrl is not None and ctrl.params.get("lidar_format") == "livox_custom"
+    return tuple(
+        dataclasses.replace(c, msgtype=msgs.LIVOX_CUSTOM_MSG) if custom and c.name == "livox/lidar" else c
+        for c in ROBOT_TOPICS
+    )
+
+
 def _collect(
-    session, namespace: str, prefix: str, timeout_s: float, wire: dict[str, str] | None = None
+    session,
+    namespace: str,
+    prefix: str,
+    timeout_s: float,
+    wire: dict[str, str] | None = None,
+    checks: tuple[TopicCheck, ...] = ROBOT_TOPICS,
 ) -> dict[str, _Seen]:
     wire = wire or {}
     seen: dict[str, _Seen] = defaultdict(_Seen)
     lock = threading.Lock()
     subs = []
-    for check in ROBOT_TOPICS:
+    for check in checks:
 
         def on_sample(sample, check=check) -> None:
             now = time.time()
@@ -158,11 +176,15 @@ def _collect(
 
 
 def _topic_rows(
-    seen: dict[str, _Seen], timeout_s: float, namespace: str, wire: dict[str, str] | None = None
+    seen: dict[str, _Seen],
+    timeout_s: float,
+    namespace: str,
+    wire: dict[str, str] | None = None,
+    checks: tuple[TopicCheck, ...] = ROBOT_TOPICS,
 ) -> list[Row]:
     wire = wire or {}
     rows = []
-    for c in ROBOT_TOPICS:
+    for c in checks:
         topic = _label(wire.get(c.name, c.name), namespace)
         e = seen.get(c.name)
         if e is None or not e.wall:
@@ -321,6 +343,7 @@ def preflight(
     specs = load_launch(launch)
     apply_camera_topics(specs, camera_topics)
     wire = wire_names(specs)
+    checks = robot_checks(specs)
     try:
         session = zenoh.open(zenoh_config(mode="client", connect=connect))
     except Exception as err:  # zenoh.ZError: nothing listens there
@@ -331,13 +354,13 @@ def preflight(
                 f"cannot reach {', '.join(connect)}: is zenoh-bridge-ros2dds up? ({err})",
             )
         ]
-        return rows + _topic_rows({}, 0.0, namespace, wire) + [_extrinsic_row(specs)], 1
+        return rows + _topic_rows({}, 0.0, namespace, wire, checks) + [_extrinsic_row(specs)], 1
     try:
-        seen = _collect(session, namespace, prefix, timeout_s, wire)
+        seen = _collect(session, namespace, prefix, timeout_s, wire, checks)
     finally:
         session.close()
     rows = (
-        _topic_rows(seen, timeout_s, namespace, wire)
+        _topic_rows(seen, timeout_s, namespace, wire, checks)
         + _clock_rows(seen)
         + _imu_rows(seen)
         + _base_rows(seen)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -45,6 +46,7 @@ def _publish_robot_topics(
     skew_s: float,
     keys: dict[str, str] | None = None,
     accel: float = 9.81,
+    lidar: bytes | None = None,
 ) -> None:
     """Every robot topic on ``scout/<name>``, or on ``keys[name]`` (a driver with other names);
     the IMU at rest reads ``accel`` (9.81: m/s^2; 1.0: livox_ros_driver2's g)."""
@@ -70,7 +72,7 @@ def _publish_robot_topics(
             k_ = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
             pubs["camera/color/camera_info"].put(msgs.serialize(msgs.camera_info(t, frame, 64, 48, k_)))
             cloud = msgs.pointcloud_from_array(np.ones((10, 4), np.float32), t)
-            pubs["livox/lidar"].put(msgs.serialize(cloud))
+            pubs["livox/lidar"].put(lidar(t) if callable(lidar) else msgs.serialize(cloud))
             state = (
                 '{"vehicle_state": 0, "control_mode": 1, "estop": false, "send_errors": 0, "battery_v": 26.4}'
             )
@@ -343,3 +345,42 @@ def test_preflight_names_the_imus_acceleration_unit(zenoh_router, accel, ok, uni
         th.join()
     row = next(r for r in rows if r.check == "IMU acceleration unit")
     assert row.ok is ok and unit in row.reason, row
+
+
+@pytest.mark.process
+def test_preflight_reads_the_lidar_as_the_controller_will(zenoh_router, tmp_path):
+    """A controller set to livox_ros_driver2's CustomMsg (xfer_format 1): preflight checks the LiDAR
+    as that type; the launch file's default (PointCloud2) rejects the same messages."""
+    import yaml
+
+    endpoint, session = zenoh_router
+    ts = msgs.typestore()
+    point = ts.types["livox_ros_driver2/msg/CustomPoint"]
+    pts = [point(offset_time=k, x=1.0, y=0.0, z=0.0, reflectivity=1, tag=0, line=0) for k in range(10)]
+
+    def custom(t: float) -> bytes:
+        m = msgs.make(msgs.LIVOX_CUSTOM_MSG, header=t, frame_id="livox_frame", timebase=int(t * 1e9),
+                      point_num=10, lidar_id=0, rsvd=np.zeros(3, np.uint8), points=pts)  # fmt: skip
+        return msgs.serialize(m, msgs.LIVOX_CUSTOM_MSG)
+
+    launch = yaml.safe_load(Path(LAUNCH_PATH).read_text())
+    next(n for n in launch["nodes"] if n["name"] == "controller")["params"]["lidar_format"] = "livox_custom"
+    custom_launch = tmp_path / "launch_custom.yaml"
+    custom_launch.write_text(yaml.safe_dump(launch))
+    stop = threading.Event()
+    th = threading.Thread(
+        target=_publish_robot_topics,
+        args=(session, stop, "16UC1", 0.0),
+        kwargs={"lidar": custom},
+        daemon=True,
+    )
+    th.start()
+    try:
+        rows, _ = preflight(custom_launch, 1.5, [endpoint])
+        plain, _ = preflight(LAUNCH_PATH, 1.5, [endpoint])
+    finally:
+        stop.set()
+        th.join()
+    assert next(r for r in rows if r.check == "/scout/livox/lidar").ok, rows
+    row = next(r for r in plain if r.check == "/scout/livox/lidar")
+    assert not row.ok and "rejected" in row.reason

@@ -52,6 +52,9 @@ nodes:
     node: policies.nodes:ControllerNode
     params:
       use_ekf: true
+      # livox_ros_driver2 xfer_format 0 (PointCloud2); with xfer_format 1 (CustomMsg, per-point
+      # times) set livox_custom: the scan is read as such and deskewed with the EKF's twist.
+      lidar_format: pointcloud2
       # The policy says "alive" every 0.1 s while docking; silent for 0.4 s (dead or hung) ->
       # zero velocity and the typed failure policy_lost, never an approach on a stale plan.
       policy_timeout_s: 0.4
