@@ -238,62 +238,18 @@ def test_robot_up_prints_its_routers_endpoint_and_the_other_commands_join_it():
     """Without --connect, `robot up` hosts a router on a free loopback port and says where: the
     bench recipe's next command joins it there (preflight sees the base node's topics)."""
     import os
-    import re
-    import signal
-    import subprocess
-    import sys
-    from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "PYTHONPATH": str(root), "PYTHONUNBUFFERED": "1"}
-    up = subprocess.Popen(
-        [sys.executable, "-m", "cosim.cli", "robot", "up", "--fake-base", "--policy", "marker"],
-        cwd=root,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
-    endpoint, seen = None, []
+    from robot_bench import ROOT, RobotUp
+
+    up = RobotUp(["--fake-base", "--policy", "marker"], {**os.environ, "PYTHONPATH": str(ROOT)})
     try:
-        deadline = time.monotonic() + 120
-        while endpoint is None and time.monotonic() < deadline:
-            line = up.stdout.readline()  # type: ignore[union-attr]
-            if not line:
-                break
-            seen.append(line)
-            m = re.match(r"zenoh: its own router at (tcp/127\.0\.0\.1:\d+) ", line)
-            endpoint = m.group(1) if m else None
-        assert endpoint, "".join(seen[-30:])
-        pf = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "cosim.cli",
-                "robot",
-                "preflight",
-                "--connect",
-                endpoint,
-                "--timeout",
-                "2",
-            ],
-            cwd=root,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        rows = {
-            line.split()[1]: line.split()[0]
-            for line in pf.stdout.splitlines()
-            if line[:4] in ("OK  ", "FAIL")
-        }
+        assert up.endpoint, "".join(up.lines[-30:])
+        rows, pf = up.preflight(timeout_s=2.0)
         assert rows.get("/scout/odom") == "OK" and rows.get("/scout/base/state") == "OK", pf.stdout
         assert pf.returncode == 1  # no sensors on this bench: their rows fail
     finally:
-        os.killpg(up.pid, signal.SIGINT)
-        assert up.wait(timeout=60) == 0
+        status, _ = up.stop()
+    assert status == 0
 
 
 @pytest.mark.process

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import os
 import re
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from robot_bench import RobotUp
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.process
@@ -50,44 +49,12 @@ def test_the_robot_stack_runs_without_mujoco_and_the_simulation_says_what_it_nee
         [*cosim, "run", "scenarios/nominal.yaml"], cwd=ROOT, env=no_mujoco_env, capture_output=True, text=True
     )
     assert run.returncode == 2 and "pip install '.[sim]'" in run.stderr, run.stderr[-2000:]
-    up = subprocess.Popen(
-        [*cosim, "robot", "up", "--fake-base"],  # the launch file's DVDP with the shipped checkpoint
-        cwd=ROOT,
-        env=no_mujoco_env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
-    lines: list[str] = []
-    endpoint = None
+    up = RobotUp(["--fake-base"], no_mujoco_env)  # the launch file's DVDP with the shipped checkpoint
     try:
-        deadline = time.monotonic() + 120
-        while endpoint is None and time.monotonic() < deadline:
-            line = up.stdout.readline()  # type: ignore[union-attr]
-            if not line:
-                break
-            lines.append(line)
-            m = re.match(r"zenoh: its own router at (tcp/127\.0\.0\.1:\d+) ", line)
-            endpoint = m.group(1) if m else None
-        assert endpoint, "".join(lines[-40:])
-        pf = subprocess.run(
-            [*cosim, "robot", "preflight", "--connect", endpoint, "--timeout", "3"],
-            cwd=ROOT,
-            env=no_mujoco_env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        rows = {
-            cells[1]: cells[0] for cells in (ln.split() for ln in pf.stdout.splitlines()) if len(cells) > 1
-        }
-        assert rows.get("/scout/odom") == "OK" and rows.get("/scout/base/state") == "OK", (
-            pf.stdout + pf.stderr
-        )
+        assert up.endpoint, "".join(up.lines[-40:])
+        rows, pf = up.preflight(timeout_s=3.0)
+        assert rows.get("/scout/odom") == rows.get("/scout/base/state") == "OK", pf.stdout + pf.stderr
     finally:
-        os.killpg(up.pid, signal.SIGINT)
-        rest, _ = up.communicate(timeout=60)
-    text = "".join(lines) + rest
-    assert up.returncode == 0, text[-3000:]
+        status, text = up.stop()
+    assert status == 0, text[-3000:]
     assert "mujoco" not in text.lower(), text[-3000:]  # nothing on the robot path asked for it
