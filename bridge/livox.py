@@ -45,7 +45,7 @@ class LivoxScan:
 
 def custom_msg_arrays(data: bytes | memoryview) -> LivoxScan:
     """A CustomMsg's CDR bytes as arrays; :class:`bridge.messages.MessageError` when malformed."""
-    buf = memoryview(data).cast("B") if not isinstance(data, memoryview) or data.format != "B" else data
+    buf = memoryview(data).cast("B")
     try:
         if bytes(buf[:2]) != b"\x00\x01":
             raise ValueError("not little-endian CDR")
@@ -64,7 +64,7 @@ def custom_msg_arrays(data: bytes | memoryview) -> LivoxScan:
             raise ValueError(f"{count} points listed, {point_num} announced, {len(body) - at} bytes left")
         raw = np.zeros(count * _STRIDE, np.uint8)
         raw[:need] = np.frombuffer(body, np.uint8, need, at)
-        pts = np.frombuffer(raw.tobytes(), _POINT)
+        pts = np.frombuffer(raw, _POINT)
     except (struct.error, ValueError, UnicodeDecodeError) as exc:
         raise msgs.MessageError(CUSTOM_MSG, f"undecodable ({exc})") from None
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], axis=1).astype(np.float32)

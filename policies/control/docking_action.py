@@ -234,7 +234,8 @@ class DockingActionServer:
             if goal is None or st.request_id != goal.request_id or goal.status in TERMINAL:
                 return
             goal.heard, goal.retries, goal.phase = time.monotonic(), int(st.retries), st.phase
-            if goal.status == STATUS_ACCEPTED:
+            started = goal.status == STATUS_ACCEPTED
+            if started:
                 goal.status = STATUS_EXECUTING
             ended = st.phase in (goal.action.success_phase, "failed")
         if ended:
@@ -262,7 +263,8 @@ class DockingActionServer:
                 ),
             )
             self._publishers[(DOCK.name, "feedback")].put(msgs.serialize(fb, msgs.DOCK_ROBOT_FEEDBACK))
-        self._publish_status()
+        if started:  # the goal status changes here once; dock/status arrives every control cycle
+            self._publish_status()
 
     def _watch(self) -> None:
         """A goal whose controller is silent is aborted (999) and the stack told to cancel."""
